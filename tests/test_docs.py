@@ -1,0 +1,35 @@
+"""Every ```python block in docs/*.md runs, top to bottom, one namespace per chapter.
+
+A block whose first line is ``# skip-test`` is shown to readers but not run (used only for
+commands that need real hardware, such as the Raspberry Pi's own GPIO). Each chapter runs in
+a fresh temporary working directory, so files it writes do not land in the repository.
+"""
+import pathlib
+import re
+
+import pytest
+
+DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
+BLOCK = re.compile(r"^```python[^\n]*\n(.*?)^```", re.S | re.M)
+
+
+def code_blocks(path):
+    return [b for b in BLOCK.findall(path.read_text()) if not b.lstrip().startswith("# skip-test")]
+
+
+CHAPTERS = sorted(p for p in DOCS.glob("*.md") if code_blocks(p))
+
+
+def test_docs_have_runnable_chapters():
+    assert CHAPTERS, f"no Markdown chapter with python blocks found in {DOCS}"
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS, ids=[p.name for p in CHAPTERS])
+def test_chapter_code_blocks_run(chapter, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    namespace = {"__name__": "__main__"}
+    for i, block in enumerate(code_blocks(chapter), 1):
+        try:
+            exec(compile(block, f"{chapter.name}[block {i}]", "exec"), namespace)
+        except Exception as exc:  # name the block, keep the traceback
+            raise AssertionError(f"{chapter.name}: code block {i} failed: {exc!r}") from exc
