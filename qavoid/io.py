@@ -1,0 +1,165 @@
+"""Saving and loading models as ``.npz`` files: atomic writes, no pickles, clear errors.
+
+A qavoid model file is an ordinary numpy ``.npz`` archive. Beside the model's arrays it
+holds three metadata entries, each a 0-d unicode array so that nothing needs unpickling:
+
+=================  =========================================================
+``__kind__``       what the file holds, e.g. ``"qtable"`` or ``"mlpq"``
+``__version__``    the file-format version of that kind (an integer, as text)
+``__config__``     the hyperparameters, as a JSON object
+=================  =========================================================
+
+Files are written atomically: to a temporary file in the same directory, flushed to disk
+(``fsync``), then renamed over the target with :func:`os.replace`, so a crash mid-save
+leaves either the old file or the new one, never half of one. They are read back with
+``allow_pickle=False``; every way a file can be wrong (not an archive, cut short, a
+pickle, written by something else, another kind of model, an unknown version, arrays of
+the wrong shape) raises a :class:`ValueError` that names the file and the problem.
+"""
+import json
+import os
+import tempfile
+import zipfile
+import zlib
+
+import numpy as np
+
+KIND_KEY = "__kind__"
+VERSION_KEY = "__version__"
+CONFIG_KEY = "__config__"
+_META_KEYS = (KIND_KEY, VERSION_KEY, CONFIG_KEY)
+
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip with members / an empty zip
+_PICKLE_MAGIC = b"\x80"  # pickle protocols 2 and above start with the PROTO opcode
+
+
+def save_npz(path, kind, version, arrays, config):
+    """Write ``arrays`` and the metadata ``kind``, ``version``, ``config`` to ``path`` atomically.
+
+    Args:
+        path: file name (``str`` or path-like); used exactly as given (no suffix added).
+        kind: short name of what the file holds, e.g. ``"qtable"``.
+        version: integer file-format version of that kind.
+        arrays: ``{name: np.ndarray}`` of numeric or boolean arrays (names may not start
+            with ``"__"``, which is kept for metadata).
+        config: JSON-serialisable dict of hyperparameters.
+    """
+    path = os.fspath(path)
+    payload = {}
+    for name, value in arrays.items():
+        if name.startswith("__"):
+            raise ValueError(f"array name {name!r} is reserved: names starting with '__' hold metadata")
+        value = np.asarray(value)
+        if value.dtype.hasobject:
+            raise ValueError(
+                f"array {name!r} has dtype object; model files hold numeric arrays only "
+                "(they are read with allow_pickle=False)")
+        payload[name] = value
+    payload[KIND_KEY] = np.array(str(kind))
+    payload[VERSION_KEY] = np.array(str(int(version)))
+    payload[CONFIG_KEY] = np.array(json.dumps(config, sort_keys=True))
+
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **payload)
+            f.flush()
+            os.fsync(f.fileno())  # the bytes are on disk before the rename makes them visible
+        os.replace(tmp, path)  # atomic on POSIX and Windows
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    _fsync_directory(directory)
+
+
+def _fsync_directory(directory):
+    """Make the rename itself durable (POSIX only; a no-op where directories cannot be opened)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # some file systems refuse fsync on directories; the rename is still atomic
+    finally:
+        os.close(fd)
+
+
+def load_npz(path, kind, version=None):
+    """Read a file written by :func:`save_npz`, checking that it holds ``kind``.
+
+    Args:
+        path: file name.
+        kind: the kind expected, e.g. ``"mlpq"``.
+        version: an int or a collection of ints: the format versions the caller can read
+            (``None`` accepts any).
+
+    Returns:
+        ``(arrays, config)``: ``{name: np.ndarray}`` without the metadata, and the config dict.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: the file is not a readable qavoid model of this kind and version.
+    """
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"model file {path!r} does not exist")
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head.startswith(_ZIP_MAGIC):
+        if head.startswith(_PICKLE_MAGIC):
+            raise ValueError(f"file {path!r} is a Python pickle, not an .npz model; "
+                             "qavoid never unpickles files (allow_pickle=False)")
+        raise ValueError(f"file {path!r} is not an .npz archive (corrupt, empty, or not a qavoid model)")
+
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            raw = {name: npz[name] for name in npz.files}  # read everything now, inside the try
+    except ValueError as exc:
+        if "pickle" in str(exc).lower() or "object arrays" in str(exc).lower():
+            raise ValueError(f"file {path!r} contains a pickled (object) array; qavoid model files "
+                             "hold numeric arrays only and are read with allow_pickle=False") from exc
+        raise ValueError(f"file {path!r} is corrupt or truncated: {exc}") from exc
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, KeyError) as exc:
+        raise ValueError(f"file {path!r} is corrupt or truncated: {exc}") from exc
+
+    missing = [key for key in _META_KEYS if key not in raw]
+    if missing:
+        raise ValueError(f"file {path!r} has no qavoid metadata (missing {', '.join(missing)}); "
+                         "it was not written by a qavoid save()")
+    try:
+        file_kind = str(raw.pop(KIND_KEY)[()])
+        file_version = int(str(raw.pop(VERSION_KEY)[()]))
+        config = json.loads(str(raw.pop(CONFIG_KEY)[()]))
+    except (ValueError, TypeError, IndexError) as exc:
+        raise ValueError(f"file {path!r} has unreadable qavoid metadata: {exc}") from exc
+    if not isinstance(config, dict):
+        raise ValueError(f"file {path!r} has a config that is not a JSON object")
+    if file_kind != kind:
+        raise ValueError(f"file {path!r} holds a {file_kind!r}, expected {kind!r}")
+    if version is not None:
+        accepted = {int(version)} if np.ndim(version) == 0 else {int(v) for v in version}
+        if file_version not in accepted:
+            raise ValueError(f"file {path!r} has {kind} format version {file_version}; this qavoid "
+                             f"reads version(s) {sorted(accepted)}")
+    return raw, config
+
+
+def require_array(arrays, name, shape, path, dtype=None):
+    """Return ``arrays[name]`` after checking that it exists and has ``shape``.
+
+    Used by the agents' ``load`` so that weights of the wrong shape give an error naming
+    the array, its shape and the expected one. ``dtype``, if given, is the dtype cast to.
+    """
+    if name not in arrays:
+        raise ValueError(f"file {os.fspath(path)!r} has no array {name!r}")
+    value = arrays[name]
+    if value.shape != tuple(shape):
+        raise ValueError(f"file {os.fspath(path)!r}: array {name!r} has shape {value.shape}, "
+                         f"expected {tuple(shape)}")
+    if value.dtype.kind not in "biuf":
+        raise ValueError(f"file {os.fspath(path)!r}: array {name!r} has dtype {value.dtype}, expected a number type")
+    return value if dtype is None else value.astype(dtype, copy=False)
