@@ -1,0 +1,255 @@
+"""Hand-written gradient-descent optimisers that update a list of parameter arrays in place.
+
+Every optimiser is built on the list of arrays it will change (``MLP.params``) and has
+``step(grads)`` with ``grads`` aligned with that list (``MLP.backward``'s result). The
+update rules are written beside the code with the code's names: ``p`` a parameter array,
+``g`` its gradient, ``lr`` the learning rate, ``t`` the number of steps taken so far.
+
+Moment arrays (``v``, ``m``, ...) are preallocated and updated in place; each optimiser
+also keeps one scratch array per parameter, so a step allocates nothing.
+``state_dict()`` returns them (copies) as a flat ``dict`` of arrays, ready for
+``np.savez``; ``load_state(d)`` puts them back.
+
+Example::
+
+    >>> from qavoid.mlp import MLP, mse
+    >>> from qavoid.optim import Adam, clip_grad_norm
+    >>> net = MLP((1, 32, 1), seed=0)
+    >>> opt = Adam(net.params, lr=1e-3)
+    >>> # per minibatch: loss, dq = mse(net.forward(x), y); grads = net.backward(dq)
+    >>> # clip_grad_norm(grads, 10.0); opt.step(grads)
+"""
+
+import math
+
+import numpy as np
+
+
+class Optimizer:
+    """Base class: holds ``params``, ``lr`` and the step count ``t``; checks ``grads``.
+
+    A subclass names its moment arrays in ``_slots`` and writes its rule in
+    ``_update(i, p, g)``, which changes ``p`` (``params[i]``) in place.
+    """
+
+    _slots = ()  # names of the per-parameter moment arrays, e.g. ("m", "v")
+
+    def __init__(self, params, lr):
+        self.params = _check_params(params)
+        self.lr = _positive("lr", lr)
+        self.t = 0
+        self.state = {name: [np.zeros_like(p) for p in self.params] for name in self._slots}
+        self._tmp = [np.empty_like(p) for p in self.params]
+
+    def step(self, grads):
+        """Apply one update to every array of ``params`` in place, given aligned ``grads``."""
+        if len(grads) != len(self.params):
+            raise ValueError(f"grads must be a list of {len(self.params)} arrays aligned with "
+                             f"params, got {len(grads)}")
+        for i, (p, g) in enumerate(zip(self.params, grads)):
+            if g.shape != p.shape:
+                raise ValueError(f"grads[{i}] must have shape {p.shape}, got {g.shape}")
+        self.t += 1
+        for i, (p, g) in enumerate(zip(self.params, grads)):
+            self._update(i, p, g)
+
+    def state_dict(self):
+        """Copies of the optimiser state: ``{"t": 0-d int64, "<slot>.<i>": array, ...}``."""
+        out = {"t": np.array(self.t, dtype=np.int64)}
+        for name, arrays in self.state.items():
+            for i, a in enumerate(arrays):
+                out[f"{name}.{i}"] = a.copy()
+        return out
+
+    def load_state(self, state):
+        """Restore what ``state_dict`` returned (for example read back from an .npz file)."""
+        expected = set(self.state_dict())
+        got = set(state)
+        if got != expected:
+            raise ValueError(f"state must have exactly the keys {sorted(expected)}, got "
+                             f"{sorted(got)} (missing {sorted(expected - got)}, unexpected "
+                             f"{sorted(got - expected)})")
+        for name, arrays in self.state.items():
+            for i, a in enumerate(arrays):
+                new = np.asarray(state[f"{name}.{i}"])
+                if new.shape != a.shape:
+                    raise ValueError(f"state[{name + '.' + str(i)!r}] must have shape "
+                                     f"{a.shape}, got {new.shape}")
+        t = np.asarray(state["t"])
+        if t.shape != () or t.dtype.kind not in "iu" or int(t) < 0:
+            raise ValueError(f"state['t'] must be a non-negative integer scalar, got {t!r}")
+        for name, arrays in self.state.items():
+            for i, a in enumerate(arrays):
+                np.copyto(a, state[f"{name}.{i}"], casting="same_kind")
+        self.t = int(t)
+
+    def __repr__(self):
+        return f"{type(self).__name__}(lr={self.lr}, n_arrays={len(self.params)}, t={self.t})"
+
+
+class SGD(Optimizer):
+    """Plain (minibatch) gradient descent: ``p <- p - lr * g``."""
+
+    def _update(self, i, p, g):
+        tmp = self._tmp[i]
+        np.multiply(g, self.lr, out=tmp)
+        p -= tmp
+
+
+class Momentum(Optimizer):
+    """Gradient descent with momentum (heavy ball), as in PyTorch's SGD(momentum=beta).
+
+    ``v <- beta * v + g``, then ``p <- p - lr * v``;
+    with ``nesterov=True``: ``p <- p - lr * (g + beta * v)`` (look-ahead form).
+    """
+
+    _slots = ("v",)
+
+    def __init__(self, params, lr, beta=0.9, nesterov=False):
+        super().__init__(params, lr)
+        self.beta = _fraction("beta", beta)
+        self.nesterov = bool(nesterov)
+
+    def _update(self, i, p, g):
+        v, tmp = self.state["v"][i], self._tmp[i]
+        v *= self.beta
+        v += g                                   # v = beta v + g
+        if self.nesterov:
+            np.multiply(v, self.beta, out=tmp)
+            tmp += g                             # g + beta v
+        else:
+            np.copyto(tmp, v)
+        tmp *= self.lr
+        p -= tmp
+
+
+class RMSprop(Optimizer):
+    """RMSprop (Tieleman & Hinton): divide the step by a running RMS of the gradient.
+
+    ``s <- rho * s + (1 - rho) * g**2``, then ``p <- p - lr * g / (sqrt(s) + eps)``.
+    """
+
+    _slots = ("s",)
+
+    def __init__(self, params, lr, rho=0.99, eps=1e-8):
+        super().__init__(params, lr)
+        self.rho = _fraction("rho", rho)
+        self.eps = _positive("eps", eps)
+
+    def _update(self, i, p, g):
+        s, tmp = self.state["s"][i], self._tmp[i]
+        np.multiply(g, g, out=tmp)
+        tmp -= s
+        tmp *= 1.0 - self.rho
+        s += tmp                                 # s = rho s + (1 - rho) g^2
+        np.sqrt(s, out=tmp)
+        tmp += self.eps
+        np.divide(g, tmp, out=tmp)
+        tmp *= self.lr
+        p -= tmp
+
+
+class Adam(Optimizer):
+    """Adam (Kingma & Ba, 2015): momentum on ``g`` and RMS scaling, both bias-corrected.
+
+    With ``beta1, beta2 = betas`` and ``t`` counting steps from 1::
+
+        m <- beta1 * m + (1 - beta1) * g              first moment (mean of g)
+        v <- beta2 * v + (1 - beta2) * g**2           second moment (mean of g^2)
+        m_hat = m / (1 - beta1**t);  v_hat = v / (1 - beta2**t)
+        p <- p - lr * m_hat / (sqrt(v_hat) + eps)
+
+    The code uses the paper's equivalent rearrangement (section 2), which needs no
+    ``m_hat``/``v_hat`` arrays: ``step_size = lr * sqrt(1 - beta2**t) / (1 - beta1**t)``,
+    ``eps_hat = eps * sqrt(1 - beta2**t)``, ``p <- p - step_size * m / (sqrt(v) + eps_hat)``.
+    """
+
+    _slots = ("m", "v")
+
+    def __init__(self, params, lr=1e-3, betas=(0.9, 0.999), eps=1e-8):
+        super().__init__(params, lr)
+        try:
+            beta1, beta2 = betas
+        except (TypeError, ValueError):
+            raise ValueError(f"betas must be a pair (beta1, beta2) in [0, 1), got {betas!r}") \
+                from None
+        self.betas = (_fraction("betas[0]", beta1), _fraction("betas[1]", beta2))
+        self.eps = _positive("eps", eps)
+
+    def step(self, grads):
+        beta1, beta2 = self.betas
+        t = self.t + 1                           # the base class increments self.t
+        correction2 = math.sqrt(1.0 - beta2 ** t)
+        self._step_size = self.lr * correction2 / (1.0 - beta1 ** t)
+        self._eps_hat = self.eps * correction2
+        super().step(grads)
+
+    def _update(self, i, p, g):
+        m, v, tmp = self.state["m"][i], self.state["v"][i], self._tmp[i]
+        beta1, beta2 = self.betas
+        np.subtract(g, m, out=tmp)
+        tmp *= 1.0 - beta1
+        m += tmp                                 # m = beta1 m + (1 - beta1) g
+        np.multiply(g, g, out=tmp)
+        tmp -= v
+        tmp *= 1.0 - beta2
+        v += tmp                                 # v = beta2 v + (1 - beta2) g^2
+        np.sqrt(v, out=tmp)
+        tmp += self._eps_hat
+        np.divide(m, tmp, out=tmp)
+        tmp *= self._step_size
+        p -= tmp
+
+
+OPTIMIZERS = {"sgd": SGD, "momentum": Momentum, "rmsprop": RMSprop, "adam": Adam}
+"""Optimiser classes by name, for configs: ``OPTIMIZERS["adam"](net.params, lr=1e-3)``."""
+
+
+def clip_grad_norm(grads, max_norm):
+    """Scale ``grads`` in place so that their global L2 norm is at most ``max_norm``.
+
+    ``total_norm = sqrt(sum over arrays of sum(g**2))``; if it exceeds ``max_norm`` every
+    array is multiplied by ``max_norm / total_norm`` (the direction is kept).
+    Returns ``total_norm`` before clipping, as a Python float.
+    """
+    max_norm = _positive("max_norm", max_norm)
+    total_norm = math.sqrt(sum(float(np.dot(g.ravel(), g.ravel())) for g in grads))
+    if total_norm > max_norm:
+        scale = max_norm / total_norm
+        for g in grads:
+            g *= scale
+    return total_norm
+
+
+# ---------------------------------------------------------------------- checks
+def _check_params(params):
+    params = list(params)
+    if not params:
+        raise ValueError("params must be a non-empty list of float arrays (e.g. MLP.params), "
+                         "got an empty list")
+    for i, p in enumerate(params):
+        if not isinstance(p, np.ndarray) or p.dtype.kind != "f":
+            raise TypeError(f"params[{i}] must be a float numpy array (updated in place), "
+                            f"got {type(p).__name__}"
+                            + (f" of dtype {p.dtype}" if isinstance(p, np.ndarray) else ""))
+    return params
+
+
+def _positive(name, value):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = float("nan")
+    if not (x > 0 and math.isfinite(x)):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return x
+
+
+def _fraction(name, value):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = float("nan")
+    if not 0.0 <= x < 1.0:
+        raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
+    return x
