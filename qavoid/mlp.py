@@ -74,11 +74,12 @@ class MLP:
         if activation not in ACTIVATIONS:
             raise ValueError(f"activation must be one of {ACTIVATIONS}, got {activation!r}")
         try:
-            self.dtype = np.dtype(dtype)
+            ok = dtype is not None and np.dtype(dtype) in DTYPES
         except TypeError:
-            self.dtype = None
-        if self.dtype not in DTYPES:
+            ok = False
+        if not ok:
             raise ValueError(f"dtype must be numpy.float32 or numpy.float64, got {dtype!r}")
+        self.dtype = np.dtype(dtype)
         self.activation = activation
         rng = np.random.default_rng(seed)
         self.params = []
