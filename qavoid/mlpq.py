@@ -1,0 +1,304 @@
+"""Q-learning with an MLP, experience replay and minibatch updates (the paper's Algorithm 2).
+
+Every transition the car makes goes into a replay buffer. Every ``train_every`` of them
+(once ``learning_starts`` are stored) a minibatch is drawn and the network takes one
+gradient step towards the one-step TD target, on the actions actually taken:
+
+    td_target = reward_scale * r + gamma * (1 - terminated) * max_a' Q_target(s', a')
+    loss      = mean over the batch of  L(Q(s, a) - td_target)      (L = Huber, squared or |.|)
+
+``Q_target`` is a slowly updated copy of the network (hard copy every
+``target_update_every`` learning steps, or Polyak averaging with ``tau``); with
+``double_dqn`` the next action is chosen by the online network and valued by the target
+network (van Hasselt et al. 2016), which curbs the overestimation of ``max``.
+
+Rewards enter the network multiplied by ``reward_scale`` (the paper's -500 / +5 become
+-5 / +0.05 with the default 0.01) so the TD errors fit the Huber loss's quadratic zone;
+:meth:`MLPQ.q_values` divides it out again, so its values are in the paper's reward units.
+"""
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from qavoid.io import load_npz, require_array, save_npz
+from qavoid.mlp import LOSSES, MLP
+from qavoid.optim import OPTIMIZERS, clip_grad_norm
+from qavoid.replay import ReplayBuffer
+
+TARGET_UPDATES = ("hard", "polyak", "none")
+
+
+@dataclass
+class MLPQConfig:
+    """Hyperparameters of :class:`MLPQ`, one per field (the CLI and the docs read these)."""
+
+    hidden: tuple = (256,)
+    """Widths of the hidden ReLU layers (paper, Table 1: one layer of 256)."""
+    batch_size: int = 100
+    """Transitions per minibatch (paper, Table 1: 40, 100 or 400; Table 2 uses 100)."""
+    buffer_size: int = 50_000
+    """Replay buffer capacity in transitions (paper, Table 1: 10,000 or 50,000)."""
+    lr: float = 1e-3
+    """Optimiser learning rate (the paper's 0.9 is not a workable Adam step size)."""
+    gamma: float = 0.95
+    """Discount factor: 0.95 looks about 20 steps (20 m at 10 m/s) ahead."""
+    loss: str = "huber"
+    """TD loss on Q(s, a) - td_target: "huber", "mse" or "l1" (the paper's equation 2)."""
+    optimiser: str = "adam"
+    """Gradient-descent rule: "adam", "sgd", "momentum" or "rmsprop"."""
+    epsilon_start: float = 1.0
+    """Exploration rate at the first step."""
+    epsilon_end: float = 0.02
+    """Exploration rate after epsilon_decay_steps transitions (then constant)."""
+    epsilon_decay_steps: int = 30_000
+    """Transitions over which epsilon falls linearly from epsilon_start to epsilon_end."""
+    learning_starts: int = 1_000
+    """Transitions stored before the first learning step."""
+    train_every: int = 1
+    """One learning step every this many transitions."""
+    target_update: str = "hard"
+    """Target network: "hard" (copy every target_update_every steps), "polyak" (tau) or "none"."""
+    target_update_every: int = 500
+    """Learning steps between hard copies of the online network into the target network."""
+    tau: float = 0.005
+    """Polyak rate: target <- (1 - tau) target + tau online, after every learning step."""
+    double_dqn: bool = True
+    """Double DQN target: argmax by the online network, value by the target network."""
+    grad_clip: float = 10.0
+    """Maximum global L2 norm of the gradient (0 or None: no clipping)."""
+    reward_scale: float = 0.01
+    """Rewards are multiplied by this before learning (q_values divides it out again)."""
+    dtype: str = "float32"
+    """Float type of the network: "float32" (fast) or "float64" (gradient checks)."""
+    seed: int = None
+    """Seed of the weights, replay sampling and exploration (None: fresh randomness)."""
+
+    def __post_init__(self):
+        self.hidden = tuple(int(h) for h in self.hidden)
+        checks = [
+            ("loss", self.loss in LOSSES, sorted(LOSSES)),
+            ("optimiser", self.optimiser in OPTIMIZERS, sorted(OPTIMIZERS)),
+            ("target_update", self.target_update in TARGET_UPDATES, list(TARGET_UPDATES)),
+            ("dtype", self.dtype in ("float32", "float64"), ["float32", "float64"]),
+        ]
+        for name, ok, valid in checks:
+            if not ok:
+                raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")
+        for name in ("batch_size", "buffer_size", "train_every", "target_update_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        for name in ("gamma", "epsilon_start", "epsilon_end", "tau"):
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if not self.lr > 0 or not self.reward_scale > 0:
+            raise ValueError(f"lr and reward_scale must be > 0, got lr={self.lr!r}, "
+                             f"reward_scale={self.reward_scale!r}")
+
+    def to_dict(self):
+        """The fields as a JSON-able dict."""
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+
+class MLPQ:
+    """Deep Q-learning agent: an :class:`~qavoid.mlp.MLP` from observations to one Q-value per action.
+
+    ``MLPQ(obs_dim, n_actions, hidden=(256,), batch_size=100, buffer_size=50_000, **fields)``
+    takes any :class:`MLPQConfig` field as a keyword, or a whole ``config=MLPQConfig(...)``.
+
+    Attributes:
+        online, target: the online and target :class:`~qavoid.mlp.MLP` (``obs_dim`` ->
+            ``hidden`` -> ``n_actions``); ``target is online`` when ``target_update="none"``.
+        replay: the :class:`~qavoid.replay.ReplayBuffer`.
+        optimiser: the optimiser over ``online.params``.
+        steps: transitions observed; updates: learning steps taken.
+    """
+
+    kind = "mlpq"
+    format_version = 1
+
+    def __init__(self, obs_dim, n_actions, config=None, **fields):
+        if config is None:
+            config = MLPQConfig(**fields)
+        elif fields:
+            config = dataclasses.replace(config, **fields)
+        self.config = config
+        self.obs_dim, self.n_actions = int(obs_dim), int(n_actions)
+        if self.obs_dim < 1 or self.n_actions < 1:
+            raise ValueError(f"obs_dim and n_actions must be >= 1, got {obs_dim!r}, {n_actions!r}")
+        c = config
+        # one seed, three independent streams: weights, replay sampling, exploration
+        net_seed, replay_seed, act_seed = np.random.SeedSequence(c.seed).spawn(3)
+        self.online = MLP((self.obs_dim, *c.hidden, self.n_actions), seed=np.random.default_rng(net_seed),
+                          dtype=np.dtype(c.dtype).type)
+        self.target = self.online if c.target_update == "none" else self.online.copy()
+        self.replay = ReplayBuffer(c.buffer_size, self.obs_dim, seed=np.random.default_rng(replay_seed))
+        self.rng = np.random.default_rng(act_seed)
+        self.optimiser = OPTIMIZERS[c.optimiser](self.online.params, lr=c.lr)
+        self.loss_fn = LOSSES[c.loss]
+        self.steps = 0
+        self.updates = 0
+        self._rows = np.arange(c.batch_size)
+
+    # ---- acting -------------------------------------------------------------------------
+    @property
+    def epsilon(self):
+        """Current exploration rate: linear from epsilon_start to epsilon_end over epsilon_decay_steps."""
+        c = self.config
+        frac = min(1.0, self.steps / c.epsilon_decay_steps) if c.epsilon_decay_steps > 0 else 1.0
+        return c.epsilon_start + frac * (c.epsilon_end - c.epsilon_start)
+
+    def q_values(self, obs):
+        """Q-values in reward units: obs ``(obs_dim,)`` -> ``(n_actions,)``, ``(B, obs_dim)`` -> ``(B, n_actions)``."""
+        return self.online(obs) / self.config.reward_scale
+
+    def act(self, obs, explore=True):
+        """Epsilon-greedy action for one observation ``(obs_dim,)`` (``explore=False``: greedy)."""
+        if explore and self.rng.random() < self.epsilon:
+            return int(self.rng.integers(self.n_actions))
+        return int(np.argmax(self.online(obs)))
+
+    def act_batch(self, obs, explore=True):
+        """Epsilon-greedy actions for a batch: obs ``(N, obs_dim)`` -> int64 ``(N,)``."""
+        actions = np.argmax(self.online(obs), axis=1)
+        if explore:
+            explore_mask = self.rng.random(len(actions)) < self.epsilon
+            actions[explore_mask] = self.rng.integers(self.n_actions, size=int(explore_mask.sum()))
+        return actions.astype(np.int64)
+
+    # ---- learning -----------------------------------------------------------------------
+    def observe(self, obs, action, reward, next_obs, terminated):
+        """Store one transition; learn if one is due. Returns the minibatch loss, or None.
+
+        ``terminated``: the episode really ended at ``next_obs`` (a crash), so its value is 0.
+        Pass False for a time-limit truncation: the car could have gone on.
+        """
+        self.replay.add(obs, action, reward, next_obs, terminated)
+        self.steps += 1
+        if self._learning_due(self.steps):
+            return self.learn()
+        return None
+
+    def observe_batch(self, obs, actions, rewards, next_obs, terminated):
+        """Store N transitions (one per car) and take the learning steps they make due.
+
+        Arrays as :meth:`~qavoid.replay.ReplayBuffer.add_batch`. Returns ``(N,)`` float64:
+        the loss of the learning step due at each transition, NaN where none was due.
+        """
+        n = len(actions)
+        self.replay.add_batch(obs, actions, rewards, next_obs, terminated)
+        losses = np.full(n, np.nan)
+        for i, step in enumerate(range(self.steps + 1, self.steps + n + 1)):
+            if self._learning_due(step):
+                losses[i] = self.learn()
+        self.steps += n
+        return losses
+
+    def _learning_due(self, step):
+        c = self.config
+        return step >= c.learning_starts and step % c.train_every == 0
+
+    def td_target(self, reward, next_obs, terminated):
+        """One-step TD targets (in network units): ``(B,)`` rewards, ``(B, obs_dim)``, ``(B,)`` -> ``(B,)``.
+
+            td_target = reward_scale * r + gamma * (1 - terminated) * Q_target(s', a*)
+            a* = argmax_a' Q_target(s', a')       (DQN)
+            a* = argmax_a' Q_online(s', a')       (double DQN)
+        """
+        c = self.config
+        next_q = self.target(next_obs)                                   # (B, n_actions)
+        if c.double_dqn:
+            next_action = np.argmax(self.online(next_obs), axis=1)       # chosen by the online net
+            next_value = next_q[np.arange(len(next_q)), next_action]     # valued by the target net
+        else:
+            next_value = next_q.max(axis=1)
+        # no bootstrap past a crash: (1 - terminated) zeroes the future
+        return c.reward_scale * reward + c.gamma * (1.0 - terminated) * next_value
+
+    def learn(self):
+        """One minibatch gradient step of Algorithm 2; returns the loss (float)."""
+        c = self.config
+        batch = self.replay.sample(c.batch_size)
+        td_target = self.td_target(batch.reward, batch.next_obs, batch.terminated)
+        q = self.online.forward(batch.obs)                               # (B, n_actions), cached
+        q_taken = q[self._rows, batch.action]                            # Q(s, a) of the taken actions
+        loss, dq_taken = self.loss_fn(q_taken, td_target)
+        dq = np.zeros_like(q)
+        dq[self._rows, batch.action] = dq_taken                          # other actions: no gradient
+        grads = self.online.backward(dq)
+        if c.grad_clip:
+            clip_grad_norm(grads, c.grad_clip)
+        self.optimiser.step(grads)
+        self.updates += 1
+        self._update_target()
+        return loss
+
+    def _update_target(self):
+        c = self.config
+        if c.target_update == "hard":
+            if self.updates % c.target_update_every == 0:
+                self.target.load_params(self.online.params)
+        elif c.target_update == "polyak":
+            for t, p in zip(self.target.params, self.online.params):
+                t *= 1.0 - c.tau
+                t += c.tau * p
+
+    # ---- saving -------------------------------------------------------------------------
+    def save(self, path, include_replay=False):
+        """Write config, online and target weights, optimiser state, counters and RNG state (.npz).
+
+        ``include_replay=True`` also stores the replay buffer, so that training resumed from
+        the file continues exactly (checkpoints use it; a model file for acting does not need it).
+        """
+        arrays = {}
+        for i, p in enumerate(self.online.params):
+            arrays[f"online.{i}"] = p
+        if self.target is not self.online:
+            for i, p in enumerate(self.target.params):
+                arrays[f"target.{i}"] = p
+        for key, value in self.optimiser.state_dict().items():
+            arrays[f"optim.{key}"] = value
+        meta = {"config": self.config.to_dict(), "obs_dim": self.obs_dim, "n_actions": self.n_actions,
+                "steps": self.steps, "updates": self.updates, "rng_state": self.rng.bit_generator.state,
+                "replay": None}
+        if include_replay:
+            r = self.replay
+            for name in ("obs", "action", "reward", "next_obs", "terminated"):
+                arrays[f"replay.{name}"] = getattr(r, name)[:len(r)]
+            meta["replay"] = {"ptr": r.ptr, "size": r.size, "rng_state": r.rng.bit_generator.state}
+        save_npz(path, self.kind, self.format_version, arrays, meta)
+
+    @classmethod
+    def load(cls, path):
+        """A new MLPQ from a file written by :meth:`save` (``ValueError`` on a bad file)."""
+        arrays, meta = load_npz(path, cls.kind, cls.format_version)
+        try:
+            agent = cls(meta["obs_dim"], meta["n_actions"], config=MLPQConfig(**meta["config"]))
+            agent.steps, agent.updates = int(meta["steps"]), int(meta["updates"])
+            agent.rng.bit_generator.state = meta["rng_state"]
+            replay = meta["replay"]
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"file {str(path)!r} has an incomplete mlpq config: {exc!r}") from exc
+        dtype = agent.online.dtype
+        agent.online.load_params([require_array(arrays, f"online.{i}", p.shape, path, dtype)
+                                  for i, p in enumerate(agent.online.params)])
+        if agent.target is not agent.online:
+            agent.target.load_params([require_array(arrays, f"target.{i}", p.shape, path, dtype)
+                                      for i, p in enumerate(agent.target.params)])
+        expected = agent.optimiser.state_dict()
+        agent.optimiser.load_state({key: require_array(arrays, f"optim.{key}", value.shape, path)
+                                    for key, value in expected.items()})
+        if replay is not None:
+            r = agent.replay
+            size = int(replay["size"])
+            if not 0 <= size <= r.capacity or not 0 <= int(replay["ptr"]) < r.capacity:
+                raise ValueError(f"file {str(path)!r}: replay size/ptr {size}/{replay['ptr']} do not fit "
+                                 f"capacity {r.capacity}")
+            for name in ("obs", "action", "reward", "next_obs", "terminated"):
+                stored = getattr(r, name)
+                stored[:size] = require_array(arrays, f"replay.{name}", (size,) + stored.shape[1:], path)
+            r.size, r.ptr = size, int(replay["ptr"])
+            r.rng.bit_generator.state = replay["rng_state"]
+        return agent
