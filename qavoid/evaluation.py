@@ -1,0 +1,225 @@
+"""The paper's evaluation: drive the greedy policy for a fixed number of steps, count and score.
+
+Section 3.3 of the paper scores an agent by what happens at each of 17,492 test steps:
+
+======  ============================================================================
+TP      a step with a correct action: the car took it and did not crash
+FP      a step that ended in a crash into an obstacle (``info["collision"] == "obstacle"``)
+FN      a step that ended in a crash into the road border (``"border"``)
+======  ============================================================================
+
+Every step is exactly one of the three, so ``tp + fp + fn == steps``. From them::
+
+    precision = tp / (tp + fp)        recall = tp / (tp + fn)
+    f1        = 2 * precision * recall / (precision + recall)
+
+A score whose denominator is 0 is defined as 0.0 (scikit-learn's ``zero_division=0``): it
+only happens when ``tp == 0``, where every other score is 0 as well.
+
+These scores flatter every agent: a crash-free step is a "true positive", and crash-free
+steps vastly outnumber crashes even for a poor driver. An agent that crashes once every 100
+steps (every 100 m) has precision = recall = 0.99... and F1 about 0.995. :class:`Report`
+therefore also carries driving metrics a reader can trust: crashes per km, the mean distance
+between crashes and the share of steps spent reversing.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+REVERSE = 1  # Action.REVERSE (qavoid.world); a literal here keeps this module numpy-only
+
+
+def _ratio(num, den):
+    """num / den, and 0.0 when den == 0 (the convention of this module)."""
+    return num / den if den else 0.0
+
+
+@dataclass
+class Report:
+    """Counts and scores of one evaluation (section 3.3 of the paper) plus driving metrics.
+
+    Fields (the counts; everything else is computed from them):
+        steps: steps driven (int). ``tp + fp + fn == steps``.
+        tp: steps without a crash (int).
+        fp: crashes into an obstacle (int).
+        fn: crashes into the road border (int).
+        distance_km: distance driven, the sum of ``|speed| * dt`` over the steps (float, km).
+        reverse_steps: steps on which the policy chose REVERSE (int).
+        truncations: episodes cut at the World's ``max_steps`` without a crash (int).
+
+    Properties: ``precision``, ``recall``, ``f1`` (0.0 where a denominator is 0),
+    ``crashes`` (``fp + fn``), ``crashes_per_km``, ``mean_km_between_crashes``
+    (``math.inf`` when there was no crash; ``None`` in :meth:`to_dict`, since JSON has no
+    infinity) and ``reverse_share`` (``reverse_steps / steps``).
+    """
+
+    steps: int
+    tp: int
+    fp: int
+    fn: int
+    distance_km: float
+    reverse_steps: int = 0
+    truncations: int = 0
+
+    def __post_init__(self):
+        for name in ("steps", "tp", "fp", "fn", "reverse_steps", "truncations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"Report.{name} must be an integer >= 0, got {v!r}")
+            setattr(self, name, int(v))
+        if self.tp + self.fp + self.fn != self.steps:
+            raise ValueError(f"Report counts must add up: tp + fp + fn = {self.tp} + {self.fp} + "
+                             f"{self.fn} = {self.tp + self.fp + self.fn}, but steps = {self.steps}")
+        if self.reverse_steps > self.steps:
+            raise ValueError(f"Report.reverse_steps ({self.reverse_steps}) cannot exceed steps ({self.steps})")
+        d = float(self.distance_km)
+        if not math.isfinite(d) or d < 0:
+            raise ValueError(f"Report.distance_km must be a finite number >= 0, got {self.distance_km!r}")
+        self.distance_km = d
+
+    # ---- the paper's scores ---------------------------------------------------------------
+    @property
+    def precision(self):
+        """tp / (tp + fp): of the steps that did not hit an obstacle, the share that did not crash."""
+        return _ratio(self.tp, self.tp + self.fp)
+
+    @property
+    def recall(self):
+        """tp / (tp + fn)."""
+        return _ratio(self.tp, self.tp + self.fn)
+
+    @property
+    def f1(self):
+        """Harmonic mean of precision and recall (0.0 when both are 0)."""
+        p, r = self.precision, self.recall
+        return _ratio(2 * p * r, p + r)
+
+    # ---- driving metrics ------------------------------------------------------------------
+    @property
+    def crashes(self):
+        """Crashes of any kind: fp + fn."""
+        return self.fp + self.fn
+
+    @property
+    def crashes_per_km(self):
+        """Crashes per kilometre driven (0.0 when nothing was driven and nothing crashed)."""
+        if self.distance_km == 0:
+            return math.inf if self.crashes else 0.0
+        return self.crashes / self.distance_km
+
+    @property
+    def mean_km_between_crashes(self):
+        """Kilometres driven per crash; ``math.inf`` when the car never crashed."""
+        return self.distance_km / self.crashes if self.crashes else math.inf
+
+    @property
+    def reverse_share(self):
+        """Share of the steps on which the policy reversed, in [0, 1]."""
+        return _ratio(self.reverse_steps, self.steps)
+
+    def to_dict(self):
+        """Every count, score and metric as a JSON-able dict (``inf`` becomes ``None``)."""
+        out = {"steps": self.steps, "tp": self.tp, "fp": self.fp, "fn": self.fn,
+               "precision": self.precision, "recall": self.recall, "f1": self.f1,
+               "crashes": self.crashes, "distance_km": self.distance_km,
+               "crashes_per_km": self.crashes_per_km,
+               "mean_km_between_crashes": self.mean_km_between_crashes,
+               "reverse_steps": self.reverse_steps, "reverse_share": self.reverse_share,
+               "truncations": self.truncations}
+        return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in out.items()}
+
+    def __str__(self):
+        between = self.mean_km_between_crashes
+        between = "no crash" if math.isinf(between) else f"{between:.3f} km"
+        per_km = self.crashes_per_km
+        per_km = "inf" if math.isinf(per_km) else f"{per_km:.3f}"
+        return "\n".join([
+            f"{'steps':>7} {'TP':>7} {'FP':>6} {'FN':>6} {'precision':>10} {'recall':>8} {'F1':>8}",
+            f"{self.steps:>7d} {self.tp:>7d} {self.fp:>6d} {self.fn:>6d} "
+            f"{self.precision:>10.4f} {self.recall:>8.4f} {self.f1:>8.4f}",
+            f"crashes {self.crashes} in {self.distance_km:.3f} km: {per_km} per km, "
+            f"mean distance between crashes {between}, reversing {100 * self.reverse_share:.1f}% of steps",
+        ])
+
+
+def evaluate(agent, world, steps=17_492, seed=None):
+    """Drive ``agent``'s greedy policy for ``steps`` steps on ``world`` and count as the paper does.
+
+    The car starts with ``world.reset(seed=seed)``; after a crash or a time-limit truncation
+    it is reset (continuing the World's own generator) and counting goes on, so exactly
+    ``steps`` steps are scored. A step is TP if the car did not crash on it, FP if it hit an
+    obstacle, FN if it hit the road border.
+
+    Args:
+        agent: anything with ``act(obs, explore=False) -> int`` (``act_batch`` for a BatchWorld).
+        world: a :class:`~qavoid.world.World`, or a :class:`~qavoid.world.BatchWorld`, whose
+            cars' steps are counted together (car 0 to N-1 at each batched step, until
+            ``steps`` are counted; the last batched step may be counted in part).
+        steps: number of steps to score (int >= 1; the paper's 17,492).
+        seed: seed for the first reset; ``None`` continues the World's generator, so a fresh
+            ``World(..., seed=1)`` gives the same Report every time.
+
+    Returns:
+        :class:`Report`. The agent's random generator (``agent.rng``, used by QTable to break
+        ties between equal greedy values) is restored afterwards, so evaluating does not
+        change the agent and evaluating twice gives the same Report.
+    """
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    steps = int(steps)
+    rng = getattr(agent, "rng", None)
+    saved = rng.bit_generator.state if isinstance(rng, np.random.Generator) else None
+    try:
+        if hasattr(world, "n_cars"):
+            counts = _drive_batch(agent, world, steps, seed)
+        else:
+            counts = _drive(agent, world, steps, seed)
+    finally:
+        if saved is not None:
+            rng.bit_generator.state = saved
+    tp, fp, fn, reverse_steps, truncations = counts
+    # every action moves the car at the World's fixed speed, forwards or backwards
+    distance_km = steps * abs(float(world.speed)) * float(world.dt) / 1000.0
+    return Report(steps=steps, tp=tp, fp=fp, fn=fn, distance_km=distance_km,
+                  reverse_steps=reverse_steps, truncations=truncations)
+
+
+def _drive(agent, world, steps, seed):
+    """One car: (tp, fp, fn, reverse_steps, truncations) over ``steps`` greedy steps."""
+    tp = fp = fn = reverse_steps = truncations = 0
+    obs, _ = world.reset(seed=seed)
+    for _ in range(steps):
+        action = agent.act(obs, explore=False)
+        reverse_steps += action == REVERSE
+        obs, _, terminated, truncated, info = world.step(action)
+        collision = info["collision"]
+        if collision == "obstacle":
+            fp += 1
+        elif collision == "border":
+            fn += 1
+        else:
+            tp += 1
+        if terminated or truncated:
+            truncations += truncated and not terminated
+            obs, _ = world.reset()
+    return tp, fp, fn, int(reverse_steps), int(truncations)
+
+
+def _drive_batch(agent, world, steps, seed):
+    """Many cars (a BatchWorld, which resets crashed cars itself): the same counts."""
+    n = world.n_cars
+    counted = np.zeros(3, dtype=np.int64)  # tp, fp, fn
+    reverse_steps = truncations = 0
+    obs, _ = world.reset(seed=seed)
+    done = 0
+    while done < steps:
+        actions = np.asarray(agent.act_batch(obs, explore=False))
+        obs, _, terminated, truncated, info = world.step(actions)
+        take = min(n, steps - done)
+        counted += np.bincount(info["collision"][:take].astype(np.int64), minlength=3)[:3]
+        reverse_steps += int(np.count_nonzero(actions[:take] == REVERSE))
+        truncations += int(np.count_nonzero(truncated[:take] & ~terminated[:take]))
+        done += take
+    tp, fp, fn = (int(c) for c in counted)
+    return tp, fp, fn, reverse_steps, truncations
