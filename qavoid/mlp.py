@@ -89,6 +89,7 @@ class MLP:
         self.grads = [np.zeros_like(p) for p in self.params]
         self.grad_input = None
         self._A = None        # layer inputs A[0..L-1] cached by forward for backward
+        self._dg = None       # hidden-layer derivatives g'(Z) cached by forward
         self._squeeze = False  # forward got one observation (n_in,) instead of (B, n_in)
 
     # ------------------------------------------------------------------ properties
@@ -115,7 +116,8 @@ class MLP:
         The cache holds a reference to ``x``: do not modify it before ``backward``.
         """
         X, self._squeeze = self._as_batch(x)
-        self._A = [X]
+        self._A = [X]         # A[l-1], the input of each layer: dW needs it
+        self._dg = []         # g'(Z[l]) of each hidden layer: dZ needs it
         A = X
         last = self.n_layers - 1
         for l in range(self.n_layers):
@@ -123,8 +125,9 @@ class MLP:
             Z = np.dot(A, W)
             Z += b                      # in place: no second (B, fan_out) array
             if l < last:
-                A = self._g(Z)          # in place on Z
+                A, dg = self._g(Z)      # in place on Z
                 self._A.append(A)
+                self._dg.append(dg)
             else:
                 A = Z                   # linear output layer
         return A[0] if self._squeeze else A
@@ -137,16 +140,23 @@ class MLP:
         for l in range(self.n_layers):
             Z = np.dot(A, self.params[2 * l])
             Z += self.params[2 * l + 1]
-            A = self._g(Z) if l < last else Z
+            A = self._g(Z)[0] if l < last else Z
         return A[0] if squeeze else A
 
     def _g(self, Z):
-        """Apply the hidden activation in place and return Z."""
+        """Apply the hidden activation to Z in place; return (A, g'(Z)).
+
+        relu: A = max(Z, 0) written as Z * (Z > 0), so the mask Z > 0 is both the way
+        to compute A and the derivative g'(Z) (taken as 0 at Z = 0); this is also faster
+        than np.maximum. tanh: g'(Z) = 1 - A**2, computed in backward from A.
+        """
         if self.activation == "relu":
-            return np.maximum(Z, 0, out=Z)
+            mask = Z > 0
+            Z *= mask
+            return Z, mask
         if self.activation == "tanh":
-            return np.tanh(Z, out=Z)
-        return Z
+            return np.tanh(Z, out=Z), None
+        return Z, None
 
     # ------------------------------------------------------------------ backward
     def backward(self, grad_out, input_grad=False):
@@ -177,15 +187,15 @@ class MLP:
             if l == 0 and not input_grad:
                 break
             dA = np.dot(dZ, W.T)                                 # dA[l-1] = dZ @ W.T
-            if l > 0:
-                dZ = self._g_backward(dA, A_prev)                # dZ[l-1] = dA * g'(Z)
+            if l > 0:                                            # dZ[l-1] = dA * g'(Z[l-1])
+                dZ = self._g_backward(dA, A_prev, self._dg[l - 1])
         self.grad_input = (dA[0] if self._squeeze else dA) if input_grad else None
         return self.grads
 
-    def _g_backward(self, dA, A):
-        """dZ = dA * g'(Z), written in place into dA, with g' expressed through A = g(Z)."""
+    def _g_backward(self, dA, A, dg):
+        """dZ = dA * g'(Z), written in place into dA (A = g(Z), dg = cached g'(Z) or None)."""
         if self.activation == "relu":
-            dA *= A > 0                 # the subgradient at Z = 0 is taken as 0
+            dA *= dg                    # the mask Z > 0
         elif self.activation == "tanh":
             dA *= 1 - A * A
         return dA
@@ -197,7 +207,7 @@ class MLP:
         other.sizes, other.activation, other.dtype = self.sizes, self.activation, self.dtype
         other.params = [p.copy() for p in self.params]
         other.grads = [np.zeros_like(p) for p in self.params]
-        other.grad_input, other._A, other._squeeze = None, None, False
+        other.grad_input, other._A, other._dg, other._squeeze = None, None, None, False
         return other
 
     def load_params(self, params):
