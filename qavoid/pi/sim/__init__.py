@@ -1,0 +1,91 @@
+"""Simulated Raspberry Pi hardware: an RPi.GPIO 0.7.1 work-alike, a board, HC-SR04 and L298N models.
+
+In-process::
+
+    from qavoid.pi import sim
+    GPIO = sim.install()                 # now `import RPi.GPIO as GPIO` gives the simulation
+    sonar = sim.SimHCSR04(GPIO._sim.board, trig=23, echo=24, distance=0.5)
+    ...
+    sim.uninstall()
+
+From the shell, an unmodified RPi.GPIO script::
+
+    python -m qavoid.pi.sim --hcsr04 trig=23,echo=24,distance_cm=50 my_script.py
+
+``install(clock=VirtualClock())`` (or a board whose clock is virtual) also patches
+``time.sleep``, ``time.time``, ``time.perf_counter`` and ``time.monotonic`` (and their ``_ns``
+forms) so that the script's own timing runs on the virtual clock; ``uninstall`` restores them.
+With the default real clock, ``time`` is left alone. No top-level ``RPi`` package is ever
+created on disk: the modules live only in ``sys.modules``, so on a Pi the real one still wins.
+"""
+import sys
+import time
+import types
+
+from ..clock import RealClock, VirtualClock
+from .board import Board
+from .devices import SimCar, SimHCSR04, SimL298N, SimMotor
+from .rpigpio import make_gpio
+
+__all__ = ["install", "uninstall", "installed", "make_gpio", "Board", "RealClock",
+           "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar"]
+
+_TIME_NAMES = ("sleep", "time", "perf_counter", "monotonic", "time_ns", "perf_counter_ns",
+               "monotonic_ns")
+_saved = None        # (previous sys.modules entries, previous time functions) while installed
+
+
+def install(board=None, clock=None):
+    """Put a simulated RPi.GPIO into ``sys.modules`` as ``RPi`` and ``RPi.GPIO``; returns the module.
+
+    ``board`` defaults to a new :class:`Board` on ``clock`` (real time by default). Installing
+    again replaces the previous simulation.
+    """
+    global _saved
+    if _saved is not None:
+        uninstall()
+    if board is None:
+        board = Board(clock=clock)
+    elif clock is not None and clock is not board.clock:
+        raise ValueError("pass either board or clock, or a clock equal to board.clock")
+    gpio = make_gpio(board)
+    rpi = types.ModuleType("RPi", "Simulated RPi package (qavoid.pi.sim); not on disk.")
+    rpi.__path__ = []
+    rpi.GPIO = gpio
+    prev_modules = {name: sys.modules.get(name) for name in ("RPi", "RPi.GPIO")}
+    sys.modules["RPi"], sys.modules["RPi.GPIO"] = rpi, gpio
+    prev_time = {}
+    if board.clock.virtual:
+        prev_time = {name: getattr(time, name) for name in _TIME_NAMES}
+        _patch_time(board.clock)
+    _saved = (prev_modules, prev_time)
+    return gpio
+
+
+def _patch_time(clock):
+    time.sleep = clock.sleep
+    time.perf_counter = time.monotonic = clock.now
+    time.time = lambda: clock.epoch_s + clock.now()
+    time.perf_counter_ns = time.monotonic_ns = lambda: int(clock.now() * 1e9)
+    time.time_ns = lambda: int((clock.epoch_s + clock.now()) * 1e9)
+
+
+def uninstall():
+    """Remove the simulated modules (restoring whatever was there before) and restore ``time``."""
+    global _saved
+    if _saved is None:
+        return
+    prev_modules, prev_time = _saved
+    for name, mod in prev_modules.items():
+        if mod is None:
+            sys.modules.pop(name, None)
+        else:
+            sys.modules[name] = mod
+    for name, fn in prev_time.items():
+        setattr(time, name, fn)
+    _saved = None
+
+
+def installed():
+    """The installed simulated GPIO module, or None."""
+    return sys.modules.get("RPi.GPIO") if _saved is not None else None

@@ -1,0 +1,196 @@
+"""The simulated circuit board: 54 BCM GPIO lines, their levels, pulls, wires, devices and traces.
+
+A pin is an input or an output (or an alternate function). Pins joined by :meth:`Board.connect`
+form one *net* (a wire). The level of a net at time ``t`` is, in order of precedence:
+
+1. an output pin on the net: its latch, or its software-PWM wave if PWM runs on it;
+2. a device that drives the net (for example the HC-SR04's ECHO), asked for its level at ``t``;
+3. a pull resistor on the net: up reads 1, down reads 0;
+4. nothing: the net floats and reads ``floating_level`` (0 by default; a real floating pin is
+   undefined).
+
+Levels are *computed from timestamps* when someone reads them, never toggled by a background
+thread. Devices and PWM waves tell the board when they change next (``next_change``), which is how
+edge detection finds edges at their exact times. Changes made by outputs are announced to
+listeners: ``before_change`` hooks run first (so lazy models can catch up to the old state), then
+the pin's watchers (devices), then ``after_change`` hooks.
+
+``trace`` records ``(t_s, bcm, level)`` for every output write and ``pwm_trace`` records
+``(t_s, bcm, frequency_hz, duty_percent)`` for every PWM change (duty ``None`` = PWM stopped).
+"""
+import math
+import threading
+
+from ..clock import REAL
+
+N_GPIO = 54
+IN, OUT = 1, 0          # same values as RPi.GPIO's direction constants
+PULL_OFF, PULL_DOWN, PULL_UP = 0, 1, 2
+
+
+class Pin:
+    """State of one BCM line. ``function``: IN, OUT or an alternate-function code."""
+
+    __slots__ = ("bcm", "function", "latch", "pull", "pwm")
+
+    def __init__(self, bcm, pull):
+        self.bcm, self.function, self.latch, self.pull, self.pwm = bcm, IN, 0, pull, None
+
+
+class Board:
+    """A Raspberry Pi 3 board in simulation; ``clock`` is a RealClock (default) or VirtualClock."""
+
+    def __init__(self, clock=None, revision="a02082", floating_level=0):
+        self.clock = REAL if clock is None else clock
+        self.revision = revision
+        self.floating_level = int(floating_level)
+        # power-on pulls of the BCM2835 (GPIO0-8 up, the rest down)
+        self.pins = [Pin(n, PULL_UP if n <= 8 else PULL_DOWN) for n in range(N_GPIO)]
+        self._net = {n: {n} for n in range(N_GPIO)}
+        self._drivers = {}          # bcm -> device with level(t), next_change(t)
+        self._watchers = {}         # bcm -> [fn(bcm, level, t)]
+        self.before_change, self.after_change = [], []
+        self.devices = []
+        self.trace, self.pwm_trace = [], []
+        # one lock for board and virtual clock, so the two can never deadlock each other
+        self.lock = getattr(self.clock, "_lock", None) or threading.RLock()
+        self.t0 = self.clock.now()
+
+    # -- wiring -------------------------------------------------------------------------------
+    def connect(self, a, b):
+        """Join BCM pins ``a`` and ``b`` with a wire (their nets merge)."""
+        self._check(a), self._check(b)
+        merged = self._net[a] | self._net[b]
+        for n in merged:
+            self._net[n] = merged
+
+    def drive(self, bcm, device):
+        """Let ``device`` (with ``level(t)`` and ``next_change(t)``) drive the net of ``bcm``."""
+        self._check(bcm)
+        self._drivers[bcm] = device
+
+    def watch(self, bcm, fn):
+        """Call ``fn(bcm, level, t)`` whenever an output changes the net of ``bcm``."""
+        self._check(bcm)
+        self._watchers.setdefault(bcm, []).append(fn)
+
+    def attach(self, device):
+        """Keep a reference to a device model (it wires itself in its constructor)."""
+        self.devices.append(device)
+        return device
+
+    def _check(self, bcm):
+        if not (isinstance(bcm, int) and 0 <= bcm < N_GPIO):
+            raise ValueError(f"bcm must be an int in 0..{N_GPIO - 1}, got {bcm!r}")
+
+    # -- levels -------------------------------------------------------------------------------
+    def level(self, bcm, t=None):
+        """The electrical level (0 or 1) of the net of ``bcm`` at time ``t`` (default: now)."""
+        t = self.clock.now() if t is None else t
+        net = self._net[bcm]
+        for n in net:
+            pin = self.pins[n]
+            if pin.function == OUT:
+                return _pwm_level(pin.pwm, t) if pin.pwm is not None else pin.latch
+        for n in net:
+            if n in self._drivers:
+                return int(self._drivers[n].level(t))
+        for n in net:
+            if self.pins[n].pull == PULL_UP:
+                return 1
+        for n in net:
+            if self.pins[n].pull == PULL_DOWN:
+                return 0
+        return self.floating_level
+
+    def next_change(self, bcm, t):
+        """The first time after ``t`` at which the level of ``bcm``'s net changes by itself (inf if none)."""
+        net = self._net[bcm]
+        for n in net:
+            pin = self.pins[n]
+            if pin.function == OUT:
+                return _pwm_next_change(pin.pwm, t) if pin.pwm is not None else math.inf
+        for n in net:
+            if n in self._drivers:
+                return self._drivers[n].next_change(t)
+        return math.inf
+
+    def duty(self, bcm, t=None):
+        """Mean level of the net's driving output in 0..1 (PWM duty, or the latch level)."""
+        for n in self._net[bcm]:
+            pin = self.pins[n]
+            if pin.function == OUT:
+                if pin.pwm is not None:
+                    return pin.pwm[2] / 100.0
+                return float(pin.latch)
+        return float(self.level(bcm, t))
+
+    # -- changes (called by the GPIO layer) ----------------------------------------------------
+    def _change(self, bcm, apply, record):
+        with self.lock:
+            t = self.clock.now()
+            for fn in self.before_change:
+                fn(t)
+            apply()
+            record(t)
+            level = self.level(bcm, t)
+            for n in self._net[bcm]:
+                for fn in self._watchers.get(n, ()):
+                    fn(bcm, level, t)
+            for fn in self.after_change:
+                fn(t)
+
+    def write(self, bcm, level):
+        pin = self.pins[bcm]
+
+        def apply():
+            pin.latch = 1 if level else 0
+
+        self._change(bcm, apply, lambda t: self.trace.append((t, bcm, pin.latch)))
+
+    def set_function(self, bcm, function, pull=None):
+        pin = self.pins[bcm]
+
+        def apply():
+            pin.function = function
+            if pull is not None:
+                pin.pull = pull
+
+        self._change(bcm, apply, lambda t: None)
+
+    def set_pwm(self, bcm, frequency_hz, duty_percent):
+        """Run software PWM on ``bcm`` (duty ``None`` stops it and drives the pin LOW)."""
+        pin = self.pins[bcm]
+
+        def apply():
+            if duty_percent is None:
+                pin.pwm, pin.latch = None, 0
+            else:
+                t_start = self.clock.now() if pin.pwm is None else pin.pwm[0]
+                pin.pwm = (t_start, float(frequency_hz), float(duty_percent))
+
+        self._change(bcm, apply,
+                     lambda t: self.pwm_trace.append((t, bcm, frequency_hz, duty_percent)))
+
+    def levels_at(self, bcm, times):
+        """Levels of ``bcm`` at each time in ``times`` (a list of ints), for inspecting waves."""
+        return [self.level(bcm, t) for t in times]
+
+
+def _pwm_level(pwm, t):
+    t_start, f, duty = pwm
+    if duty <= 0.0:
+        return 0
+    if duty >= 100.0:
+        return 1
+    return 1 if ((t - t_start) * f) % 1.0 < duty / 100.0 else 0
+
+
+def _pwm_next_change(pwm, t):
+    t_start, f, duty = pwm
+    if duty <= 0.0 or duty >= 100.0:
+        return math.inf
+    period = 1.0 / f
+    k = math.floor((t - t_start) / period)
+    on_end = t_start + k * period + period * duty / 100.0
+    return on_end if on_end > t else t_start + (k + 1) * period

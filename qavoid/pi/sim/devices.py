@@ -1,0 +1,187 @@
+"""Device models that plug into a simulated Board: the HC-SR04 sonar, the L298N bridge with DC motors, a car.
+
+* :class:`SimHCSR04` listens to TRIG and drives ECHO. A falling TRIG edge after at least 10 us
+  HIGH fires a ping: ECHO rises ``echo_delay_s`` (430 us, as measured on a real module) later and
+  stays HIGH for ``2 * d / speed_of_sound`` (58 us per cm at 343 m/s), or ``no_target_s`` (38 ms)
+  when nothing is within 2-400 cm. The level is worked out from those two timestamps whenever it
+  is read, so a busy-wait loop sees the edge at the right microsecond.
+* :class:`SimMotor` is one bridge of an L298N with its DC motor: EN (PWM duty) and IN1/IN2 give
+  forward, reverse, brake or coast (the datasheet's truth table), the duty passes a dead-band, and
+  the speed follows the command with a first-order lag. :class:`SimL298N` holds the two bridges.
+* :class:`SimCar` is a differential-drive car: two motors move a World car through
+  ``world.step_control(speed_sign, turn)`` and the World tells the sonar its distance.
+"""
+import math
+
+import numpy as np
+
+
+class SimHCSR04:
+    """HC-SR04 model on ``board``: ``trig``/``echo`` are BCM numbers.
+
+    ``distance`` is the range to the target in metres: a number, a callable ``f(t_s) -> metres``
+    (``t_s`` = seconds since the board started), or an object with ``front_distance_m()`` (a
+    World, or a :class:`SimCar`). ``fault`` may be set at any time to ``"no_echo"`` (ECHO never
+    rises) or ``"stuck_high"`` (ECHO reads 1); ``noise_m`` adds Gaussian noise from a seeded
+    ``numpy.random.Generator``. ``pings`` records ``(t_s, distance_m, echo_width_s)`` per ping.
+    """
+
+    MIN_RANGE_M, MAX_RANGE_M = 0.02, 4.0
+
+    def __init__(self, board, trig, echo, distance=1.0, *, echo_delay_s=430e-6,
+                 speed_of_sound=343.0, no_target_s=0.038, noise_m=0.0, fault=None, seed=None):
+        if fault not in (None, "no_echo", "stuck_high"):
+            raise ValueError(f"fault must be None, 'no_echo' or 'stuck_high', got {fault!r}")
+        self.board, self.trig, self.echo = board, trig, echo
+        self.distance, self.fault, self.noise_m = distance, fault, float(noise_m)
+        self.echo_delay_s, self.speed_of_sound = echo_delay_s, speed_of_sound
+        self.no_target_s = no_target_s
+        self.rng = np.random.default_rng(seed)
+        self.pings = []
+        self._rise = self._fall = -math.inf
+        self._trig_level, self._trig_high_t = 0, None
+        board.watch(trig, self._on_trig)
+        board.drive(echo, self)
+        board.attach(self)
+
+    def distance_m(self, t):
+        d = self.distance
+        if hasattr(d, "front_distance_m"):
+            return float(d.front_distance_m())
+        if callable(d):
+            return float(d(t - self.board.t0))
+        return float(d)
+
+    def _on_trig(self, bcm, level, t):
+        if level and not self._trig_level:
+            self._trig_high_t = t
+        elif not level and self._trig_level:
+            long_enough = self._trig_high_t is not None and t - self._trig_high_t >= 10e-6
+            if long_enough and t >= self._fall and self.fault != "no_echo":
+                self._fire(t)       # a ping still in flight ignores new triggers
+        self._trig_level = level
+
+    def _fire(self, t):
+        d = self.distance_m(t)
+        if self.noise_m > 0:
+            d += self.rng.normal(0.0, self.noise_m)
+        if d > self.MAX_RANGE_M or not math.isfinite(d):
+            width = self.no_target_s
+        else:
+            width = 2.0 * max(d, self.MIN_RANGE_M) / self.speed_of_sound
+        self._rise = t + self.echo_delay_s
+        self._fall = self._rise + width
+        self.pings.append((t, d, width))
+
+    def level(self, t):
+        if self.fault == "stuck_high":
+            return 1
+        return 1 if self._rise <= t < self._fall else 0
+
+    def next_change(self, t):
+        if self.fault == "stuck_high":
+            return math.inf
+        if t < self._rise:
+            return self._rise
+        if t < self._fall:
+            return self._fall
+        return math.inf
+
+
+class SimMotor:
+    """One L298N bridge (``en``, ``in1``, ``in2`` BCM pins) with a DC motor; speed in -1..1 of full speed.
+
+    ``deadband`` is the duty (0..1) below which the motor does not turn; above it the target speed
+    is ``(duty - deadband) / (1 - deadband)``. The speed approaches its target as
+    ``exp(-dt / tau_s)`` with ``tau_s`` (driving), ``brake_tau_s`` (IN1 == IN2, EN high) or
+    ``coast_tau_s`` (EN low). The PWM ripple at 50 Hz is averaged away: the motor sees the duty.
+    """
+
+    def __init__(self, board, en, in1, in2, *, deadband=0.15, tau_s=0.1, brake_tau_s=0.03,
+                 coast_tau_s=0.4):
+        self.board, self.en, self.in1, self.in2 = board, en, in1, in2
+        self.deadband, self.tau_s = deadband, tau_s
+        self.brake_tau_s, self.coast_tau_s = brake_tau_s, coast_tau_s
+        self._speed, self._t = 0.0, board.clock.now()
+        self.trace = []                       # (t_s, mode, target) at every command change
+        board.before_change.append(self._catch_up)
+        board.after_change.append(self._record)
+        board.attach(self)
+
+    def command(self, t=None):
+        """``(mode, target, tau_s)`` with mode in forward/reverse/brake/coast (the truth table)."""
+        duty = self.board.duty(self.en, t)
+        a, b = self.board.level(self.in1, t), self.board.level(self.in2, t)
+        if duty <= 0.0:
+            return "coast", 0.0, self.coast_tau_s
+        if a == b:
+            return "brake", 0.0, self.brake_tau_s
+        drive = 0.0 if duty <= self.deadband else (duty - self.deadband) / (1.0 - self.deadband)
+        mode = "forward" if a else "reverse"
+        if drive == 0.0:
+            return mode, 0.0, self.coast_tau_s
+        return mode, drive if a else -drive, self.tau_s
+
+    def speed(self, t=None):
+        """Speed in -1..1 at time ``t`` (>= the last command change), without changing state."""
+        t = self.board.clock.now() if t is None else t
+        _, target, tau = self.command(t)
+        dt = max(t - self._t, 0.0)
+        return target + (self._speed - target) * math.exp(-dt / tau)
+
+    def mode(self):
+        return self.command()[0]
+
+    def _catch_up(self, t):
+        self._speed, self._t = self.speed(t), t
+
+    def _record(self, t):
+        mode, target, _ = self.command(t)
+        if not self.trace or self.trace[-1][1:] != (mode, target):
+            self.trace.append((t, mode, target))
+
+
+class SimL298N:
+    """An L298N module: bridge ``a`` (ena, in1, in2) and optional bridge ``b`` (enb, in3, in4)."""
+
+    def __init__(self, board, ena, in1, in2, enb=None, in3=None, in4=None, **motor_options):
+        self.a = SimMotor(board, ena, in1, in2, **motor_options)
+        self.b = None if enb is None else SimMotor(board, enb, in3, in4, **motor_options)
+
+
+class SimCar:
+    """Differential drive: motors ``left``/``right`` move a World car (hardware in the loop).
+
+    Every ``world.dt`` seconds of board time the car calls
+    ``world.step_control((vl + vr) / 2, (vr - vl) / 2)``. It catches up lazily, before every pin
+    change and whenever the sonar asks ``front_distance_m()``, so no thread is needed. A crash is
+    recorded in ``crashes`` (time, kind) and the World is reset. ``distance_scale`` divides the
+    World's metres into the sonar's (a 10 m/s World car and a 25 cm robot differ in scale).
+    """
+
+    def __init__(self, world, left, right, *, distance_scale=1.0):
+        self.world, self.left, self.right = world, left, right
+        self.board = left.board
+        self.distance_scale = float(distance_scale)
+        self.dt_s = float(world.dt)
+        self._t = self.board.clock.now()
+        self.crashes, self.steps = [], 0
+        self.board.before_change.insert(0, self.sync)   # before the motors update their state
+
+    def sync(self, t=None):
+        t = self.board.clock.now() if t is None else t
+        while self._t + self.dt_s <= t:
+            self._t += self.dt_s
+            vl, vr = self.left.speed(self._t), self.right.speed(self._t)
+            speed_sign = max(-1.0, min(1.0, (vl + vr) / 2.0))
+            turn = max(-1.0, min(1.0, (vr - vl) / 2.0))
+            _, _, terminated, truncated, info = self.world.step_control(speed_sign, turn)
+            self.steps += 1
+            if terminated or truncated:
+                if terminated:
+                    self.crashes.append((self._t, info.get("collision")))
+                self.world.reset()
+
+    def front_distance_m(self):
+        self.sync()
+        return self.world.front_distance_m() / self.distance_scale
