@@ -1,0 +1,301 @@
+"""The training loop: drive a World with an agent, learn from every transition, record a History.
+
+One loop serves both agents (:class:`~qavoid.qtable.QTable`, :class:`~qavoid.mlpq.MLPQ`)
+and both environments: a :class:`~qavoid.world.World` (one car) or a
+:class:`~qavoid.world.BatchWorld` (many cars stepped at once, which is how fast training
+collects experience). An *iteration* is one transition of one car, so 100,000 iterations
+on a BatchWorld of 16 cars are 6,250 calls of ``step``.
+
+Example::
+
+    from qavoid import World, MLPQ, train
+    world = World(layout="train", sensors=7, seed=0)
+    agent = MLPQ(world.obs_dim, world.n_actions, seed=0)
+    history = train(agent, world, iterations=100_000, seed=0)
+    print(history.episode_return[-10:].mean(), history.crashes.sum())
+"""
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from qavoid.io import load_npz, save_npz
+
+CRASH_OBSTACLE, CRASH_BORDER = 1, 2  # BatchWorld's info["collision"] codes
+_COLLISION_CODES = {None: 0, "obstacle": CRASH_OBSTACLE, "border": CRASH_BORDER}
+
+
+@dataclass
+class History:
+    """What happened during training, as numpy arrays.
+
+    Per iteration (one car transition), length ``iterations``:
+        loss: float64, the loss (MLPQ) or TD error (QTable) returned by ``observe``; NaN
+            where the agent did not learn.
+    Per finished episode, in the order they ended (crash or time limit):
+        episode_return: float64, sum of rewards;  episode_length: int64, steps;
+        episode_end: int64, the iteration at which it ended;  episode_crashed: bool.
+    Per window of ``window`` iterations:
+        crashes_obstacle, crashes_border: int64 crash counts;  epsilon: float64,
+        the exploration rate at the window's end.
+    """
+
+    window: int
+    loss: np.ndarray
+    episode_return: np.ndarray
+    episode_length: np.ndarray
+    episode_end: np.ndarray
+    episode_crashed: np.ndarray
+    crashes_obstacle: np.ndarray
+    crashes_border: np.ndarray
+    epsilon: np.ndarray
+
+    @property
+    def crashes(self):
+        """Crashes of either kind per window, int64 ``(n_windows,)``."""
+        return self.crashes_obstacle + self.crashes_border
+
+    def to_dict(self):
+        """The fields as ``{name: array}`` (``window`` as a 0-d array)."""
+        return {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    def save(self, path):
+        """Write the history to ``path`` as an .npz file (atomic)."""
+        save_npz(path, "history", 1, self.to_dict(), {})
+
+    @classmethod
+    def load(cls, path):
+        """Read a history written by :meth:`save`."""
+        arrays, _ = load_npz(path, "history", 1)
+        return cls._from_arrays(arrays, path)
+
+    @classmethod
+    def _from_arrays(cls, arrays, path):
+        names = [f.name for f in dataclasses.fields(cls)]
+        missing = [n for n in names if n not in arrays]
+        if missing:
+            raise ValueError(f"file {os.fspath(path)!r} has no history array(s) {missing}")
+        values = {n: arrays[n] for n in names}
+        values["window"] = int(values["window"])
+        return cls(**values)
+
+
+class _OneCar:
+    """A World seen as a BatchWorld of one car: arrays in and out, same-step autoreset.
+
+    When the car's episode ends, the World is reset inside ``step`` and the returned obs
+    is the new start, while ``info["final_obs"]`` keeps the observation it ended with,
+    exactly as BatchWorld does. This keeps one code path in :func:`train`.
+    """
+
+    def __init__(self, world):
+        self.world, self.n_cars = world, 1
+
+    def reset(self, seed=None):
+        obs, info = self.world.reset(seed=seed)
+        return obs[None], info
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.world.step(int(actions[0]))
+        final_obs = obs[None]
+        if terminated or truncated:
+            obs, _ = self.world.reset()
+        code = _COLLISION_CODES[info["collision"]]
+        return (obs[None], np.array([reward]), np.array([terminated]), np.array([truncated]),
+                {"final_obs": final_obs, "collision": np.array([code], dtype=np.int8)})
+
+
+def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None, checkpoint_every=None,
+          checkpoint_path=None, resume=None):
+    """Train ``agent`` on ``world`` for ``iterations`` car transitions; returns a :class:`History`.
+
+    Args:
+        agent: a QTable (made with ``QTable.for_world``) or an MLPQ: anything with
+            ``act_batch(obs, explore)`` and ``observe(...)`` (or ``observe_batch``).
+        world: a World, or a BatchWorld (``iterations`` must then be a multiple of ``n_cars``).
+        iterations: total number of transitions, counted over all cars.
+        seed: seeds the World's reset (the agent is seeded when it is made). Same seeds,
+            same History, bit for bit.
+        log_every: window length, in iterations, of the per-window counts in the History.
+        progress: print a progress line to stderr (iterations/s, epsilon, recent return,
+            crashes); ``None`` prints on runs of 20,000 iterations or more.
+        checkpoint_every, checkpoint_path: every ``checkpoint_every`` iterations write the
+            agent (with its replay buffer), the History so far, the World's state and the
+            loop's state to ``checkpoint_path`` (.npz, atomic).
+        resume: a checkpoint file: restore ``agent`` and ``world`` from it (in place) and
+            continue up to ``iterations``; the result equals the uninterrupted run's.
+    """
+    env = world if hasattr(world, "n_cars") else _OneCar(world)
+    n_cars = env.n_cars
+    if iterations % n_cars:
+        raise ValueError(f"iterations must be a multiple of the BatchWorld's n_cars={n_cars}, got {iterations}")
+    if checkpoint_every and not checkpoint_path:
+        raise ValueError("checkpoint_every needs a checkpoint_path to write to")
+    if checkpoint_every and checkpoint_every % n_cars:
+        raise ValueError(f"checkpoint_every must be a multiple of n_cars={n_cars}, got {checkpoint_every}")
+    if progress is None:
+        progress = iterations >= 20_000
+    n_windows = -(-iterations // log_every)
+    learn_batch = getattr(agent, "observe_batch", None)
+
+    # ---- state of the loop (all of it goes into a checkpoint) ---------------------------
+    loss = np.full(iterations, np.nan)
+    crashes = np.zeros((n_windows, 3), dtype=np.int64)   # columns: no crash (unused), obstacle, border
+    epsilon = np.full(n_windows, np.nan)
+    episodes = []                                        # (return, length, end iteration, crashed)
+    ep_return = np.zeros(n_cars)
+    ep_length = np.zeros(n_cars, dtype=np.int64)
+    it = 0
+    if resume is not None:
+        it, obs, ep_return, ep_length, episodes = _restore_checkpoint(
+            resume, agent, env, loss, crashes, epsilon)
+    else:
+        obs, _ = env.reset(seed=seed)
+
+    start_time, start_it = time.perf_counter(), it
+    last_print = start_time
+    while it < iterations:
+        # 1. act: epsilon-greedy, one action per car
+        actions = agent.act_batch(obs, explore=True)
+
+        # 2. step every car; cars that ended are reset inside step (same-step autoreset)
+        next_obs, rewards, terminated, truncated, info = env.step(actions)
+        # the true next observation of every car, also of those just reset: learn from it,
+        # never from the new start in next_obs (that transition crosses a reset)
+        final_obs = info["final_obs"]
+
+        # 3. learn from each car's transition. Bootstrap unless the car *terminated*:
+        # a crash has no future, a time-limit truncation does, so pass `terminated`, not
+        # `terminated | truncated`
+        if learn_batch is not None:
+            loss[it:it + n_cars] = learn_batch(obs, actions, rewards, final_obs, terminated)
+        else:
+            for i in range(n_cars):
+                value = agent.observe(obs[i], int(actions[i]), float(rewards[i]), final_obs[i], bool(terminated[i]))
+                if value is not None:
+                    loss[it + i] = value
+
+        # 4. bookkeeping: episode returns, crashes per window
+        ep_return += rewards
+        ep_length += 1
+        window = (it + np.arange(n_cars)) // log_every
+        np.add.at(crashes, (window, info["collision"]), 1)
+        for i in np.flatnonzero(terminated | truncated):
+            episodes.append((ep_return[i], ep_length[i], it + i, bool(terminated[i])))
+            ep_return[i], ep_length[i] = 0.0, 0
+
+        # 5. the easy-to-miss line: carry on from the new observation (reset starts included)
+        obs = next_obs
+        it += n_cars
+
+        # 6. logging and checkpoints
+        for w in range((it - n_cars) // log_every, it // log_every):
+            epsilon[w] = agent.epsilon  # windows that ended during this step
+        if progress and (time.perf_counter() - last_print > 2.0 or it >= iterations):
+            last_print = time.perf_counter()
+            _print_progress(it, iterations, start_it, start_time, agent, episodes, crashes[:, 1:].sum())
+        if checkpoint_every and it % checkpoint_every == 0 and it < iterations:
+            _write_checkpoint(checkpoint_path, it, agent, env, obs, ep_return, ep_length, episodes,
+                              loss, crashes, epsilon)
+
+    if n_windows and np.isnan(epsilon[-1]):
+        epsilon[-1] = agent.epsilon  # a last, partial window
+    return _history(log_every, loss, crashes, epsilon, episodes)
+
+
+def _history(log_every, loss, crashes, epsilon, episodes):
+    ep = np.array(episodes, dtype=np.float64).reshape(-1, 4)
+    return History(window=log_every, loss=loss, episode_return=ep[:, 0], episode_length=ep[:, 1].astype(np.int64),
+                   episode_end=ep[:, 2].astype(np.int64), episode_crashed=ep[:, 3].astype(bool),
+                   crashes_obstacle=crashes[:, CRASH_OBSTACLE].copy(), crashes_border=crashes[:, CRASH_BORDER].copy(),
+                   epsilon=epsilon)
+
+
+def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_crashes):
+    rate = (it - start_it) / max(time.perf_counter() - start_time, 1e-9)
+    recent = np.mean([e[0] for e in episodes[-20:]]) if episodes else float("nan")
+    print(f"[train] {it:>9,}/{iterations:,} it  {rate:8.0f} it/s  epsilon {agent.epsilon:.3f}  "
+          f"return(last 20 ep) {recent:9.1f}  crashes {n_crashes:,}", file=sys.stderr, flush=True)
+
+
+# ---- checkpoints ---------------------------------------------------------------------------
+# A checkpoint is one .npz: the agent's own file (with its replay buffer) embedded under
+# "agent.*", the World's state under "world.*", and the loop's arrays.
+
+def _write_checkpoint(path, it, agent, env, obs, ep_return, ep_length, episodes, loss, crashes, epsilon):
+    with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(path))) as tmp:
+        agent_file = os.path.join(tmp, "agent.npz")
+        if hasattr(agent, "replay"):
+            agent.save(agent_file, include_replay=True)
+        else:
+            agent.save(agent_file)
+        agent_arrays, agent_config = load_npz(agent_file, agent.kind)
+    world_arrays, world_meta = _world_state(env)
+    arrays = {f"agent.{k}": v for k, v in agent_arrays.items()}
+    arrays.update({f"world.{k}": v for k, v in world_arrays.items()})
+    arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss, crashes=crashes, epsilon=epsilon,
+                  episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4))
+    config = {"iteration": it, "agent_kind": agent.kind, "agent_config": agent_config, "world": world_meta}
+    save_npz(path, "checkpoint", 1, arrays, config)
+
+
+def _restore_checkpoint(path, agent, env, loss, crashes, epsilon):
+    arrays, config = load_npz(path, "checkpoint", 1)
+    if config["agent_kind"] != agent.kind:
+        raise ValueError(f"checkpoint {os.fspath(path)!r} holds a {config['agent_kind']!r} agent, "
+                         f"but train got a {agent.kind!r}")
+    for name, target in (("loss", loss), ("crashes", crashes), ("epsilon", epsilon)):
+        if arrays[name].shape != target.shape:
+            raise ValueError(f"checkpoint {os.fspath(path)!r} was written by a run with other iterations/log_every: "
+                             f"{name} has shape {arrays[name].shape}, this run needs {target.shape}")
+        target[...] = arrays[name]
+    with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(path))) as tmp:
+        agent_file = os.path.join(tmp, "agent.npz")
+        save_npz(agent_file, agent.kind, agent.format_version,
+                 {k[len("agent."):]: v for k, v in arrays.items() if k.startswith("agent.")}, config["agent_config"])
+        restored = type(agent).load(agent_file)
+    agent.__dict__.update(restored.__dict__)  # resume in place: the caller's agent object continues
+    _set_world_state(env, {k[len("world."):]: v for k, v in arrays.items() if k.startswith("world.")},
+                     config["world"])
+    episodes = [(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
+    return int(config["iteration"]), arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes
+
+
+def _world_state(env):
+    """The World's dynamic state (car poses, step counters, RNG) as arrays + JSON metadata.
+
+    Taken generically from the World's attributes: numpy arrays, numbers, tuples of numbers
+    and numpy Generators (stored by their bit-generator state). Layout and renderer objects
+    are rebuilt by the constructor and are not needed.
+    """
+    world = env.world if isinstance(env, _OneCar) else env
+    arrays, meta = {}, {}
+    for name, value in vars(world).items():
+        if isinstance(value, np.random.Generator):
+            meta[name] = {"rng": value.bit_generator.state}
+        elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+            arrays[name] = value
+        elif isinstance(value, (bool, int, float, np.bool_, np.integer, np.floating)) or value is None:
+            meta[name] = {"scalar": value.item() if isinstance(value, np.generic) else value}
+        elif isinstance(value, tuple) and all(isinstance(v, (int, float, np.integer, np.floating)) for v in value):
+            meta[name] = {"tuple": [float(v) for v in value]}
+    return arrays, meta
+
+
+def _set_world_state(env, arrays, meta):
+    world = env.world if isinstance(env, _OneCar) else env
+    for name, value in arrays.items():
+        setattr(world, name, value.copy())
+    for name, entry in meta.items():
+        if "rng" in entry:
+            rng = np.random.default_rng()
+            rng.bit_generator.state = entry["rng"]
+            setattr(world, name, rng)
+        elif "scalar" in entry:
+            setattr(world, name, entry["scalar"])
+        else:
+            setattr(world, name, tuple(entry["tuple"]))

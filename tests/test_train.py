@@ -1,0 +1,199 @@
+"""train(): one loop for World and BatchWorld, correct transitions across resets, determinism, resume."""
+import numpy as np
+import pytest
+
+from qavoid.mlpq import MLPQ
+from qavoid.qtable import QTable
+from qavoid.train import History, train
+
+
+class Corridor:
+    """A toy World: a car on a 1-D road of 10 m, sensors looking back and ahead.
+
+    Same API as qavoid.World. FORWARD +1 m, REVERSE -1 m, LEFT/RIGHT stay put; leaving
+    the road (x < 0 or x > 10) is a crash (-500, terminated, "border" behind or
+    "obstacle" ahead); otherwise +5. Truncated after max_steps.
+    """
+
+    max_range, n_actions, obs_dim = 10.0, 4, 2
+    sensor_angles = np.array([np.pi, 0.0])
+
+    def __init__(self, seed=None, max_steps=12):
+        self.rng = np.random.default_rng(seed)
+        self.max_steps = max_steps
+        self.x, self.steps = 0.0, 0
+
+    def _obs(self):
+        return np.array([self.x, 10.0 - self.x], dtype=np.float32) / 10.0
+
+    def reset(self, seed=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.x, self.steps = float(self.rng.integers(2, 9)), 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.x += {0: 1.0, 1: -1.0, 2: 0.0, 3: 0.0}[int(action)]
+        self.steps += 1
+        collision = "border" if self.x < 0 else "obstacle" if self.x > 10 else None
+        self.x = min(max(self.x, 0.0), 10.0)
+        terminated = collision is not None
+        truncated = not terminated and self.steps >= self.max_steps
+        return self._obs(), (-500.0 if terminated else 5.0), terminated, truncated, {"collision": collision}
+
+
+class BatchCorridor:
+    """n_cars Corridors stepped together as arrays, with BatchWorld's same-step autoreset and info."""
+
+    max_range, n_actions, obs_dim = 10.0, 4, 2
+    sensor_angles = Corridor.sensor_angles
+
+    def __init__(self, n_cars, seed=None, max_steps=12):
+        self.n_cars, self.max_steps = n_cars, max_steps
+        self.rng = np.random.default_rng(seed)
+        self.x = np.zeros(n_cars)
+        self.steps = np.zeros(n_cars, dtype=np.int64)
+
+    def _obs(self, x):
+        return (np.stack([x, 10.0 - x], axis=1) / 10.0).astype(np.float32)
+
+    def reset(self, seed=None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.x = self.rng.integers(2, 9, size=self.n_cars).astype(float)
+        self.steps[:] = 0
+        return self._obs(self.x), {}
+
+    def step(self, actions):
+        self.x += np.array([1.0, -1.0, 0.0, 0.0])[actions]
+        self.steps += 1
+        collision = np.where(self.x < 0, 2, np.where(self.x > 10, 1, 0)).astype(np.int8)
+        self.x = np.clip(self.x, 0.0, 10.0)
+        terminated = collision != 0
+        truncated = ~terminated & (self.steps >= self.max_steps)
+        final_obs = self._obs(self.x)
+        done = terminated | truncated
+        self.x[done] = self.rng.integers(2, 9, size=int(done.sum()))
+        self.steps[done] = 0
+        rewards = np.where(terminated, -500.0, 5.0)
+        return self._obs(self.x), rewards, terminated, truncated, {"final_obs": final_obs, "collision": collision}
+
+
+class Spy:
+    """An agent that acts from a fixed script and records what train() lets it observe."""
+
+    kind, epsilon = "spy", 0.0
+
+    def __init__(self, actions):
+        self.actions, self.seen = list(actions), []
+
+    def act_batch(self, obs, explore=True):
+        return np.array([self.actions.pop(0) for _ in range(len(obs))], dtype=np.int64)
+
+    def observe(self, obs, action, reward, next_obs, terminated):
+        self.seen.append((obs.copy(), action, reward, next_obs.copy(), terminated))
+        return None
+
+
+def test_transitions_across_a_crash_and_a_truncation_are_learned_correctly():
+    world = Corridor(seed=0, max_steps=3)
+    start, _ = world.reset(seed=5)
+    x0 = start[0] * 10
+    # walk forward 3 times: a truncation after 3 steps (no crash if x0 <= 7), then a new episode
+    spy = Spy([0, 0, 0, 2])
+    train(spy, world, 4, seed=5, progress=False)
+    obs, _, _, next_obs, terminated = spy.seen[2]
+    assert terminated is False  # truncated: still bootstraps
+    np.testing.assert_allclose(next_obs * 10, [x0 + 3, 7 - x0], atol=1e-5)  # the real last obs...
+    assert not np.allclose(spy.seen[3][0], next_obs)  # ...while the next transition starts anew
+    for (_, _, _, n, _), (o, _, _, _, _) in zip(spy.seen[:2], spy.seen[1:3]):
+        np.testing.assert_array_equal(n, o)  # within an episode obs = next_obs
+
+
+def test_batch_world_crash_passes_final_obs_and_terminated():
+    world = BatchCorridor(2, max_steps=100)
+    obs, _ = world.reset(seed=1)
+    steps_to_wall = int(round(10 - obs[0, 0] * 10)) + 1
+    spy = Spy([0, 2] * (steps_to_wall + 1))
+    history = train(spy, world, 2 * (steps_to_wall + 1), seed=1, progress=False, log_every=4)
+    crash = spy.seen[2 * (steps_to_wall - 1)]
+    assert crash[4] is True and crash[2] == -500.0
+    np.testing.assert_allclose(crash[3], [1.0, 0.0])  # the final obs, at the wall
+    after = spy.seen[2 * steps_to_wall]
+    assert not np.allclose(after[0], [1.0, 0.0])  # the next transition starts from the reset
+    assert history.crashes_obstacle.sum() == 1 and history.episode_crashed.tolist() == [True]
+    assert history.episode_return.tolist() == [5.0 * (steps_to_wall - 1) - 500.0]
+
+
+def make_mlpq(seed=0):
+    return MLPQ(2, 4, hidden=(16,), batch_size=8, buffer_size=500, learning_starts=20, epsilon_decay_steps=300,
+                target_update_every=50, seed=seed)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+@pytest.mark.parametrize("kind", ["qtable", "mlpq"])
+def test_same_seed_gives_the_same_history_bit_for_bit(kind, batched):
+    def run():
+        world = BatchCorridor(4) if batched else Corridor()
+        agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
+        return train(agent, world, 600, seed=3, log_every=100, progress=False).to_dict()
+    first, second = run(), run()
+    for name in first:
+        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
+    assert np.isfinite(first["loss"]).sum() > 100
+
+
+@pytest.mark.parametrize("batched", [False, True])
+@pytest.mark.parametrize("kind", ["qtable", "mlpq"])
+def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(kind, batched, tmp_path):
+    def fresh():
+        world = BatchCorridor(4) if batched else Corridor()
+        agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
+        return agent, world
+    ckpt = tmp_path / "ckpt.npz"
+    agent, world = fresh()
+    full = train(agent, world, 800, seed=3, log_every=100, progress=False, checkpoint_every=520,
+                 checkpoint_path=ckpt)
+    agent2, world2 = fresh()
+    resumed = train(agent2, world2, 800, seed=3, log_every=100, progress=False, resume=ckpt)
+    for name, value in full.to_dict().items():
+        np.testing.assert_array_equal(value, resumed.to_dict()[name], err_msg=name)
+    obs = np.random.default_rng(0).random((20, 2)).astype(np.float32)
+    assert agent.act_batch(obs, explore=False).tolist() == agent2.act_batch(obs, explore=False).tolist()
+    if kind == "mlpq":
+        np.testing.assert_array_equal(agent.online.params[0], agent2.online.params[0])
+    else:
+        np.testing.assert_array_equal(agent.q, agent2.q)
+
+
+def test_history_records_windows_and_round_trips_through_a_file(tmp_path):
+    world = Corridor()
+    agent = QTable.for_world(world, bins=(2.0, 5.0), seed=0)
+    history = train(agent, world, 1000, seed=0, log_every=300, progress=False)
+    assert history.loss.shape == (1000,) and history.crashes.shape == (4,) and history.epsilon.shape == (4,)
+    assert history.episode_length.sum() <= 1000 and history.episode_end.max() < 1000
+    assert np.all(np.diff(history.epsilon) <= 0)  # the exploration rate decays
+    history.save(tmp_path / "h.npz")
+    loaded = History.load(tmp_path / "h.npz")
+    for name, value in history.to_dict().items():
+        np.testing.assert_array_equal(value, loaded.to_dict()[name])
+
+
+def test_progress_line_goes_to_stderr(capsys):
+    train(QTable.for_world(Corridor(), bins=(5.0,), seed=0), Corridor(), 200, seed=0, progress=True)
+    err = capsys.readouterr().err
+    assert "200/200 it" in err and "it/s" in err and "epsilon" in err and "crashes" in err
+
+
+def test_bad_arguments_are_rejected():
+    with pytest.raises(ValueError, match="multiple of"):
+        train(make_mlpq(), BatchCorridor(4), 10, progress=False)
+    with pytest.raises(ValueError, match="checkpoint_path"):
+        train(make_mlpq(), Corridor(), 10, checkpoint_every=5, progress=False)
+
+
+def test_qtable_learns_to_stop_driving_into_the_wall():
+    world = BatchCorridor(8, max_steps=30)
+    agent = QTable.for_world(world, bins=(1.5, 3.0), alpha=0.5, gamma=0.9, epsilon_decay_steps=3000, seed=0)
+    history = train(agent, world, 8000, seed=0, log_every=1000, progress=False)
+    assert history.crashes[-1] < history.crashes[0] / 5, history.crashes
