@@ -1,0 +1,442 @@
+"""Vectorised ray casting and box collision tests against line segments and circles.
+
+The World's sensors are rays and its car is an oriented rectangle; everything it needs
+from geometry is here, in numpy only.
+
+Ray against segment. A ray starts at ``p`` with unit direction ``d = (cos a, sin a)``;
+a segment runs from ``A`` with edge ``e = B - A``. With ``w = A - p`` and the 2-D cross
+product ``u x v = ux vy - uy vx``, solving ``p + t d = A + u e`` gives::
+
+    denom = d x e,    t = (w x e) / denom,    u = (w x d) / denom
+
+and the ray hits the segment at distance ``t`` when ``t >= 0`` and ``0 <= u <= 1``.
+``denom == 0`` means parallel: a parallel segment off the ray's line is missed; a
+*collinear* one (``w x e == 0`` too) is hit at the nearest of its points ahead of
+``p`` (0 if ``p`` lies on it), and missed if it lies wholly behind.
+
+Ray against circle (centre ``c``, radius ``r``). With ``f = c - p``, ``b = f . d``
+and ``g = |f|^2 - r^2``, the ray meets the circle where ``t^2 - 2 b t + g = 0``, i.e.
+``t = b -+ sqrt(b^2 - g)``. It hits when the discriminant is ``>= 0`` and the far
+root ``b + sqrt(b^2 - g)`` is ``>= 0``; the reading is ``max(b - sqrt(b^2 - g), 0)``,
+which is 0 for a ray that starts inside the circle or on its boundary (``g <= 0``).
+
+Readings never exceed ``max_range``: a ray that meets nothing within range reads
+``max_range``. Angles may be any real number (they only enter through cos and sin).
+Non-finite angles read ``max_range``; non-finite origins are rejected.
+
+Two implementations give the same answers (to rounding, ~1e-12 relative):
+
+* :func:`cast_rays_allpairs`, the clear version: every ray against every shape.
+  :func:`cast_rays` uses it (building a :class:`Scene` index only pays off when the
+  same scene is queried many times).
+* :class:`Scene`, a static scene indexed once on a uniform grid, for the World's hot
+  path; see its docstring for the culling and the matmul trick that keeps it fast.
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ["cast_rays", "cast_rays_allpairs", "Scene"]
+
+
+# ----------------------------------------------------------------------------------
+# input checks (public boundary only)
+# ----------------------------------------------------------------------------------
+
+def _shapes_array(name, value, width):
+    """Return ``value`` as a float64 (M, width) array or raise ValueError naming it."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.size == 0 and arr.ndim <= 2 and (arr.ndim < 2 or arr.shape[-1] in (0, width)):
+        return np.zeros((0, width))
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise ValueError(f"{name} must have shape (M, {width}), got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite, got non-finite values")
+    return arr
+
+
+def _check_max_range(max_range):
+    value = float(max_range)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"max_range must be a positive finite number, got {max_range!r}")
+    return value
+
+
+def _rays_arrays(origins, angles):
+    """Check ``origins`` (N, 2) and ``angles`` (N, R); return them as arrays."""
+    o = np.asarray(origins)
+    a = np.asarray(angles)
+    if o.ndim != 2 or o.shape[1] != 2:
+        raise ValueError(f"origins must have shape (N, 2), got shape {o.shape}")
+    if a.ndim != 2 or a.shape[0] != o.shape[0]:
+        raise ValueError(f"angles must have shape (N, R) = ({o.shape[0]}, R) to match "
+                         f"origins, got shape {a.shape}")
+    return o, a
+
+
+def _out_dtype(*dtypes):
+    """Output dtype: the inputs' result type, at least float32."""
+    return np.result_type(np.float32, *dtypes)
+
+
+# ----------------------------------------------------------------------------------
+# the clear, all-pairs version
+# ----------------------------------------------------------------------------------
+
+def _collinear_distance(px, py, dx, dy, ax, ay, bx, by):
+    """Distance along a ray to a segment lying on the ray's own line (inf if behind).
+
+    ``ta``, ``tb`` are the endpoints' positions along the ray (``(A - p) . d``); the
+    nearest point ahead is ``min(ta, tb)``, or 0 if the ray starts between them.
+    """
+    ta = (ax - px) * dx + (ay - py) * dy
+    tb = (bx - px) * dx + (by - py) * dy
+    near, far = np.minimum(ta, tb), np.maximum(ta, tb)
+    return np.where(far < 0, np.inf, np.maximum(near, 0.0))
+
+
+def _segment_distances(px, py, dx, dy, segments):
+    """Distance from each ray to each segment, inf where missed: (N, R, S).
+
+    ``px, py`` are (N, 1, 1), ``dx, dy`` (N, R, 1), ``segments`` (S, 4).
+    """
+    ax, ay, bx, by = segments.T
+    ex, ey = bx - ax, by - ay
+    wx, wy = ax - px, ay - py                      # w = A - p, (N, 1, S)
+    denom = dx * ey - dy * ex                      # d x e
+    num_t = wx * ey - wy * ex                      # w x e
+    num_u = wx * dy - wy * dx                      # w x d
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = num_t / denom                          # nan/inf where parallel: no hit below
+        u = num_u / denom
+    dist = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
+    collinear = (denom == 0) & (num_t == 0) & (num_u == 0)
+    if collinear.any():
+        n, r, s = np.nonzero(collinear)
+        dist[n, r, s] = _collinear_distance(px[n, 0, 0], py[n, 0, 0], dx[n, r, 0], dy[n, r, 0],
+                                            ax[s], ay[s], bx[s], by[s])
+    return dist
+
+
+def _circle_distances(px, py, dx, dy, circles):
+    """Distance from each ray to each circle, inf where missed: (N, R, C)."""
+    cx, cy, r = circles.T
+    fx, fy = cx - px, cy - py                      # f = c - p, (N, 1, C)
+    b = fx * dx + fy * dy                          # f . d
+    g = fx * fx + fy * fy - r * r                  # |f|^2 - r^2  (<= 0: p inside)
+    disc = b * b - g
+    root = np.sqrt(np.maximum(disc, 0.0))
+    hit = (disc >= 0) & (b + root >= 0)            # a root exists and the far one is ahead
+    return np.where(hit, np.maximum(b - root, 0.0), np.inf)
+
+
+def cast_rays_allpairs(origins, angles, segments, circles, max_range):
+    """Cast every ray against every shape (the clear reference formula).
+
+    Args:
+        origins: (N, 2) ray start points, metres.
+        angles: (N, R) ray directions in the world frame, radians (any real value).
+        segments: (S, 4) rows ``x1, y1, x2, y2``; S may be 0.
+        circles: (C, 3) rows ``cx, cy, r``; C may be 0.
+        max_range: the sensor range, metres.
+
+    Returns:
+        (N, R) distance to the first shape along each ray, ``max_range`` if none within
+        range; dtype = the inputs' result type, at least float32 (computed in float64).
+
+    Cost is O(N R (S + C)) time and memory; see :class:`Scene` for large scenes.
+    """
+    o, a = _rays_arrays(origins, angles)
+    dtype = _out_dtype(o.dtype, a.dtype, np.asarray(segments).dtype, np.asarray(circles).dtype)
+    segs = _shapes_array("segments", segments, 4)
+    circs = _shapes_array("circles", circles, 3)
+    max_range = _check_max_range(max_range)
+    o = o.astype(np.float64)
+    if not np.isfinite(o).all():
+        raise ValueError("origins must be finite, got non-finite values")
+    a = a.astype(np.float64)
+    px, py = o[:, 0, None, None], o[:, 1, None, None]
+    dx, dy = np.cos(a)[..., None], np.sin(a)[..., None]
+    dist = np.full(a.shape, max_range)
+    if len(segs):
+        dist = np.minimum(dist, _segment_distances(px, py, dx, dy, segs).min(axis=-1))
+    if len(circs):
+        dist = np.minimum(dist, _circle_distances(px, py, dx, dy, circs).min(axis=-1))
+    return dist.astype(dtype, copy=False)
+
+
+def cast_rays(origins, angles, segments, circles, max_range):
+    """Distance along each ray to the first segment or circle it meets.
+
+    Same arguments and result as :func:`cast_rays_allpairs`, which it calls: for a
+    one-off query, indexing the scene costs more than it saves. To query one scene
+    many times (the World does, every step), build a :class:`Scene` once and call
+    :meth:`Scene.cast`.
+
+    Example:
+        >>> cast_rays([[0, 0]], [[0.0]], [[5, -1, 5, 1]], np.zeros((0, 3)), 30.0)
+        array([[5.]])
+    """
+    return cast_rays_allpairs(origins, angles, segments, circles, max_range)
+
+
+# ----------------------------------------------------------------------------------
+# the indexed scene
+# ----------------------------------------------------------------------------------
+
+def _point_segment_distance(points, segments):
+    """Euclidean distance from each point (M, 2) to each segment (S, 4): (M, S)."""
+    ax, ay, bx, by = segments.T
+    ex, ey = bx - ax, by - ay
+    length2 = np.maximum(ex * ex + ey * ey, 1e-300)       # zero-length segment: a point
+    wx, wy = points[:, 0, None] - ax, points[:, 1, None] - ay
+    u = np.clip((wx * ex + wy * ey) / length2, 0.0, 1.0)  # nearest point A + u e
+    return np.hypot(wx - u * ex, wy - u * ey)
+
+
+def _near_lists(points, segments, circles, reach):
+    """Per point, the indices of the segments / circles within ``reach`` of it.
+
+    Returns two int arrays (M, Ws) and (M, Wc), each row padded with the sentinel
+    index S (resp. C); Ws, Wc are the largest counts (at least 1 if S, C > 0).
+    """
+    def padded(mask, sentinel):
+        width = int(mask.sum(axis=1).max(initial=0))
+        order = np.argsort(~mask, axis=1, kind="stable")[:, :width]
+        return np.where(np.take_along_axis(mask, order, axis=1), order, sentinel)
+
+    seg_rows, circ_rows = [], []
+    chunk = max(1, 2_000_000 // max(1, len(segments) + len(circles)))
+    for start in range(0, len(points), chunk):      # chunks bound the memory, not a hot loop
+        p = points[start:start + chunk]
+        seg_rows.append(padded(_point_segment_distance(p, segments) <= reach, len(segments)))
+        gap = np.hypot(p[:, 0, None] - circles[:, 0], p[:, 1, None] - circles[:, 1]) - circles[:, 2]
+        circ_rows.append(padded(gap <= reach, len(circles)))
+
+    def stack(rows, sentinel):
+        width = max(r.shape[1] for r in rows)
+        if sentinel and width == 0:
+            width = 1          # keep one (sentinel) column so the arrays are never empty
+        return np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1])),
+                                      constant_values=sentinel) for r in rows]).astype(np.intp)
+    return stack(seg_rows, len(segments)), stack(circ_rows, len(circles))
+
+
+def _kinds_array(name, value, count):
+    if value is None:
+        return np.zeros(count, dtype=np.int64)
+    arr = np.asarray(value)
+    if arr.shape != (count,):
+        raise ValueError(f"{name} must have shape ({count},), one kind per shape, "
+                         f"got shape {arr.shape}")
+    if arr.dtype.kind not in "iub":
+        raise TypeError(f"{name} must hold integers, got dtype {arr.dtype}")
+    if count and arr.min() < 0:
+        raise ValueError(f"{name} must be non-negative, got minimum {arr.min()}")
+    return arr.astype(np.int64)
+
+
+class Scene:
+    """A static scene of segments and circles, indexed once for fast repeated queries.
+
+    Args:
+        segments: (S, 4) rows ``x1, y1, x2, y2`` (metres); S may be 0.
+        circles: (C, 3) rows ``cx, cy, r``; C may be 0.
+        max_range: the ray length (sensor range), metres.
+        segment_kind, circle_kind: (S,) and (C,) non-negative ints labelling the shapes
+            (the World uses 0 = road border, 1 = obstacle); default all 0.
+        cell: grid cell size in metres; default ``max_range / 4``.
+
+    Attributes (read-only): ``segments`` (S, 4), ``circles`` (C, 3) float64,
+    ``segment_kind`` (S,), ``circle_kind`` (C,) int64, ``max_range``, ``cell``.
+
+    How it is fast. A uniform grid covers the scene's bounding box grown by
+    ``max_range + cell`` on every side. Every cell stores the shapes within
+    ``max_range + cell half-diagonal`` of its centre: all a ray of length
+    ``max_range`` from anywhere in the cell can reach. A point outside the grid is
+    clipped to the nearest cell; it is more than ``max_range`` from every shape, so the
+    exact test below correctly finds nothing. Rows are padded to a fixed width with
+    *sentinel* shapes built never to hit.
+
+    All rays of one car share that candidate list, and every quantity of the ray
+    tests is bilinear in ``V = (cos a, sin a, 1)`` (per ray) and
+    ``P = (1, px, py, px^2 + py^2)`` (per origin). For each candidate the scene
+    precomputes the 3x4 coefficient matrices ``Q`` of ``d x e``, ``w x e``,
+    ``w x d``, ``d x e - w x d`` (segments) and of ``b``, ``g`` (circles), so that
+    ``value = V^T Q P``; one query is then a gather, two matrix products and a few
+    elementwise operations, whatever the number of rays. For example
+    ``w x e = (Ax - px) ey - (Ay - py) ex = (A x e) - ey px + ex py``.
+    ``t = (w x e) / (d x e)`` and ``u``, ``1 - u`` come out of one division; the ray
+    hits when all three are ``>= 0``.
+
+    :meth:`collide_boxes` uses a second grid (built lazily per box size) of the
+    shapes within ``box half-diagonal + cell half-diagonal`` of each cell centre.
+    """
+
+    def __init__(self, segments, circles, max_range, segment_kind=None, circle_kind=None,
+                 cell=None):
+        self._dtype = _out_dtype(np.asarray(segments).dtype, np.asarray(circles).dtype)
+        segs = _shapes_array("segments", segments, 4).copy()
+        circs = _shapes_array("circles", circles, 3).copy()
+        if len(circs) and circs[:, 2].min() < 0:
+            raise ValueError(f"circles radii must be >= 0, got minimum {circs[:, 2].min()}")
+        self.max_range = _check_max_range(max_range)
+        self.segment_kind = _kinds_array("segment_kind", segment_kind, len(segs))
+        self.circle_kind = _kinds_array("circle_kind", circle_kind, len(circs))
+        cell = self.max_range / 4 if cell is None else cell
+        if not (isinstance(cell, (int, float, np.number)) and math.isfinite(cell) and cell > 0):
+            raise ValueError(f"cell must be a positive number of metres or None, got {cell!r}")
+        self.cell = float(cell)
+        for arr in (segs, circs, self.segment_kind, self.circle_kind):
+            arr.setflags(write=False)
+        self.segments, self.circles = segs, circs
+        S, C = len(segs), len(circs)
+
+        # --- the grid -------------------------------------------------------------
+        corners = np.concatenate([segs.reshape(-1, 2), circs[:, :2] - circs[:, 2:],
+                                  circs[:, :2] + circs[:, 2:], np.zeros((0, 2))])
+        lo = corners.min(axis=0) if len(corners) else np.zeros(2)
+        hi = corners.max(axis=0) if len(corners) else np.zeros(2)
+        self._pad = self.max_range + self.cell
+        self._lo = lo - self._pad
+        self._shape = tuple(int(n) for n in np.ceil((hi - lo + 2 * self._pad) / self.cell))
+        nx, ny = self._shape
+        self._inv_cell = 1.0 / self.cell
+        self._clip_hi = np.array([nx - 0.5, ny - 0.5])
+        ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+        self._centres = self._lo + (np.stack([ix.ravel(), iy.ravel()], axis=1) + 0.5) * self.cell
+        self._half_diag = self.cell * math.sqrt(0.5)
+
+        # --- per-cell ray candidates and their coefficient matrices ----------------
+        reach = (self.max_range + self._half_diag) * (1 + 1e-9) + 1e-9
+        seg_idx, circ_idx = _near_lists(self._centres, segs, circs, reach)
+        self._ws, self._wc = seg_idx.shape[1], circ_idx.shape[1] if C else 0
+        # column layout of one row: [d x e | w x e | w x d | d x e - w x d | b | g]
+        self._ray_cols = np.concatenate(
+            [k * (S + 1) + seg_idx for k in range(4)]
+            + ([4 * (S + 1) + circ_idx, 4 * (S + 1) + (C + 1) + circ_idx] if C else []), axis=1)
+        self._ray_q = self._ray_coefficients(segs, circs)
+        self._box_cache = {}
+
+    @staticmethod
+    def _ray_coefficients(segs, circs):
+        """The (4 (S+1) + 2 (C+1), 3, 4) matrices Q with value = V^T Q P (see class doc).
+
+        Axis 1 is V = (cos, sin, 1), axis 2 is P = (1, px, py, px^2 + py^2).
+        """
+        S, C = len(segs), len(circs)
+        ax, ay, bx, by = segs.T
+        ex, ey = bx - ax, by - ay
+        denom, num_t, num_u = (np.zeros((S + 1, 3, 4)) for _ in range(3))
+        denom[:S, 0, 0], denom[:S, 1, 0] = ey, -ex                   # cos ey - sin ex
+        num_t[:S, 2, 0] = ax * ey - ay * ex                          # A x e - ey px + ex py
+        num_t[:S, 2, 1], num_t[:S, 2, 2] = -ey, ex
+        num_u[:S, 1, 0], num_u[:S, 1, 1] = ax, -1.0                  # (Ax - px) sin
+        num_u[:S, 0, 0], num_u[:S, 0, 2] = -ay, 1.0                  # - (Ay - py) cos
+        # sentinel segment: d x e = 1, t = -1 (behind every ray): never hit
+        denom[S, 2, 0], num_t[S, 2, 0] = 1.0, -1.0
+        cx, cy, r = circs.T
+        b, g = np.zeros((C + 1, 3, 4)), np.zeros((C + 1, 3, 4))
+        b[:C, 0, 0], b[:C, 0, 1], b[:C, 1, 0], b[:C, 1, 2] = cx, -1.0, cy, -1.0   # (c - p) . d
+        g[:C, 2, 0] = cx * cx + cy * cy - r * r                      # |c - p|^2 - r^2
+        g[:C, 2, 1], g[:C, 2, 2], g[:C, 2, 3] = -2 * cx, -2 * cy, 1.0
+        # sentinel circle: b = -1, g = 1: the far root is -1, behind every ray
+        b[C, 2, 0], g[C, 2, 0] = -1.0, 1.0
+        return np.ascontiguousarray(np.concatenate([denom, num_t, num_u, denom - num_u, b, g]))
+
+    # ------------------------------------------------------------------------------
+    def _cells(self, o):
+        """Flat grid cell of each point (N, 2) -> (N,) intp, clipped to the grid."""
+        q = (o - self._lo) * self._inv_cell
+        if not np.isfinite(q).all():
+            raise ValueError("origins/centers must be finite, got non-finite values")
+        np.maximum(q, 0.0, out=q)
+        np.minimum(q, self._clip_hi, out=q)
+        ij = q.astype(np.intp)
+        return ij[:, 0] * self._shape[1] + ij[:, 1]
+
+    def _cell_of_point(self, x, y):
+        """Flat grid cell of one point given as Python floats (the one-car fast path)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"origins/centers must be finite, got ({x}, {y})")
+        nx, ny = self._shape
+        i = min(max(int((x - self._lo[0]) * self._inv_cell), 0), nx - 1)
+        j = min(max(int((y - self._lo[1]) * self._inv_cell), 0), ny - 1)
+        return i * ny + j
+
+    def cast(self, origins, angles):
+        """Distance along each ray to the first shape, ``max_range`` if none in range.
+
+        Args:
+            origins: (N, 2) ray start points (metres), one per car.
+            angles: (N, R) ray directions in the world frame (radians).
+
+        Returns:
+            (N, R) distances; dtype float64 for float64 inputs (in general the result
+            type of the inputs and the scene, at least float32). Equal to
+            :func:`cast_rays_allpairs` on this scene up to rounding.
+        """
+        o, a = _rays_arrays(origins, angles)
+        N, R = a.shape
+        if N == 1:                               # the World's per-step call: no copies
+            (x, y), = o.tolist()
+            cols = self._ray_cols[self._cell_of_point(x, y)][None]
+            p = np.array([[1.0], [x], [y], [x * x + y * y]])
+        else:
+            o64 = o.astype(np.float64, copy=False)
+            cols = self._ray_cols[self._cells(o64)]
+            p = np.empty((N, 4, 1))
+            p[:, 0, 0] = 1.0
+            p[:, 1:3, 0] = o64
+            p[:, 3, 0] = np.einsum("ij,ij->i", o64, o64)
+        width = cols.shape[1]
+        # M[n, j, :] = Q_j P_n: what V multiplies, per car and candidate column
+        m = (self._ray_q[cols].reshape(N, width * 3, 4) @ p).reshape(N, width, 3)
+        v = np.empty((N, 3, R))
+        np.cos(a, out=v[:, 0])
+        np.sin(a, out=v[:, 1])
+        v[:, 2] = 1.0
+        values = m @ v                            # (N, columns, R)
+        best = self._segment_min(values, cols, o, a)
+        if self._wc:
+            best = np.minimum(best, self._circle_min(values))
+            np.maximum(best, 0.0, out=best)       # a ray starting inside a circle reads 0
+        if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
+            return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
+        return best
+
+    def _segment_min(self, values, cols, o, a):
+        """Nearest segment hit per ray from the (N, columns, R) values: (N, R)."""
+        N, _, R = values.shape
+        ws = self._ws
+        seg = values[:, :4 * ws].reshape(N, 4, ws, R)
+        denom = seg[:, :1]
+        parallel = (denom == 0).any()
+        if parallel:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tuv = seg[:, 1:] / denom          # (t, u, 1 - u); nan/inf where parallel
+        else:
+            tuv = seg[:, 1:] / denom
+        hit = tuv.min(axis=1) >= 0
+        best = np.min(tuv[:, 0], axis=1, where=hit, initial=self.max_range)
+        if parallel:
+            n, j, r = np.nonzero((seg[:, 0] == 0) & (seg[:, 1] == 0) & (seg[:, 2] == 0))
+            if len(n):                            # collinear: hit at the nearest point ahead
+                ax, ay, bx, by = self.segments[cols[n, j]].T
+                o64 = np.asarray(o, dtype=np.float64)
+                ang = np.asarray(a, dtype=np.float64)[n, r]
+                dist = _collinear_distance(o64[n, 0], o64[n, 1], np.cos(ang), np.sin(ang),
+                                           ax, ay, bx, by)
+                np.minimum.at(best, (n, r), dist)
+        return best
+
+    def _circle_min(self, values):
+        """Nearest circle hit per ray (may be < 0 from inside: clip later): (N, R)."""
+        start = 4 * self._ws
+        b = values[:, start:start + self._wc]
+        g = values[:, start + self._wc:]
+        disc = b * b - g
+        root = np.sqrt(np.maximum(disc, 0.0))
+        ok = np.minimum(disc, b + root) >= 0     # real roots, far one ahead
+        return np.min(b - root, axis=1, where=ok, initial=self.max_range)
