@@ -440,3 +440,124 @@ class Scene:
         root = np.sqrt(np.maximum(disc, 0.0))
         ok = np.minimum(disc, b + root) >= 0     # real roots, far one ahead
         return np.min(b - root, axis=1, where=ok, initial=self.max_range)
+
+    # ------------------------------------------------------------------------------
+    def collide_boxes(self, centers, headings, length, width):
+        """The largest ``kind`` among the shapes each oriented rectangle overlaps.
+
+        Args:
+            centers: (N, 2) rectangle centres, metres.
+            headings: (N,) directions of the long side, radians.
+            length: extent along the heading; width: extent across it (metres).
+
+        Returns:
+            int64 (N,): the largest kind of a touched shape, -1 where none. A segment
+            touches when it crosses the rectangle or lies inside it; a circle when its
+            disc overlaps the rectangle (touching boundaries count).
+
+        In the box frame (x along the heading), with the segment's midpoint ``m``
+        and vector ``d`` there, the separating-axis test says they overlap iff
+        ``|mx| <= L/2 + |dx|/2``, ``|my| <= W/2 + |dy|/2`` and
+        ``|d x m| <= L/2 |dy| + W/2 |dx|`` (the segment's normal). A circle overlaps iff
+        its centre is within ``r`` of the box: ``|max(|c| - (L/2, W/2), 0)| <= r``.
+        Box-frame coordinates are linear in the per-box basis
+        ``(cos h, sin h, X . (cos h, sin h), X x (cos h, sin h), Xx, Xy, 1)`` (X the
+        centre), so one matrix product gives them for every candidate.
+        """
+        c = np.asarray(centers)
+        h = np.asarray(headings)
+        if c.ndim != 2 or c.shape[1] != 2:
+            raise ValueError(f"centers must have shape (N, 2), got shape {c.shape}")
+        if h.shape != (c.shape[0],):
+            raise ValueError(f"headings must have shape (N,) = ({c.shape[0]},) to match "
+                             f"centers, got shape {h.shape}")
+        key = (length, width)
+        consts = self._box_cache.get(key)
+        if consts is None:
+            consts = self._box_consts(length, width)
+        seg_table, circ_table, seg_kind, circ_kind, test, limit, half = consts
+        N = c.shape[0]
+        if N == 1:
+            ((x, y),), hh = c.tolist(), float(h[0])
+            cell = 0 if seg_table.shape[0] == 1 else self._cell_of_point(x, y)
+            cs, sn = math.cos(hh), math.sin(hh)
+            basis = np.array([[cs], [sn], [x * cs + y * sn], [x * sn - y * cs], [x], [y], [1.0]])
+            cells = slice(cell, cell + 1)
+        else:
+            c64 = c.astype(np.float64, copy=False)
+            cells = np.zeros(N, np.intp) if seg_table.shape[0] == 1 else self._cells(c64.copy())
+            h64 = h.astype(np.float64, copy=False)
+            cs, sn = np.cos(h64), np.sin(h64)
+            basis = np.empty((N, 7, 1))
+            basis[:, 0, 0], basis[:, 1, 0] = cs, sn
+            basis[:, 2, 0] = c64[:, 0] * cs + c64[:, 1] * sn
+            basis[:, 3, 0] = c64[:, 0] * sn - c64[:, 1] * cs
+            basis[:, 4:6, 0] = c64
+            basis[:, 6, 0] = 1.0
+        # segments: (|mx|, |my|, |dx|, |dy|, |d x m|) @ test <= limit, all three axes
+        idx = seg_table[cells]
+        w = idx.shape[1]
+        local = np.abs((self._box_q_seg[idx].reshape(N, w * 5, 7) @ basis).reshape(N, w, 5))
+        hit = ((local @ test) <= limit).all(axis=-1)
+        result = np.max(seg_kind[cells], axis=1, where=hit, initial=-1)
+        if circ_table.shape[1]:
+            idx = circ_table[cells]
+            w = idx.shape[1]
+            local = (self._box_q_circ[idx].reshape(N, w * 2, 7) @ basis).reshape(N, w, 2)
+            gap = np.maximum(np.abs(local) - half, 0.0)           # centre to box, per axis
+            hit = np.einsum("nwk,nwk->nw", gap, gap) <= self._box_r2[idx]
+            np.maximum(result, np.max(circ_kind[cells], axis=1, where=hit, initial=-1),
+                       out=result)
+        return result
+
+    def _box_consts(self, length, width):
+        """Candidate tables and test matrices for one box size (cached by size)."""
+        hl, hw = float(length) / 2, float(width) / 2
+        if not (math.isfinite(hl) and math.isfinite(hw) and hl >= 0 and hw >= 0):
+            raise ValueError(f"length and width must be finite and >= 0, got {length!r}, {width!r}")
+        if not hasattr(self, "_box_q_seg"):
+            self._box_q_seg, self._box_q_circ, self._box_r2 = self._box_coefficients()
+        radius = math.hypot(hl, hw)
+        S, C = len(self.segments), len(self.circles)
+        if radius <= self._pad - self._half_diag:
+            # a box outside the grid is then > its radius from every shape: clipping is safe
+            reach = (radius + self._half_diag) * (1 + 1e-9) + 1e-9
+            seg_table, circ_table = _near_lists(self._centres, self.segments, self.circles, reach)
+        else:                                     # huge box: one list holding every shape
+            seg_table = np.arange(S + (S == 0), dtype=np.intp)[None]
+            circ_table = np.arange(C, dtype=np.intp)[None]
+        if C == 0:
+            circ_table = circ_table[:, :0]
+        seg_kind = np.append(self.segment_kind, -1)[seg_table]
+        circ_kind = np.append(self.circle_kind, -1)[circ_table]
+        test = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.5, 0.0, -hw],
+                         [0.0, -0.5, -hl], [0.0, 0.0, 1.0]])
+        limit = np.array([hl, hw, 0.0])
+        consts = (seg_table, circ_table, seg_kind, circ_kind, test, limit, np.array([hl, hw]))
+        if len(self._box_cache) < 8:              # the World uses one or two car sizes
+            self._box_cache[(length, width)] = consts
+        return consts
+
+    def _box_coefficients(self):
+        """Box-frame coordinate coefficients for each segment (S+1, 5, 7), circle (C+1, 2, 7).
+
+        Basis (cos h, sin h, X . u, X x u, Xx, Xy, 1) with u = (cos h, sin h), X the box
+        centre. E.g. the box-frame x of point m is (m - X) . u = mx cos h + my sin h - X . u.
+        """
+        ax, ay, bx, by = self.segments.T
+        mx, my, dx, dy = (ax + bx) / 2, (ay + by) / 2, bx - ax, by - ay
+        S = len(mx)
+        q = np.zeros((S + 1, 5, 7))
+        q[:S, 0, 0], q[:S, 0, 1], q[:S, 0, 2] = mx, my, -1.0      # box-frame midpoint x
+        q[:S, 1, 0], q[:S, 1, 1], q[:S, 1, 3] = my, -mx, 1.0      # box-frame midpoint y
+        q[:S, 2, 0], q[:S, 2, 1] = dx, dy                         # box-frame d
+        q[:S, 3, 0], q[:S, 3, 1] = dy, -dx
+        q[:S, 4, 4], q[:S, 4, 5], q[:S, 4, 6] = dy, -dx, dx * my - dy * mx   # d x (m - X)
+        q[S, 0, 6] = 1e12                                         # sentinel: far away
+        cx, cy, r = self.circles.T
+        C = len(cx)
+        qc = np.zeros((C + 1, 2, 7))
+        qc[:C, 0, 0], qc[:C, 0, 1], qc[:C, 0, 2] = cx, cy, -1.0
+        qc[:C, 1, 0], qc[:C, 1, 1], qc[:C, 1, 3] = cy, -cx, 1.0
+        qc[C, 0, 6] = 1e12
+        return q, qc, np.append(r * r, 0.0)
