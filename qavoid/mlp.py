@@ -15,7 +15,7 @@ Backward, given ``dZ[L] = dLoss/dout`` (what the loss functions below return)::
     dW[l]   = A[l-1].T @ dZ[l]            (fan_in, fan_out)
     db[l]   = dZ[l].sum(axis=0)           (fan_out,)
     dA[l-1] = dZ[l] @ W[l].T              (B, fan_in);  dX = dA[0]
-    dZ[l-1] = dA[l-1] * g'(Z[l-1])        relu: (A > 0);  tanh: 1 - A**2
+    dZ[l-1] = dA[l-1] * g'(Z[l-1])        relu: (Z > 0), cached by forward;  tanh: 1 - A**2
 
 Every line is vectorised over the minibatch; there is no per-example loop.
 
@@ -67,6 +67,8 @@ class MLP:
 
     Weights use He initialisation, ``W ~ Normal(0, sqrt(2 / fan_in))``, which keeps the
     variance of ReLU activations roughly constant from layer to layer; biases start at 0.
+    The same rule is used for every activation (for tanh it starts slightly saturated,
+    which small networks tolerate well).
     """
 
     def __init__(self, sizes, activation="relu", seed=None, dtype=np.float32):

@@ -129,6 +129,16 @@ def test_backward_of_one_observation_matches_batch_of_one():
     np.testing.assert_allclose(single_dx, net.grad_input[0], rtol=1e-12)
 
 
+def test_backward_twice_after_one_forward_gives_the_same_gradients():
+    net = small_net("relu")
+    rng = np.random.default_rng(6)
+    net.forward(rng.standard_normal((5, 3)))
+    g = rng.standard_normal((5, 2))
+    first = [a.copy() for a in net.backward(g)]
+    for a, b in zip(first, net.backward(g)):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_grad_input_is_none_unless_asked_for():
     net = small_net("relu")
     net.forward(np.ones((2, 3)))
