@@ -456,8 +456,8 @@ class _PWMBase:
         if getattr(self, "_bcm", None) is not None:
             try:
                 self.stop()
-            except Exception:
-                pass
+            except Exception:      # during interpreter shutdown the module may be half gone
+                return
 
 
 def _channel_list(channel):
