@@ -198,8 +198,9 @@ def _point_segment_distance(points, segments):
 def _near_lists(points, segments, circles, reach):
     """Per point, the indices of the segments / circles within ``reach`` of it.
 
-    Returns two int arrays (M, Ws) and (M, Wc), each row padded with the sentinel
-    index S (resp. C); Ws, Wc are the largest counts (at least 1 if S, C > 0).
+    Returns ``(seg_idx (M, Ws), seg_count (M,), circ_idx (M, Wc), circ_count (M,))``:
+    each row lists its shapes first, then is padded with the sentinel index S (resp. C);
+    Ws, Wc are the largest counts (0 if no point has any).
     """
     def padded(mask, sentinel):
         width = int(mask.sum(axis=1).max(initial=0))
@@ -216,11 +217,10 @@ def _near_lists(points, segments, circles, reach):
 
     def stack(rows, sentinel):
         width = max(r.shape[1] for r in rows)
-        if sentinel and width == 0:
-            width = 1          # keep one (sentinel) column so the arrays are never empty
-        return np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1])),
-                                      constant_values=sentinel) for r in rows]).astype(np.intp)
-    return stack(seg_rows, len(segments)), stack(circ_rows, len(circles))
+        idx = np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1])),
+                                     constant_values=sentinel) for r in rows]).astype(np.intp)
+        return idx, (idx != sentinel).sum(axis=1)
+    return stack(seg_rows, len(segments)) + stack(circ_rows, len(circles))
 
 
 def _kinds_array(name, value, count):
@@ -237,6 +237,10 @@ def _kinds_array(name, value, count):
     return arr.astype(np.int64)
 
 
+_SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start makes it miss
+_CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
+
+
 class Scene:
     """A static scene of segments and circles, indexed once for fast repeated queries.
 
@@ -251,26 +255,27 @@ class Scene:
     Attributes (read-only): ``segments`` (S, 4), ``circles`` (C, 3) float64,
     ``segment_kind`` (S,), ``circle_kind`` (C,) int64, ``max_range``, ``cell``.
 
-    How it is fast. A uniform grid covers the scene's bounding box grown by
-    ``max_range + cell`` on every side. Every cell stores the shapes within
-    ``max_range + cell half-diagonal`` of its centre: all a ray of length
+    Culling. A uniform grid covers the scene's bounding box grown by
+    ``max_range + cell`` on every side. Every cell lists the shapes within
+    ``max_range + cell half-diagonal`` of its centre: all that a ray of length
     ``max_range`` from anywhere in the cell can reach. A point outside the grid is
     clipped to the nearest cell; it is more than ``max_range`` from every shape, so the
-    exact test below correctly finds nothing. Rows are padded to a fixed width with
-    *sentinel* shapes built never to hit.
+    exact test finds nothing, as it should. All the rays of one origin share its
+    cell's list; batched queries pad the lists to one width with *sentinel* shapes
+    (NaN start points, so every comparison fails: they never hit).
 
-    All rays of one car share that candidate list, and every quantity of the ray
-    tests is bilinear in ``V = (cos a, sin a, 1)`` (per ray) and
-    ``P = (1, px, py, px^2 + py^2)`` (per origin). For each candidate the scene
-    precomputes the 3x4 coefficient matrices ``Q`` of ``d x e``, ``w x e``,
-    ``w x d``, ``d x e - w x d`` (segments) and of ``b``, ``g`` (circles), so that
-    ``value = V^T Q P``; one query is then a gather, two matrix products and a few
-    elementwise operations, whatever the number of rays. For example
-    ``w x e = (Ax - px) ey - (Ay - py) ex = (A x e) - ey px + ex py``.
-    ``t = (w x e) / (d x e)`` and ``u``, ``1 - u`` come out of one division; the ray
-    hits when all three are ``>= 0``.
+    Folding the maths into matrix products. Each quantity of the ray tests is
+    bilinear in ``V = (cos a, sin a, 1)`` (per ray) and, for a fixed shape, in
+    ``P = (1, px, py, px^2 + py^2)`` (per origin); for example
+    ``w x e = (Ax - px) ey - (Ay - py) ex = (A x e) - ey px + ex py``. So the scene
+    stores, per shape, the 3x4 matrices ``Q`` with ``value = V^T Q P`` of
+    ``d x e``, ``w x e``, ``w x d``, ``d x e - w x d`` (segments) and ``b``, ``g``
+    (circles). A one-origin query is then one matrix product ``(V P^T) . Q_cell``
+    over the cell's cached block; a batched query computes ``Q P`` per origin from
+    the shapes' coordinates and does one batched product with ``V``. One division
+    gives ``(t, u, 1 - u)``; the ray hits where all three are ``>= 0``.
 
-    :meth:`collide_boxes` uses a second grid (built lazily per box size) of the
+    :meth:`collide_boxes` uses a second grid, built lazily per box size, of the
     shapes within ``box half-diagonal + cell half-diagonal`` of each cell centre.
     """
 
@@ -291,11 +296,10 @@ class Scene:
         for arr in (segs, circs, self.segment_kind, self.circle_kind):
             arr.setflags(write=False)
         self.segments, self.circles = segs, circs
-        S, C = len(segs), len(circs)
 
         # --- the grid -------------------------------------------------------------
         corners = np.concatenate([segs.reshape(-1, 2), circs[:, :2] - circs[:, 2:],
-                                  circs[:, :2] + circs[:, 2:], np.zeros((0, 2))])
+                                  circs[:, :2] + circs[:, 2:]])
         lo = corners.min(axis=0) if len(corners) else np.zeros(2)
         hi = corners.max(axis=0) if len(corners) else np.zeros(2)
         self._pad = self.max_range + self.cell
@@ -308,47 +312,48 @@ class Scene:
         self._centres = self._lo + (np.stack([ix.ravel(), iy.ravel()], axis=1) + 0.5) * self.cell
         self._half_diag = self.cell * math.sqrt(0.5)
 
-        # --- per-cell ray candidates and their coefficient matrices ----------------
+        # --- ray candidates per cell --------------------------------------------------
         reach = (self.max_range + self._half_diag) * (1 + 1e-9) + 1e-9
-        seg_idx, circ_idx = _near_lists(self._centres, segs, circs, reach)
-        self._ws, self._wc = seg_idx.shape[1], circ_idx.shape[1] if C else 0
-        # column layout of one row: [d x e | w x e | w x d | d x e - w x d | b | g]
-        self._ray_cols = np.concatenate(
-            [k * (S + 1) + seg_idx for k in range(4)]
-            + ([4 * (S + 1) + circ_idx, 4 * (S + 1) + (C + 1) + circ_idx] if C else []), axis=1)
-        self._ray_q = self._ray_coefficients(segs, circs)
+        (self._ray_seg, self._ray_seg_n,
+         self._ray_circ, self._ray_circ_n) = _near_lists(self._centres, segs, circs, reach)
+        # shape coordinates for the batched path; the last row is the sentinel
+        ax, ay, bx, by = segs.T
+        self._seg_raw = np.vstack([np.stack([ax, ay, bx - ax, by - ay], axis=1),
+                                   [(np.nan, np.nan) + _SENTINEL_DIRECTION]])
+        self._circ_raw = np.vstack([np.stack([circs[:, 0], circs[:, 1], circs[:, 2] ** 2], axis=1),
+                                    [(np.nan, np.nan, 0.0)]])
+        self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
+        self._ray_blocks = {}
         self._box_cache = {}
 
     @staticmethod
     def _ray_coefficients(segs, circs):
-        """The (4 (S+1) + 2 (C+1), 3, 4) matrices Q with value = V^T Q P (see class doc).
+        """Per shape, the matrices Q with value = V^T Q P: (S, 4, 3, 4) and (C, 2, 3, 4).
 
-        Axis 1 is V = (cos, sin, 1), axis 2 is P = (1, px, py, px^2 + py^2).
+        Axis 1 picks the quantity (segments: d x e, w x e, w x d, d x e - w x d;
+        circles: b, g), axis 2 is V = (cos, sin, 1), axis 3 is P = (1, px, py, px^2+py^2).
         """
-        S, C = len(segs), len(circs)
         ax, ay, bx, by = segs.T
         ex, ey = bx - ax, by - ay
-        denom, num_t, num_u = (np.zeros((S + 1, 3, 4)) for _ in range(3))
-        denom[:S, 0, 0], denom[:S, 1, 0] = ey, -ex                   # cos ey - sin ex
-        num_t[:S, 2, 0] = ax * ey - ay * ex                          # A x e - ey px + ex py
-        num_t[:S, 2, 1], num_t[:S, 2, 2] = -ey, ex
-        num_u[:S, 1, 0], num_u[:S, 1, 1] = ax, -1.0                  # (Ax - px) sin
-        num_u[:S, 0, 0], num_u[:S, 0, 2] = -ay, 1.0                  # - (Ay - py) cos
-        # sentinel segment: d x e = 1, t = -1 (behind every ray): never hit
-        denom[S, 2, 0], num_t[S, 2, 0] = 1.0, -1.0
+        q = np.zeros((len(segs), 4, 3, 4))
+        q[:, 0, 0, 0], q[:, 0, 1, 0] = ey, -ex                 # d x e = cos ey - sin ex
+        q[:, 1, 2, 0] = ax * ey - ay * ex                      # w x e = A x e - ey px + ex py
+        q[:, 1, 2, 1], q[:, 1, 2, 2] = -ey, ex
+        q[:, 2, 1, 0], q[:, 2, 1, 1] = ax, -1.0                # w x d = (Ax - px) sin
+        q[:, 2, 0, 0], q[:, 2, 0, 2] = -ay, 1.0                #         - (Ay - py) cos
+        q[:, 3] = q[:, 0] - q[:, 2]
         cx, cy, r = circs.T
-        b, g = np.zeros((C + 1, 3, 4)), np.zeros((C + 1, 3, 4))
-        b[:C, 0, 0], b[:C, 0, 1], b[:C, 1, 0], b[:C, 1, 2] = cx, -1.0, cy, -1.0   # (c - p) . d
-        g[:C, 2, 0] = cx * cx + cy * cy - r * r                      # |c - p|^2 - r^2
-        g[:C, 2, 1], g[:C, 2, 2], g[:C, 2, 3] = -2 * cx, -2 * cy, 1.0
-        # sentinel circle: b = -1, g = 1: the far root is -1, behind every ray
-        b[C, 2, 0], g[C, 2, 0] = -1.0, 1.0
-        return np.ascontiguousarray(np.concatenate([denom, num_t, num_u, denom - num_u, b, g]))
+        qc = np.zeros((len(circs), 2, 3, 4))
+        qc[:, 0, 0, 0], qc[:, 0, 0, 1] = cx, -1.0              # b = (cx - px) cos
+        qc[:, 0, 1, 0], qc[:, 0, 1, 2] = cy, -1.0              #   + (cy - py) sin
+        qc[:, 1, 2, 0] = cx * cx + cy * cy - r * r             # g = |c - p|^2 - r^2
+        qc[:, 1, 2, 1], qc[:, 1, 2, 2], qc[:, 1, 2, 3] = -2 * cx, -2 * cy, 1.0
+        return q, qc
 
-    # ------------------------------------------------------------------------------
-    def _cells(self, o):
-        """Flat grid cell of each point (N, 2) -> (N,) intp, clipped to the grid."""
-        q = (o - self._lo) * self._inv_cell
+    # --- grid lookup --------------------------------------------------------------
+    def _cells(self, points):
+        """Flat grid cell of each point (N, 2) float64 -> (N,) intp, clipped to the grid."""
+        q = (points - self._lo) * self._inv_cell
         if not np.isfinite(q).all():
             raise ValueError("origins/centers must be finite, got non-finite values")
         np.maximum(q, 0.0, out=q)
@@ -365,6 +370,21 @@ class Scene:
         j = min(max(int((y - self._lo[1]) * self._inv_cell), 0), ny - 1)
         return i * ny + j
 
+    def _ray_block(self, cell):
+        """(Ws, Wc, segment ids (1, Ws), Q block (12, 4 Ws + 2 Wc)) of one cell, cached."""
+        block = self._ray_blocks.get(cell)
+        if block is None:
+            ws, wc = int(self._ray_seg_n[cell]), int(self._ray_circ_n[cell])
+            sid, cid = self._ray_seg[cell, :ws], self._ray_circ[cell, :wc]
+            q = np.concatenate([self._q_seg[sid].transpose(1, 0, 2, 3).reshape(4 * ws, 12),
+                                self._q_circ[cid].transpose(1, 0, 2, 3).reshape(2 * wc, 12)])
+            block = (ws, wc, sid[None], np.ascontiguousarray(q.T))
+            if len(self._ray_blocks) >= _CACHED_CELLS:
+                self._ray_blocks.clear()
+            self._ray_blocks[cell] = block
+        return block
+
+    # --- rays -------------------------------------------------------------------------
     def cast(self, origins, angles):
         """Distance along each ray to the first shape, ``max_range`` if none in range.
 
@@ -373,75 +393,99 @@ class Scene:
             angles: (N, R) ray directions in the world frame (radians).
 
         Returns:
-            (N, R) distances; dtype float64 for float64 inputs (in general the result
-            type of the inputs and the scene, at least float32). Equal to
-            :func:`cast_rays_allpairs` on this scene up to rounding.
+            (N, R) distances; float64 for float64 inputs (in general the result type of
+            the inputs and the scene's arrays, at least float32). Equal to
+            :func:`cast_rays_allpairs` on this scene up to rounding (~1e-12 relative).
         """
         o, a = _rays_arrays(origins, angles)
         N, R = a.shape
-        if N == 1:                               # the World's per-step call: no copies
-            (x, y), = o.tolist()
-            cols = self._ray_cols[self._cell_of_point(x, y)][None]
-            p = np.array([[1.0], [x], [y], [x * x + y * y]])
+        if N == 1:                 # the World's per-step call: a cached block, one product
+            ((x, y),) = o.tolist()
+            ws, wc, seg_ids, q = self._ray_block(self._cell_of_point(x, y))
+            v = np.empty((R, 3, 1))
+            np.cos(a[0], out=v[:, 0, 0])
+            np.sin(a[0], out=v[:, 1, 0])
+            v[:, 2] = 1.0
+            vp = (v * np.array([1.0, x, y, x * x + y * y])).reshape(R, 12)
+            values = (vp @ q)[None]
         else:
-            o64 = o.astype(np.float64, copy=False)
-            cols = self._ray_cols[self._cells(o64)]
-            p = np.empty((N, 4, 1))
-            p[:, 0, 0] = 1.0
-            p[:, 1:3, 0] = o64
-            p[:, 3, 0] = np.einsum("ij,ij->i", o64, o64)
-        width = cols.shape[1]
-        # M[n, j, :] = Q_j P_n: what V multiplies, per car and candidate column
-        m = (self._ray_q[cols].reshape(N, width * 3, 4) @ p).reshape(N, width, 3)
-        v = np.empty((N, 3, R))
-        np.cos(a, out=v[:, 0])
-        np.sin(a, out=v[:, 1])
-        v[:, 2] = 1.0
-        values = m @ v                            # (N, columns, R)
-        best = self._segment_min(values, cols, o, a)
-        if self._wc:
-            best = np.minimum(best, self._circle_min(values))
-            np.maximum(best, 0.0, out=best)       # a ray starting inside a circle reads 0
+            values, seg_ids, ws, wc = self._batched_values(o.astype(np.float64, copy=False), a)
+        best = self._nearest(values, seg_ids, ws, wc, o, a)
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
         return best
 
-    def _segment_min(self, values, cols, o, a):
-        """Nearest segment hit per ray from the (N, columns, R) values: (N, R)."""
-        N, _, R = values.shape
-        ws = self._ws
-        seg = values[:, :4 * ws].reshape(N, 4, ws, R)
-        denom = seg[:, :1]
-        parallel = (denom == 0).any()
-        if parallel:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                tuv = seg[:, 1:] / denom          # (t, u, 1 - u); nan/inf where parallel
+    def _batched_values(self, o, a):
+        """The ray-test quantities for N origins: ((N, R, 4 Ws + 2 Wc), ids, Ws, Wc)."""
+        N, R = a.shape
+        cells = self._cells(o)
+        seg_ids, circ_ids = self._ray_seg[cells], self._ray_circ[cells]
+        ws, wc = seg_ids.shape[1], circ_ids.shape[1]
+        m = np.zeros((N, 3, 4 * ws + 2 * wc))       # Q P per origin: what V multiplies
+        px, py = o[:, 0, None], o[:, 1, None]
+        if ws:
+            ax, ay, ex, ey = self._seg_raw[seg_ids].transpose(2, 0, 1)
+            wx, wy = ax - px, ay - py                 # w = A - p, (N, Ws)
+            ms = m[:, :, :4 * ws].reshape(N, 3, 4, ws)
+            ms[:, 0, 0], ms[:, 1, 0] = ey, -ex        # d x e
+            ms[:, 2, 1] = wx * ey - wy * ex           # w x e
+            ms[:, 0, 2], ms[:, 1, 2] = -wy, wx        # w x d
+            ms[:, 0, 3], ms[:, 1, 3] = ey + wy, -ex - wx   # d x e - w x d
+        if wc:
+            cx, cy, r2 = self._circ_raw[circ_ids].transpose(2, 0, 1)
+            fx, fy = cx - px, cy - py                 # f = c - p
+            mc = m[:, :, 4 * ws:].reshape(N, 3, 2, wc)
+            mc[:, 0, 0], mc[:, 1, 0] = fx, fy         # b = f . d
+            mc[:, 2, 1] = fx * fx + fy * fy - r2      # g = |f|^2 - r^2
+        v = np.empty((N, R, 3))
+        np.cos(a, out=v[..., 0])
+        np.sin(a, out=v[..., 1])
+        v[..., 2] = 1.0
+        return v @ m, seg_ids, ws, wc
+
+    def _nearest(self, values, seg_ids, ws, wc, o, a):
+        """Nearest hit per ray from the (N, R, 4 Ws + 2 Wc) quantities: (N, R) float64."""
+        N, R = values.shape[:2]
+        if ws:
+            seg = values[..., :4 * ws].reshape(N, R, 4, ws)
+            denom = seg[..., :1, :]
+            parallel = np.count_nonzero(denom) < denom.size
+            if parallel:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    tuv = seg[..., 1:, :] / denom     # nan/inf where parallel: no hit below
+            else:
+                tuv = seg[..., 1:, :] / denom         # (t, u, 1 - u)
+            ok = tuv.min(axis=2) >= 0
+            best = np.minimum.reduce(np.where(ok, tuv[..., 0, :], np.inf), axis=-1,
+                                     initial=self.max_range)
+            if parallel:
+                self._add_collinear(best, seg, seg_ids, o, a)
         else:
-            tuv = seg[:, 1:] / denom
-        hit = tuv.min(axis=1) >= 0
-        best = np.min(tuv[:, 0], axis=1, where=hit, initial=self.max_range)
-        if parallel:
-            n, j, r = np.nonzero((seg[:, 0] == 0) & (seg[:, 1] == 0) & (seg[:, 2] == 0))
-            if len(n):                            # collinear: hit at the nearest point ahead
-                ax, ay, bx, by = self.segments[cols[n, j]].T
-                o64 = np.asarray(o, dtype=np.float64)
-                ang = np.asarray(a, dtype=np.float64)[n, r]
-                dist = _collinear_distance(o64[n, 0], o64[n, 1], np.cos(ang), np.sin(ang),
-                                           ax, ay, bx, by)
-                np.minimum.at(best, (n, r), dist)
+            best = np.full((N, R), self.max_range)
+        if wc:
+            b = values[..., 4 * ws:4 * ws + wc]
+            g = values[..., 4 * ws + wc:]
+            disc = b * b - g
+            root = np.sqrt(np.maximum(disc, 0.0))
+            ok = np.minimum(disc, b + root) >= 0     # real roots, the far one ahead
+            near = np.minimum.reduce(np.where(ok, b - root, np.inf), axis=-1,
+                                     initial=self.max_range)
+            np.minimum(best, near, out=best)
+            np.maximum(best, 0.0, out=best)          # a ray starting inside a circle reads 0
         return best
 
-    def _circle_min(self, values):
-        """Nearest circle hit per ray (may be < 0 from inside: clip later): (N, R)."""
-        start = 4 * self._ws
-        b = values[:, start:start + self._wc]
-        g = values[:, start + self._wc:]
-        disc = b * b - g
-        root = np.sqrt(np.maximum(disc, 0.0))
-        ok = np.minimum(disc, b + root) >= 0     # real roots, far one ahead
-        return np.min(b - root, axis=1, where=ok, initial=self.max_range)
+    def _add_collinear(self, best, seg, seg_ids, o, a):
+        """Fold in the segments lying on a ray's own line (rare: exact zeros only)."""
+        n, r, j = np.nonzero((seg[..., 0, :] == 0) & (seg[..., 1, :] == 0) & (seg[..., 2, :] == 0))
+        if len(n):
+            ax, ay, bx, by = self.segments[seg_ids[n, j]].T
+            o64 = np.asarray(o, dtype=np.float64)
+            ang = np.asarray(a, dtype=np.float64)[n, r]
+            dist = _collinear_distance(o64[n, 0], o64[n, 1], np.cos(ang), np.sin(ang),
+                                       ax, ay, bx, by)
+            np.minimum.at(best, (n, r), dist)
 
-    # ------------------------------------------------------------------------------
+    # --- boxes --------------------------------------------------------------------
     def collide_boxes(self, centers, headings, length, width):
         """The largest ``kind`` among the shapes each oriented rectangle overlaps.
 
@@ -455,14 +499,14 @@ class Scene:
             touches when it crosses the rectangle or lies inside it; a circle when its
             disc overlaps the rectangle (touching boundaries count).
 
-        In the box frame (x along the heading), with the segment's midpoint ``m``
-        and vector ``d`` there, the separating-axis test says they overlap iff
+        In the box frame (x along the heading), with a segment's midpoint ``m`` and
+        vector ``d`` there, the separating-axis theorem says they overlap iff
         ``|mx| <= L/2 + |dx|/2``, ``|my| <= W/2 + |dy|/2`` and
-        ``|d x m| <= L/2 |dy| + W/2 |dx|`` (the segment's normal). A circle overlaps iff
-        its centre is within ``r`` of the box: ``|max(|c| - (L/2, W/2), 0)| <= r``.
-        Box-frame coordinates are linear in the per-box basis
-        ``(cos h, sin h, X . (cos h, sin h), X x (cos h, sin h), Xx, Xy, 1)`` (X the
-        centre), so one matrix product gives them for every candidate.
+        ``|d x m| <= L/2 |dy| + W/2 |dx|`` (the segment's normal axis). A circle
+        overlaps iff its centre is within ``r`` of the box:
+        ``|max(|c| - (L/2, W/2), 0)| <= r``. Box-frame coordinates are linear in the
+        per-box basis ``(cos h, sin h, X . u, X x u, Xx, Xy, 1)`` (X the centre,
+        u = (cos h, sin h)), so one matrix product gives them for all candidates.
         """
         c = np.asarray(centers)
         h = np.asarray(headings)
@@ -471,46 +515,56 @@ class Scene:
         if h.shape != (c.shape[0],):
             raise ValueError(f"headings must have shape (N,) = ({c.shape[0]},) to match "
                              f"centers, got shape {h.shape}")
-        key = (length, width)
-        consts = self._box_cache.get(key)
-        if consts is None:
-            consts = self._box_consts(length, width)
-        seg_table, circ_table, seg_kind, circ_kind, test, limit, half = consts
-        N = c.shape[0]
-        if N == 1:
+        table = self._box_cache.get((length, width)) or self._box_table(length, width)
+        if c.shape[0] == 1:
             ((x, y),), hh = c.tolist(), float(h[0])
-            cell = 0 if seg_table.shape[0] == 1 else self._cell_of_point(x, y)
+            cell = 0 if table["one_list"] else self._cell_of_point(x, y)
+            block = table["blocks"].get(cell) or self._box_block(table, cell)
+            ws, wc, seg_kind, circ_kind, k, r2 = block
             cs, sn = math.cos(hh), math.sin(hh)
-            basis = np.array([[cs], [sn], [x * cs + y * sn], [x * sn - y * cs], [x], [y], [1.0]])
-            cells = slice(cell, cell + 1)
-        else:
-            c64 = c.astype(np.float64, copy=False)
-            cells = np.zeros(N, np.intp) if seg_table.shape[0] == 1 else self._cells(c64.copy())
-            h64 = h.astype(np.float64, copy=False)
-            cs, sn = np.cos(h64), np.sin(h64)
-            basis = np.empty((N, 7, 1))
-            basis[:, 0, 0], basis[:, 1, 0] = cs, sn
-            basis[:, 2, 0] = c64[:, 0] * cs + c64[:, 1] * sn
-            basis[:, 3, 0] = c64[:, 0] * sn - c64[:, 1] * cs
-            basis[:, 4:6, 0] = c64
-            basis[:, 6, 0] = 1.0
-        # segments: (|mx|, |my|, |dx|, |dy|, |d x m|) @ test <= limit, all three axes
-        idx = seg_table[cells]
+            local = np.array([cs, sn, x * cs + y * sn, x * sn - y * cs, x, y, 1.0]) @ k
+            result = -1
+            if ws:
+                feats = np.abs(local[:5 * ws].reshape(ws, 5))
+                hit = ((feats @ table["test"]) <= table["limit"]).all(axis=1)
+                result = int(np.maximum.reduce(seg_kind, where=hit, initial=-1))
+            if wc:
+                gap = np.maximum(np.abs(local[5 * ws:].reshape(wc, 2)) - table["half"], 0.0)
+                hit = (gap * gap).sum(axis=1) <= r2
+                result = max(result, int(np.maximum.reduce(circ_kind, where=hit, initial=-1)))
+            return np.array([result], dtype=np.int64)
+        return self._collide_batched(table, c.astype(np.float64, copy=False),
+                                     h.astype(np.float64, copy=False))
+
+    def _collide_batched(self, table, c, h):
+        N = c.shape[0]
+        cells = np.zeros(N, np.intp) if table["one_list"] else self._cells(c)
+        cs, sn = np.cos(h), np.sin(h)
+        basis = np.empty((N, 7, 1))
+        basis[:, 0, 0], basis[:, 1, 0] = cs, sn
+        basis[:, 2, 0] = c[:, 0] * cs + c[:, 1] * sn
+        basis[:, 3, 0] = c[:, 0] * sn - c[:, 1] * cs
+        basis[:, 4:6, 0] = c
+        basis[:, 6, 0] = 1.0
+        # segments: (|mx|, |my|, |dx|, |dy|, |d x m|) @ test <= limit on all three axes
+        idx = table["seg"][cells]
         w = idx.shape[1]
-        local = np.abs((self._box_q_seg[idx].reshape(N, w * 5, 7) @ basis).reshape(N, w, 5))
-        hit = ((local @ test) <= limit).all(axis=-1)
-        result = np.max(seg_kind[cells], axis=1, where=hit, initial=-1)
-        if circ_table.shape[1]:
-            idx = circ_table[cells]
-            w = idx.shape[1]
+        result = np.full(N, -1, dtype=np.int64)
+        if w:
+            feats = np.abs((self._box_q_seg[idx].reshape(N, w * 5, 7) @ basis).reshape(N, w, 5))
+            hit = ((feats @ table["test"]) <= table["limit"]).all(axis=-1)
+            result = np.maximum.reduce(table["seg_kind"][cells], axis=1, where=hit, initial=-1)
+        idx = table["circ"][cells]
+        w = idx.shape[1]
+        if w:
             local = (self._box_q_circ[idx].reshape(N, w * 2, 7) @ basis).reshape(N, w, 2)
-            gap = np.maximum(np.abs(local) - half, 0.0)           # centre to box, per axis
-            hit = np.einsum("nwk,nwk->nw", gap, gap) <= self._box_r2[idx]
-            np.maximum(result, np.max(circ_kind[cells], axis=1, where=hit, initial=-1),
-                       out=result)
+            gap = np.maximum(np.abs(local) - table["half"], 0.0)   # centre to box, per axis
+            hit = (gap * gap).sum(axis=-1) <= self._box_r2[idx]
+            np.maximum(result, np.maximum.reduce(table["circ_kind"][cells], axis=1, where=hit,
+                                                 initial=-1), out=result)
         return result
 
-    def _box_consts(self, length, width):
+    def _box_table(self, length, width):
         """Candidate tables and test matrices for one box size (cached by size)."""
         hl, hw = float(length) / 2, float(width) / 2
         if not (math.isfinite(hl) and math.isfinite(hw) and hl >= 0 and hw >= 0):
@@ -520,29 +574,46 @@ class Scene:
         radius = math.hypot(hl, hw)
         S, C = len(self.segments), len(self.circles)
         if radius <= self._pad - self._half_diag:
-            # a box outside the grid is then > its radius from every shape: clipping is safe
+            # then a box outside the grid is > its radius from every shape: clipping is safe
             reach = (radius + self._half_diag) * (1 + 1e-9) + 1e-9
-            seg_table, circ_table = _near_lists(self._centres, self.segments, self.circles, reach)
+            seg, seg_n, circ, circ_n = _near_lists(self._centres, self.segments, self.circles,
+                                                   reach)
+            one_list = False
         else:                                     # huge box: one list holding every shape
-            seg_table = np.arange(S + (S == 0), dtype=np.intp)[None]
-            circ_table = np.arange(C, dtype=np.intp)[None]
-        if C == 0:
-            circ_table = circ_table[:, :0]
-        seg_kind = np.append(self.segment_kind, -1)[seg_table]
-        circ_kind = np.append(self.circle_kind, -1)[circ_table]
-        test = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.5, 0.0, -hw],
-                         [0.0, -0.5, -hl], [0.0, 0.0, 1.0]])
-        limit = np.array([hl, hw, 0.0])
-        consts = (seg_table, circ_table, seg_kind, circ_kind, test, limit, np.array([hl, hw]))
+            seg, seg_n = np.arange(S, dtype=np.intp)[None], np.array([S])
+            circ, circ_n = np.arange(C, dtype=np.intp)[None], np.array([C])
+            one_list = True
+        table = {
+            "seg": seg, "seg_n": seg_n, "circ": circ, "circ_n": circ_n, "one_list": one_list,
+            "seg_kind": np.append(self.segment_kind, -1)[seg],
+            "circ_kind": np.append(self.circle_kind, -1)[circ],
+            "test": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.5, 0.0, -hw],
+                              [0.0, -0.5, -hl], [0.0, 0.0, 1.0]]),
+            "limit": np.array([hl, hw, 0.0]), "half": np.array([hl, hw]), "blocks": {},
+        }
         if len(self._box_cache) < 8:              # the World uses one or two car sizes
-            self._box_cache[(length, width)] = consts
-        return consts
+            self._box_cache[(length, width)] = table
+        return table
+
+    def _box_block(self, table, cell):
+        """One cell's exact lists for a one-box query: (Ws, Wc, kinds, kinds, K, r^2)."""
+        ws, wc = int(table["seg_n"][cell]), int(table["circ_n"][cell])
+        sid, cid = table["seg"][cell, :ws], table["circ"][cell, :wc]
+        k = np.concatenate([self._box_q_seg[sid].reshape(5 * ws, 7),
+                            self._box_q_circ[cid].reshape(2 * wc, 7)]).T
+        block = (ws, wc, self.segment_kind[sid], self.circle_kind[cid],
+                 np.ascontiguousarray(k), self._box_r2[cid])
+        if len(table["blocks"]) >= _CACHED_CELLS:
+            table["blocks"].clear()
+        table["blocks"][cell] = block
+        return block
 
     def _box_coefficients(self):
-        """Box-frame coordinate coefficients for each segment (S+1, 5, 7), circle (C+1, 2, 7).
+        """Box-frame coordinate coefficients per segment (S+1, 5, 7), circle (C+1, 2, 7).
 
         Basis (cos h, sin h, X . u, X x u, Xx, Xy, 1) with u = (cos h, sin h), X the box
-        centre. E.g. the box-frame x of point m is (m - X) . u = mx cos h + my sin h - X . u.
+        centre: e.g. the box-frame x of point m is (m - X) . u = mx cos h + my sin h - X . u.
+        The last rows are sentinels placed 1e12 m away (never touched).
         """
         ax, ay, bx, by = self.segments.T
         mx, my, dx, dy = (ax + bx) / 2, (ay + by) / 2, bx - ax, by - ay
@@ -553,7 +624,7 @@ class Scene:
         q[:S, 2, 0], q[:S, 2, 1] = dx, dy                         # box-frame d
         q[:S, 3, 0], q[:S, 3, 1] = dy, -dx
         q[:S, 4, 4], q[:S, 4, 5], q[:S, 4, 6] = dy, -dx, dx * my - dy * mx   # d x (m - X)
-        q[S, 0, 6] = 1e12                                         # sentinel: far away
+        q[S, 0, 6] = 1e12
         cx, cy, r = self.circles.T
         C = len(cx)
         qc = np.zeros((C + 1, 2, 7))

@@ -1,0 +1,162 @@
+"""Speed of ray casting and box collisions on a ~700-segment town (prints numbers, asserts none).
+
+Run ``python benchmarks/bench_geometry.py`` (``--quick`` for fewer repeats). Compares the
+all-pairs formula with the grid-indexed :class:`qavoid.geometry.Scene`, checks that they
+agree, and times the World's per-step calls: one car with 21 rays (7 sensors x a 3-ray
+cone) and one car's collision test, then 256 cars at once.
+"""
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from qavoid.geometry import Scene, cast_rays_allpairs
+
+SENSORS_DEG = np.array([0, 45, -45, 60, -60, 75, -75])
+CONE_DEG = np.array([-7.5, 0.0, 7.5])
+CAR_LENGTH, CAR_WIDTH = 4.5, 1.9
+
+
+def build_town(blocks=6, block=60.0, road=14.0, cars_per_side=4, seed=0):
+    """A town of ``blocks`` x ``blocks`` chamfered blocks, parked cars and circles.
+
+    Returns (segments (S, 4), circles (C, 3), kinds (S,), circle kinds (C,), road points
+    sampler). With the defaults: 288 block + 4 border + 416 car segments = 708, 20 circles.
+    """
+    rng = np.random.default_rng(seed)
+    pitch = block + road
+    segs, kinds = [], []
+
+    def polygon(points, kind):
+        for (x1, y1), (x2, y2) in zip(points, np.roll(points, -1, axis=0)):
+            segs.append((x1, y1, x2, y2))
+            kinds.append(kind)
+
+    chamfer = 4.0
+    for i in range(blocks):
+        for j in range(blocks):
+            x0, y0 = road + i * pitch, road + j * pitch
+            x1, y1 = x0 + block, y0 + block
+            polygon(np.array([(x0 + chamfer, y0), (x1 - chamfer, y0), (x1, y0 + chamfer),
+                              (x1, y1 - chamfer), (x1 - chamfer, y1), (x0 + chamfer, y1),
+                              (x0, y1 - chamfer), (x0, y0 + chamfer)]), 0)
+    size = road + blocks * pitch
+    polygon(np.array([(0, 0), (size, 0), (size, size), (0, size)]), 0)
+    # parked cars along the south and west kerbs of the blocks (random blocks)
+    n_cars = 0
+    while n_cars < 104:
+        i, j = rng.integers(blocks, size=2)
+        x0, y0 = road + i * pitch, road + j * pitch
+        for k in range(cars_per_side):
+            along = 8 + k * 12 + rng.uniform(-1, 1)
+            if rng.random() < 0.5:       # south kerb, car along x
+                cx, cy, heading = x0 + along, y0 - 1.2, 0.0
+            else:                        # west kerb, car along y
+                cx, cy, heading = x0 - 1.2, y0 + along, np.pi / 2
+            c, s = np.cos(heading), np.sin(heading)
+            corners = np.array([(-2.25, -0.95), (2.25, -0.95), (2.25, 0.95), (-2.25, 0.95)])
+            polygon(corners @ np.array([[c, s], [-s, c]]) + (cx, cy), 1)
+            n_cars += 1
+    # roundabouts at 10 junctions, 10 small bollards at random kerbs
+    jx = road / 2 + rng.choice(blocks + 1, 10) * pitch
+    jy = road / 2 + rng.choice(blocks + 1, 10) * pitch
+    circles = [(x, y, 3.0) for x, y in zip(jx, jy)]
+    circles += [(road + i * pitch + rng.uniform(0, block), road + j * pitch - 0.6, 0.4)
+                for i, j in rng.integers(blocks, size=(10, 2))]
+    circles = np.array(circles)
+    return (np.array(segs), circles, np.array(kinds), np.array([1] * 10 + [1] * 10), size,
+            pitch, road)
+
+
+def road_poses(n, size, pitch, road, rng):
+    """n random car poses (centres (n, 2), headings (n,)) on the town's roads."""
+    along = rng.uniform(road, size - road, n)
+    lane = rng.integers(0, round((size - road) / pitch) + 1, n) * pitch + rng.uniform(3, road - 3, n)
+    vertical = rng.random(n) < 0.5
+    centres = np.where(vertical[:, None], np.c_[lane, along], np.c_[along, lane])
+    headings = np.where(vertical, np.pi / 2, 0.0) + rng.normal(0, 0.3, n) + np.pi * (rng.random(n) < 0.5)
+    return centres, headings
+
+
+def _time(fn, repeats, number):
+    """Median over ``repeats`` of the mean time of ``number`` calls, seconds."""
+    fn()
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(number):
+            fn()
+        samples.append((time.perf_counter() - start) / number)
+    return float(np.median(samples))
+
+
+def run(quick=False):
+    """Run the benchmark; return a dict of the measured numbers (seconds, rays/s, ...)."""
+    reps = 3 if quick else 7
+    segs, circs, kinds, ckinds, size, pitch, road = build_town()
+    rng = np.random.default_rng(1)
+    max_range = 30.0
+    t0 = time.perf_counter()
+    scene = Scene(segs, circs, max_range, segment_kind=kinds, circle_kind=ckinds)
+    build_s = time.perf_counter() - t0
+    centres, headings = road_poses(256, size, pitch, road, rng)
+    angles7 = headings[:, None] + np.radians(SENSORS_DEG)
+    angles21 = (angles7[:, :, None] + np.radians(CONE_DEG)).reshape(256, -1)
+
+    ref = cast_rays_allpairs(centres, angles7, segs, circs, max_range)
+    got = scene.cast(centres, angles7)
+    got21 = scene.cast(centres, angles21)
+    ref21 = cast_rays_allpairs(centres, angles21, segs, circs, max_range)
+    one = np.concatenate([scene.cast(centres[i:i + 1], angles21[i:i + 1]) for i in range(256)])
+    max_diff = float(max(np.abs(ref - got).max(), np.abs(ref21 - got21).max(),
+                         np.abs(ref21 - one).max()))
+
+    t_all = _time(lambda: cast_rays_allpairs(centres, angles7, segs, circs, max_range), reps, 2)
+    t_scene = _time(lambda: scene.cast(centres, angles7), reps, 10)
+    rays = angles7.size
+    o1, a1, h1 = centres[:1], angles21[:1], headings[:1]
+    n_small = 300 if quick else 2000
+    t_cast1 = _time(lambda: scene.cast(o1, a1), reps, n_small)
+    t_box1 = _time(lambda: scene.collide_boxes(o1, h1, CAR_LENGTH, CAR_WIDTH), reps, n_small)
+    t_cast256 = _time(lambda: scene.cast(centres, angles21), reps, 20)
+    t_box256 = _time(lambda: scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH), reps, 50)
+    crashed = scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH)
+    return {
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
+        "numpy": np.__version__,
+        "segments": len(segs), "circles": len(circs), "grid": scene._shape,
+        "ray_candidates_max": (scene._ray_seg.shape[1], scene._ray_circ.shape[1]),
+        "ray_candidates_mean": (float(scene._ray_seg_n.mean()), float(scene._ray_circ_n.mean())),
+        "build_s": build_s,
+        "allpairs_rays_per_s": rays / t_all, "scene_rays_per_s": rays / t_scene,
+        "speedup": t_all / t_scene, "max_abs_diff": max_diff,
+        "cast_1x21_us": t_cast1 * 1e6, "collide_1_us": t_box1 * 1e6,
+        "cast_256x21_us": t_cast256 * 1e6, "collide_256_us": t_box256 * 1e6,
+        "boxes_touching": int((crashed >= 0).sum()),
+    }
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repeats")
+    r = run(quick=parser.parse_args().quick)
+    print(f"machine: {r['machine']}, numpy {r['numpy']}")
+    print(f"town: {r['segments']} segments, {r['circles']} circles; grid {r['grid']}, "
+          f"ray candidates per cell: max {r['ray_candidates_max']}, "
+          f"mean ({r['ray_candidates_mean'][0]:.1f}, {r['ray_candidates_mean'][1]:.1f}) (segments, circles); "
+          f"Scene built in {r['build_s'] * 1e3:.0f} ms")
+    print(f"256 cars x 7 rays: all-pairs {r['allpairs_rays_per_s']:,.0f} rays/s, "
+          f"Scene.cast {r['scene_rays_per_s']:,.0f} rays/s, speed-up {r['speedup']:.1f}x, "
+          f"max |difference| {r['max_abs_diff']:.2e} m")
+    print(f"1 car:    cast 21 rays {r['cast_1x21_us']:.1f} us, collide_boxes {r['collide_1_us']:.1f} us, "
+          f"sum {r['cast_1x21_us'] + r['collide_1_us']:.1f} us")
+    print(f"256 cars: cast 21 rays {r['cast_256x21_us']:.0f} us, collide_boxes {r['collide_256_us']:.0f} us, "
+          f"sum {r['cast_256x21_us'] + r['collide_256_us']:.0f} us "
+          f"({r['boxes_touching']} of 256 random road poses touch something)")
+
+
+if __name__ == "__main__":
+    main()
