@@ -134,9 +134,16 @@ class MLPQ:
         self.online = MLP((self.obs_dim, *c.hidden, self.n_actions), seed=np.random.default_rng(net_seed),
                           dtype=np.dtype(c.dtype).type)
         self.target = self.online if c.target_update == "none" else self.online.copy()
+        # Speed: every parameter (and gradient) array is a view into one flat vector, so
+        # the optimiser, the gradient clipping and the target update are one vectorised
+        # operation each instead of one per array (numpy's per-call cost dominates at
+        # these sizes). The maths is the same, element by element.
+        self._flat_params, self._flat_grads = _flatten(self.online)
+        self._grad_views = self.online.grads
+        self._target_flat = self._flat_params if self.target is self.online else _flatten(self.target)[0]
         self.replay = ReplayBuffer(c.buffer_size, self.obs_dim, seed=np.random.default_rng(replay_seed))
         self.rng = np.random.default_rng(act_seed)
-        self.optimiser = OPTIMIZERS[c.optimiser](self.online.params, lr=c.lr)
+        self.optimiser = OPTIMIZERS[c.optimiser]([self._flat_params], lr=c.lr)
         self.loss_fn = LOSSES[c.loss]
         self.steps = 0
         self.updates = 0
@@ -227,10 +234,12 @@ class MLPQ:
         loss, dq_taken = self.loss_fn(q_taken, td_target)
         dq = np.zeros_like(q)
         dq[self._rows, batch.action] = dq_taken                          # other actions: no gradient
-        grads = self.online.backward(dq)
+        grads = self.online.backward(dq)                                 # aligned with online.params
+        if grads[0] is not self._grad_views[0]:  # the MLP handed back new arrays: gather them
+            np.concatenate([g.ravel() for g in grads], out=self._flat_grads)
         if c.grad_clip:
-            clip_grad_norm(grads, c.grad_clip)
-        self.optimiser.step(grads)
+            clip_grad_norm([self._flat_grads], c.grad_clip)
+        self.optimiser.step([self._flat_grads])                          # updates every W, b in place
         self.updates += 1
         self._update_target()
         return loss
@@ -239,11 +248,10 @@ class MLPQ:
         c = self.config
         if c.target_update == "hard":
             if self.updates % c.target_update_every == 0:
-                self.target.load_params(self.online.params)
+                np.copyto(self._target_flat, self._flat_params)          # target <- online
         elif c.target_update == "polyak":
-            for t, p in zip(self.target.params, self.online.params):
-                t *= 1.0 - c.tau
-                t += c.tau * p
+            self._target_flat *= 1.0 - c.tau                             # target <- (1 - tau) target
+            self._target_flat += c.tau * self._flat_params               #           + tau online
 
     # ---- saving -------------------------------------------------------------------------
     def save(self, path, include_replay=False):
@@ -302,3 +310,21 @@ class MLPQ:
             r.size, r.ptr = size, int(replay["ptr"])
             r.rng.bit_generator.state = replay["rng_state"]
         return agent
+
+
+def _flatten(net):
+    """Make ``net.params`` and ``net.grads`` views into one flat vector each; returns the two vectors.
+
+    ``W1, b1, W2, ...`` keep their shapes and values; ``flat_params[k]`` and the views share
+    memory, so an in-place update of one is an update of the other. Call it before an
+    optimiser is built on the params.
+    """
+    flat_params = np.concatenate([p.ravel() for p in net.params])
+    flat_grads = np.zeros_like(flat_params)
+    params, grads, offset = [], [], 0
+    for p in net.params:
+        params.append(flat_params[offset:offset + p.size].reshape(p.shape))
+        grads.append(flat_grads[offset:offset + p.size].reshape(p.shape))
+        offset += p.size
+    net.params, net.grads = params, grads
+    return flat_params, flat_grads

@@ -1,0 +1,209 @@
+"""Speed of the learners: one MLPQ learning step, and training with the World in the loop.
+
+Measures, on this machine:
+
+1. One learning step of Algorithm 2 (7-256-4 network, minibatch 100, full 50,000-transition
+   buffer, Adam, Huber loss, double DQN target, gradient clipping, hard target update),
+   three ways: qavoid's ``MLPQ.learn``; a straightforward numpy version of the same step
+   (written below, the way one would write it first); and PyTorch, only if it is installed
+   (it is never a dependency of qavoid). Targets: ours <= straightforward numpy, and at least
+   3x faster than PyTorch.
+2. 100,000 training iterations of the 7-sensor MLPQ through ``train`` on a BatchWorld (World
+   steps, acting and bookkeeping included) against 100,000 bare learning steps.
+   Target: ratio <= 1.5.
+
+Run: ``python benchmarks/bench_learners.py`` (``--quick`` for a short run with fewer steps).
+"""
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+OBS_DIM, HIDDEN, N_ACTIONS, BATCH, BUFFER = 7, 256, 4, 100, 50_000
+GAMMA, LR, CLIP, TARGET_EVERY, DELTA = 0.95, 1e-3, 10.0, 500, 1.0
+
+
+def machine():
+    cpu = platform.processor() or "unknown CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return (f"{cpu}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}, numpy {np.__version__}")
+
+
+def random_buffer(rng):
+    """Replay contents: (obs, action, reward, next_obs, terminated) arrays of BUFFER rows."""
+    return (rng.random((BUFFER, OBS_DIM), dtype=np.float32), rng.integers(0, N_ACTIONS, BUFFER),
+            rng.choice(np.array([0.05, -5.0], np.float32), BUFFER, p=[0.97, 0.03]),
+            rng.random((BUFFER, OBS_DIM), dtype=np.float32), (rng.random(BUFFER) < 0.03).astype(np.float32))
+
+
+def time_per_call(fn, n, warmup=200):
+    for _ in range(warmup):
+        fn()
+    start = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - start) / n
+
+
+# ---- 1a. qavoid --------------------------------------------------------------------------
+def qavoid_step(data):
+    from qavoid.mlpq import MLPQ
+    agent = MLPQ(OBS_DIM, N_ACTIONS, hidden=(HIDDEN,), batch_size=BATCH, buffer_size=BUFFER, lr=LR, gamma=GAMMA,
+                 loss="huber", optimiser="adam", double_dqn=True, grad_clip=CLIP, target_update="hard",
+                 target_update_every=TARGET_EVERY, reward_scale=1.0, seed=0)
+    agent.replay.add_batch(*data)
+    return agent.learn
+
+
+# ---- 1b. the straightforward numpy version of the same step ---------------------------------
+def numpy_step(data):
+    obs_buf, act_buf, rew_buf, next_buf, term_buf = data
+    rng = np.random.default_rng(0)
+    W1 = (rng.standard_normal((OBS_DIM, HIDDEN)) * np.sqrt(2 / OBS_DIM)).astype(np.float32)
+    b1 = np.zeros(HIDDEN, np.float32)
+    W2 = (rng.standard_normal((HIDDEN, N_ACTIONS)) * np.sqrt(2 / HIDDEN)).astype(np.float32)
+    b2 = np.zeros(N_ACTIONS, np.float32)
+    params = [W1, b1, W2, b2]
+    target = [p.copy() for p in params]
+    m = [np.zeros_like(p) for p in params]
+    v = [np.zeros_like(p) for p in params]
+    state = {"t": 0}
+
+    def q_net(p, x):
+        return np.maximum(0, x @ p[0] + p[1]) @ p[2] + p[3]
+
+    def step():
+        idx = rng.integers(0, BUFFER, BATCH)
+        s, a, r, s2, d = obs_buf[idx], act_buf[idx], rew_buf[idx], next_buf[idx], term_buf[idx]
+        a2 = np.argmax(q_net(params, s2), axis=1)
+        y = r + GAMMA * (1 - d) * q_net(target, s2)[np.arange(BATCH), a2]
+        h_pre = s @ W1 + b1
+        h = np.maximum(0, h_pre)
+        q = h @ W2 + b2
+        e = q[np.arange(BATCH), a] - y
+        loss = np.mean(np.where(np.abs(e) <= DELTA, 0.5 * e ** 2, DELTA * (np.abs(e) - 0.5 * DELTA)))
+        dq = np.zeros_like(q)
+        dq[np.arange(BATCH), a] = np.clip(e, -DELTA, DELTA) / BATCH
+        dW2 = h.T @ dq
+        db2 = dq.sum(0)
+        dh = (dq @ W2.T) * (h_pre > 0)
+        dW1 = s.T @ dh
+        db1 = dh.sum(0)
+        grads = [dW1, db1, dW2, db2]
+        norm = np.sqrt(sum((g ** 2).sum() for g in grads))
+        if norm > CLIP:
+            grads = [g * (CLIP / norm) for g in grads]
+        state["t"] += 1
+        t = state["t"]
+        for i, (p, g) in enumerate(zip(params, grads)):
+            m[i] = 0.9 * m[i] + 0.1 * g
+            v[i] = 0.999 * v[i] + 0.001 * g ** 2
+            m_hat = m[i] / (1 - 0.9 ** t)
+            v_hat = v[i] / (1 - 0.999 ** t)
+            p -= LR * m_hat / (np.sqrt(v_hat) + 1e-8)
+        if t % TARGET_EVERY == 0:
+            for tp, p in zip(target, params):
+                tp[...] = p
+        return float(loss)
+
+    return step
+
+
+# ---- 1c. PyTorch (only if installed) -----------------------------------------------------
+def torch_step(data):
+    import torch
+    torch.manual_seed(0)
+    obs_buf, act_buf, rew_buf, next_buf, term_buf = (torch.as_tensor(x) for x in data)
+    net = torch.nn.Sequential(torch.nn.Linear(OBS_DIM, HIDDEN), torch.nn.ReLU(), torch.nn.Linear(HIDDEN, N_ACTIONS))
+    target = torch.nn.Sequential(torch.nn.Linear(OBS_DIM, HIDDEN), torch.nn.ReLU(),
+                                 torch.nn.Linear(HIDDEN, N_ACTIONS))
+    target.load_state_dict(net.state_dict())
+    opt = torch.optim.Adam(net.parameters(), lr=LR)
+    state = {"t": 0}
+
+    def step():
+        idx = torch.randint(0, BUFFER, (BATCH,))
+        s, a, r, s2, d = obs_buf[idx], act_buf[idx], rew_buf[idx], next_buf[idx], term_buf[idx]
+        with torch.no_grad():
+            a2 = net(s2).argmax(dim=1, keepdim=True)
+            y = r + GAMMA * (1 - d) * target(s2).gather(1, a2).squeeze(1)
+        q = net(s).gather(1, a[:, None]).squeeze(1)
+        loss = torch.nn.functional.smooth_l1_loss(q, y, beta=DELTA)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), CLIP)
+        opt.step()
+        state["t"] += 1
+        if state["t"] % TARGET_EVERY == 0:
+            target.load_state_dict(net.state_dict())
+        return loss.item()
+
+    return step, torch
+
+
+# ---- 2. training with the World in the loop -------------------------------------------------
+def training_ratio(iterations, n_cars):
+    from qavoid.mlpq import MLPQ
+    from qavoid.train import train
+    from qavoid.world import BatchWorld
+    world = BatchWorld(layout="train", sensors=7, n_cars=n_cars, seed=0)
+    # learning_starts=0: every iteration is a learning step, as in the bare loop below
+    agent = MLPQ(world.obs_dim, world.n_actions, learning_starts=0, seed=0)
+    start = time.perf_counter()
+    train(agent, world, iterations, seed=0, progress=False, log_every=10_000)
+    t_train = time.perf_counter() - start
+    bare = MLPQ(world.obs_dim, world.n_actions, seed=0)
+    bare.replay.add_batch(*random_buffer(np.random.default_rng(1)))
+    start = time.perf_counter()
+    for _ in range(iterations):
+        bare.learn()
+    t_bare = time.perf_counter() - start
+    return t_train, t_bare, agent.updates
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps (a rough measurement in seconds)")
+    parser.add_argument("--n-cars", type=int, default=16, help="cars in the BatchWorld of part 2")
+    args = parser.parse_args()
+    n_steps = 500 if args.quick else 5000
+    iterations = 10_000 if args.quick else 100_000
+    print(f"machine: {machine()}")
+    data = random_buffer(np.random.default_rng(0))
+
+    print(f"\n1. one learning step: {OBS_DIM}-{HIDDEN}-{N_ACTIONS}, batch {BATCH}, buffer {BUFFER:,}, Adam, "
+          f"Huber, double DQN, clip {CLIP:g} (mean of {n_steps:,} steps)")
+    t_ours = time_per_call(qavoid_step(data), n_steps)
+    t_numpy = time_per_call(numpy_step(data), n_steps)
+    print(f"   qavoid MLPQ.learn      {t_ours * 1e6:8.1f} us")
+    print(f"   straightforward numpy  {t_numpy * 1e6:8.1f} us   (ours / numpy = {t_ours / t_numpy:.2f}, target <= 1)")
+    try:
+        step, torch = torch_step(data)
+    except ImportError:
+        print("   PyTorch                not installed: skipped (pip install torch to compare)")
+    else:
+        t_torch = time_per_call(step, n_steps)
+        print(f"   PyTorch {torch.__version__:<14} {t_torch * 1e6:8.1f} us   ({torch.get_num_threads()} threads; "
+              f"torch / ours = {t_torch / t_ours:.2f}, target >= 3)")
+        torch.set_num_threads(1)
+        t_torch1 = time_per_call(step, n_steps)
+        print(f"   PyTorch, 1 thread      {t_torch1 * 1e6:8.1f} us   (torch / ours = {t_torch1 / t_ours:.2f})")
+
+    print(f"\n2. {iterations:,} iterations of 7-sensor MLPQ: train() on a BatchWorld of {args.n_cars} cars "
+          f"vs bare learning steps")
+    t_train, t_bare, updates = training_ratio(iterations, args.n_cars)
+    print(f"   train (World steps, acting, {updates:,} learning steps)  {t_train:7.2f} s "
+          f"({iterations / t_train:,.0f} it/s)")
+    print(f"   {iterations:,} bare learning steps                   {t_bare:7.2f} s")
+    print(f"   ratio train / bare = {t_train / t_bare:.2f} (target <= 1.5)")
+
+
+if __name__ == "__main__":
+    main()
