@@ -1,0 +1,255 @@
+"""The ``qavoid`` command line: train, eval, render and reproduce.
+
+::
+
+    qavoid train --agent mlpq --sensors 7 --iterations 100000 --out car.npz
+    qavoid eval car.npz                       # Table 2's counts on the test layout
+    qavoid render car.npz --gif car.gif       # or --png-dir DIR, or --window
+    qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
+
+Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
+setting) prints one line, ``qavoid: error: ...``, to stderr and exits with status 2 (bad
+arguments) or 1 (anything else); never a traceback.
+"""
+import argparse
+import dataclasses
+import os
+import sys
+
+import numpy as np
+
+EXIT_ERROR, EXIT_USAGE = 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its error printed as one line (no usage block)."""
+
+    def error(self, message):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _RandomPolicy:
+    """Uniformly random actions: the baseline for ``render --policy random``."""
+
+    def __init__(self, n_actions, seed=None):
+        self.n_actions = n_actions
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs, explore=False):
+        return int(self.rng.integers(self.n_actions))
+
+
+def _positive_int(text):
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _int_list(text):
+    try:
+        values = tuple(int(v.replace("_", "")) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers such as 3,5,7, got {text!r}") from None
+    return values
+
+
+def _layouts():
+    from qavoid.layouts import LAYOUT_NAMES
+
+    return list(LAYOUT_NAMES)
+
+
+# ---- commands -------------------------------------------------------------------------------
+
+def cmd_train(args):
+    from qavoid.reproduce import RunSpec, make_agent
+    from qavoid.train import train
+    from qavoid.world import World
+
+    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed)
+    spec = RunSpec(agent=args.agent, sensors=args.sensors, seed=args.seed, iterations=args.iterations,
+                   hidden=tuple(args.hidden), batch_size=args.batch_size, buffer_size=args.buffer_size)
+    agent = make_agent(spec, world)
+    history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False)
+    out_dir = os.path.dirname(os.path.abspath(args.out))
+    os.makedirs(out_dir, exist_ok=True)
+    agent.save(args.out)
+    crashes = int(history.crashes.sum())
+    print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, seed {args.seed}) for "
+          f"{args.iterations:,} iterations: {len(history.episode_return)} episodes, {crashes} crashes; "
+          f"saved {args.out}")
+    return 0
+
+
+def cmd_eval(args):
+    from qavoid.evaluation import evaluate
+    from qavoid.figures import load_agent, model_sensors
+    from qavoid.world import World
+
+    agent = load_agent(args.model)
+    sensors = model_sensors(agent)
+    world = World(layout=args.layout, sensors=sensors, seed=args.seed)
+    report = evaluate(agent, world, steps=args.steps)
+    print(f"{args.model}: {agent.kind}, {sensors} sensors, layout {args.layout}, seed {args.seed}")
+    print(report)
+    return 0
+
+
+def cmd_render(args):
+    from qavoid.figures import drive_frames, load_agent, model_sensors
+    from qavoid.render import save_gif, save_png
+    from qavoid.world import World
+
+    if (args.model is None) == (args.policy is None):
+        raise ValueError("render needs a model file or --policy random (exactly one of them)")
+    if not (args.gif or args.png_dir or args.window):
+        raise ValueError("render needs at least one output: --gif PATH, --png-dir DIR or --window")
+    if args.model is not None:
+        agent = load_agent(args.model)
+        sensors = model_sensors(agent)
+    else:
+        sensors = args.sensors
+    if args.window:
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human")
+        if args.model is None:
+            agent = _RandomPolicy(world.n_actions, seed=args.seed)
+        try:
+            obs, _ = world.reset()
+            world.render()
+            for _ in range(args.steps):
+                obs, _, terminated, truncated, _ = world.step(agent.act(obs, explore=False))
+                world.render()
+                if terminated or truncated:
+                    obs, _ = world.reset()
+        finally:
+            world.close()
+    if args.gif or args.png_dir:
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array")
+        if args.model is None:
+            agent = _RandomPolicy(world.n_actions, seed=args.seed)
+        try:
+            frames = drive_frames(agent, world, args.steps)
+        finally:
+            world.close()
+        if args.gif:
+            save_gif(frames, args.gif, fps=args.fps)
+            print(f"wrote {args.gif} ({len(frames)} frames)")
+        if args.png_dir:
+            os.makedirs(args.png_dir, exist_ok=True)
+            for i, frame in enumerate(frames):
+                save_png(frame, os.path.join(args.png_dir, f"frame_{i:04d}.png"))
+            print(f"wrote {len(frames)} PNG frames to {args.png_dir}")
+    return 0
+
+
+def cmd_reproduce(args):
+    from qavoid.reproduce import ReproduceConfig, log_stderr, reproduce
+
+    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ReproduceConfig)
+                 if getattr(args, f.name, None) is not None}
+    config = ReproduceConfig.quick(**overrides) if args.quick else ReproduceConfig(**overrides)
+    result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr)
+    stats = result["stats"]
+    print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(args.out, 'runs')}), "
+          f"{stats['trained']} trained, {len(stats['failed'])} failed")
+    for text, ok in result["targets"]:
+        print(f"{'PASS' if ok else 'FAIL'}: {text}")
+    print(f"report: {result['paths']['report']}")
+    return EXIT_ERROR if stats["failed"] else 0
+
+
+# ---- the parser -----------------------------------------------------------------------------
+
+def build_parser():
+    """The argparse parser of every subcommand (the ``reproduce`` options come from ReproduceConfig)."""
+    from qavoid.reproduce import ReproduceConfig
+
+    parser = _Parser(prog="qavoid", description="Obstacle avoidance with Q-learning (Arvinda & Senthilnath 2018), "
+                                                "rebuilt in numpy.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    layouts = _layouts()
+
+    p = sub.add_parser("train", help="train an agent and save it (.npz)",
+                       description="Train a Q-table or MLP agent on a World and save the model.")
+    p.add_argument("--agent", choices=("qtable", "mlpq"), default="mlpq", help="agent kind (default: mlpq)")
+    p.add_argument("--sensors", type=int, choices=(3, 5, 7), default=7, help="number of sensors (default: 7)")
+    p.add_argument("--layout", choices=layouts, default="train", help="layout to train on (default: train)")
+    p.add_argument("--iterations", type=_positive_int, default=100_000,
+                   help="training iterations, one car transition each (default: 100000, Table 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the World and the agent (default: 0)")
+    p.add_argument("--hidden", type=_int_list, default=(256,), help="MLP hidden widths, e.g. 256 or 128,128 (default: 256)")
+    p.add_argument("--batch-size", type=_positive_int, default=100, help="MLP minibatch size (default: 100)")
+    p.add_argument("--buffer-size", type=_positive_int, default=50_000, help="MLP replay buffer size (default: 50000)")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="do not print progress lines")
+    p.add_argument("--out", required=True, help="model file to write (.npz)")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a saved model as the paper does (Table 2)",
+                       description="Drive a saved model's greedy policy and print TP/FP/FN, precision, recall, "
+                                   "F1 and driving metrics. The sensors come from the model.")
+    p.add_argument("model", help="model file written by 'qavoid train' (or a reproduce run)")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--steps", type=_positive_int, default=17_492, help="steps to score (default: 17492, Table 2)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the test World (default: 1)")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("render", help="draw a policy driving: GIF, PNG frames or a window",
+                       description="Drive a saved model (or a random policy) and write a GIF, PNG frames, "
+                                   "or show a window.")
+    p.add_argument("model", nargs="?", help="model file (or use --policy random)")
+    p.add_argument("--policy", choices=("random",), help="drive a random policy instead of a model")
+    p.add_argument("--sensors", type=int, choices=(3, 5, 7), default=7, help="sensors for --policy random (default: 7)")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--steps", type=_positive_int, default=200, help="steps to drive (default: 200)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the World (default: 1)")
+    p.add_argument("--gif", help="write an animated GIF here")
+    p.add_argument("--fps", type=_positive_int, default=10, help="GIF frames per second (default: 10)")
+    p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
+    p.add_argument("--window", action="store_true", help="show a pygame window")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",
+                       description="Train and evaluate Table 1's grid in worker processes (cached), and write "
+                                   "report.md, fig4.png, a GIF, PNG frames and results.json.")
+    p.add_argument("--quick", action="store_true", help="a small grid that runs in under a minute")
+    p.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--out", default="qavoid-results", help="output directory (default: ./qavoid-results)")
+    for f in dataclasses.fields(ReproduceConfig):
+        if isinstance(f.default, tuple):
+            kind = _int_list
+        elif isinstance(f.default, int):
+            kind = int if "seed" in f.name else _positive_int
+        else:
+            kind = str
+        p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=None,
+                       help=f"{f.metadata['help']} (default: {_show(f.default)})")
+    p.set_defaults(func=cmd_reproduce)
+    return parser
+
+
+def _show(value):
+    return ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+
+
+def main(argv=None):
+    """Run the command line; returns the exit status (0 success, 1 error, 2 bad arguments)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, TypeError, OSError, RuntimeError, ImportError) as exc:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"qavoid {args.command}: error: {message}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print(f"qavoid {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
