@@ -76,6 +76,8 @@ class L298N:
 
     def __init__(self, gpio, ena, in1, in2, enb=None, in3=None, in4=None, frequency_hz=PWM_HZ):
         self.gpio = gpio
+        pins = [ch for ch in (in1, in2, ena, in3, in4, enb) if ch is not None]
+        gpio.setup(pins, gpio.OUT, initial=gpio.LOW)     # the whole module disabled before any PWM
         self.a = HBridge(gpio, ena, in1, in2, frequency_hz)
         self.b = None if enb is None else HBridge(gpio, enb, in3, in4, frequency_hz)
         self.bridges = [b for b in (self.a, self.b) if b is not None]

@@ -26,7 +26,7 @@ class SimHCSR04:
     ``numpy.random.Generator``. ``pings`` records ``(t_s, distance_m, echo_width_s)`` per ping.
     """
 
-    MIN_RANGE_M, MAX_RANGE_M = 0.02, 4.0
+    MAX_RANGE_M = 4.0
 
     def __init__(self, board, trig, echo, distance=1.0, *, echo_delay_s=430e-6,
                  speed_of_sound=343.0, no_target_s=0.038, noise_m=0.0, fault=None, seed=None):
@@ -68,7 +68,7 @@ class SimHCSR04:
         if d > self.MAX_RANGE_M or not math.isfinite(d):
             width = self.no_target_s
         else:
-            width = 2.0 * max(d, self.MIN_RANGE_M) / self.speed_of_sound
+            width = 2.0 * max(d, 0.0) / self.speed_of_sound   # under 2 cm: unreliable on a real module
         self._rise = t + self.echo_delay_s
         self._fall = self._rise + width
         self.pings.append((t, d, width))
