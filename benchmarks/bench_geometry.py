@@ -82,7 +82,8 @@ def road_poses(n, size, pitch, road, rng):
 
 
 def _time(fn, repeats, number):
-    """Median over ``repeats`` of the mean time of ``number`` calls, seconds."""
+    """Best over ``repeats`` of the mean time of ``number`` calls, seconds (the machine
+    may be shared: the best run is the least disturbed one)."""
     fn()
     samples = []
     for _ in range(repeats):
@@ -90,7 +91,7 @@ def _time(fn, repeats, number):
         for _ in range(number):
             fn()
         samples.append((time.perf_counter() - start) / number)
-    return float(np.median(samples))
+    return float(np.min(samples))
 
 
 def run(quick=False):

@@ -399,6 +399,8 @@ class Scene:
         """
         o, a = _rays_arrays(origins, angles)
         N, R = a.shape
+        if N == 0 or R == 0:
+            return np.full((N, R), self.max_range, dtype=_out_dtype(o.dtype, a.dtype, self._dtype))
         if N == 1:                 # the World's per-step call: a cached block, one product
             ((x, y),) = o.tolist()
             ws, wc, seg_ids, q = self._ray_block(self._cell_of_point(x, y))
@@ -419,8 +421,9 @@ class Scene:
         """The ray-test quantities for N origins: ((N, R, 4 Ws + 2 Wc), ids, Ws, Wc)."""
         N, R = a.shape
         cells = self._cells(o)
-        seg_ids, circ_ids = self._ray_seg[cells], self._ray_circ[cells]
-        ws, wc = seg_ids.shape[1], circ_ids.shape[1]
+        # rows list their shapes first: keep only as many columns as these cells need
+        ws, wc = int(self._ray_seg_n[cells].max()), int(self._ray_circ_n[cells].max())
+        seg_ids, circ_ids = self._ray_seg[cells, :ws], self._ray_circ[cells, :wc]
         m = np.zeros((N, 3, 4 * ws + 2 * wc))       # Q P per origin: what V multiplies
         px, py = o[:, 0, None], o[:, 1, None]
         if ws:
@@ -449,13 +452,19 @@ class Scene:
         if ws:
             seg = values[..., :4 * ws].reshape(N, R, 4, ws)
             denom = seg[..., :1, :]
-            parallel = np.count_nonzero(denom) < denom.size
-            if parallel:
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    tuv = seg[..., 1:, :] / denom     # nan/inf where parallel: no hit below
-            else:
-                tuv = seg[..., 1:, :] / denom         # (t, u, 1 - u)
-            ok = tuv.min(axis=2) >= 0
+            if N == 1:                                # cheap check on a small array
+                parallel = np.count_nonzero(denom) < denom.size
+                if parallel:
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        tuv = seg[..., 1:, :] / denom   # nan/inf where parallel: no hit below
+                else:
+                    tuv = seg[..., 1:, :] / denom       # (t, u, 1 - u)
+            else:                                     # let the FPU flag a zero denominator
+                flags = []
+                with np.errstate(divide="call", invalid="call", call=lambda *_: flags.append(1)):
+                    tuv = seg[..., 1:, :] / denom
+                parallel = bool(flags)
+            ok = np.minimum(np.minimum(tuv[..., 0, :], tuv[..., 1, :]), tuv[..., 2, :]) >= 0
             best = np.minimum.reduce(np.where(ok, tuv[..., 0, :], np.inf), axis=-1,
                                      initial=self.max_range)
             if parallel:
@@ -516,6 +525,8 @@ class Scene:
             raise ValueError(f"headings must have shape (N,) = ({c.shape[0]},) to match "
                              f"centers, got shape {h.shape}")
         table = self._box_cache.get((length, width)) or self._box_table(length, width)
+        if c.shape[0] == 0:
+            return np.zeros(0, dtype=np.int64)
         if c.shape[0] == 1:
             ((x, y),), hh = c.tolist(), float(h[0])
             cell = 0 if table["one_list"] else self._cell_of_point(x, y)
