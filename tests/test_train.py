@@ -197,3 +197,45 @@ def test_qtable_learns_to_stop_driving_into_the_wall():
     agent = QTable.for_world(world, bins=(1.5, 3.0), alpha=0.5, gamma=0.9, epsilon_decay_steps=3000, seed=0)
     history = train(agent, world, 8000, seed=0, log_every=1000, progress=False)
     assert history.crashes[-1] < history.crashes[0] / 5, history.crashes
+
+
+# ---- on the real World ----------------------------------------------------------------------
+def world_or_skip(batched, **kwargs):
+    world_module = pytest.importorskip("qavoid.world")
+    if batched:
+        return world_module.BatchWorld(layout="train", sensors=7, n_cars=16, seed=0, **kwargs)
+    return world_module.World(layout="train", sensors=7, seed=0, **kwargs)
+
+
+def test_training_on_the_world_cuts_crashes_and_raises_the_return():
+    world = world_or_skip(batched=True)
+    agent = QTable.for_world(world, epsilon_decay_steps=10_000, seed=0)
+    history = train(agent, world, 40_000, seed=0, log_every=5_000, progress=False)
+    first, last = history.episode_return[:50].mean(), history.episode_return[-50:].mean()
+    assert history.crashes[-1] < history.crashes[0] / 3, history.crashes
+    assert last > first + 200, (first, last)
+
+
+def test_mlpq_on_the_world_learns_within_a_short_run():
+    world = world_or_skip(batched=True)
+    agent = MLPQ(world.obs_dim, world.n_actions, epsilon_decay_steps=5_000, learning_starts=500, seed=0)
+    history = train(agent, world, 12_000, seed=0, log_every=3_000, progress=False)
+    assert history.crashes[-1] < history.crashes[0] / 2, history.crashes
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_resume_on_the_world_equals_the_uninterrupted_run(batched, tmp_path):
+    def fresh():
+        world = world_or_skip(batched, max_steps=150)
+        return MLPQ(world.obs_dim, world.n_actions, hidden=(32,), buffer_size=2000, learning_starts=100,
+                    epsilon_decay_steps=1000, seed=1), world
+    ckpt = tmp_path / "ckpt.npz"
+    agent, world = fresh()
+    full = train(agent, world, 1600, seed=2, log_every=400, progress=False, checkpoint_every=800,
+                 checkpoint_path=ckpt)
+    agent2, world2 = fresh()
+    resumed = train(agent2, world2, 1600, seed=2, log_every=400, progress=False, resume=ckpt)
+    for name, value in full.to_dict().items():
+        np.testing.assert_array_equal(value, resumed.to_dict()[name], err_msg=name)
+    np.testing.assert_array_equal(agent.online.params[0], agent2.online.params[0])
+    assert full.episode_return.size > 5  # episodes did cross the checkpoint
