@@ -46,9 +46,10 @@ def ref_ray_segment(px, py, ang, x1, y1, x2, y2, tol=1e-9):
     t = (rx * (-ey) - (-ex) * ry) / det
     u = (dx * ry - rx * dy) / det
     slack = tol * (1 + abs(t) + math.hypot(rx, ry))
-    if min(abs(t), abs(u) * scale, abs(1 - u) * scale) < slack:
-        raise Ambiguous("grazing an endpoint or starting on the line")
-    return t if (t >= 0 and 0 <= u <= 1) else INF
+    margin = min(t, u * scale, (1 - u) * scale)    # >= 0: hit
+    if abs(margin) < slack:
+        raise Ambiguous("grazing an endpoint or starting on the segment")
+    return t if margin > 0 else INF
 
 
 def ref_ray_circle(px, py, ang, cx, cy, r, tol=1e-9):
