@@ -42,7 +42,10 @@ def ref_ray_segment(px, py, ang, x1, y1, x2, y2, tol=1e-9):
         return max(min(ta, tb), 0.0)               # collinear: nearest point ahead
     scale = math.hypot(ex, ey)
     if abs(det) < tol * max(scale, 1):
-        raise Ambiguous("nearly parallel")
+        side_a, side_b = rx * dy - ry * dx, (x2 - px) * dy - (y2 - py) * dx
+        if min(abs(side_a), abs(side_b)) > 1e-6 and (side_a > 0) == (side_b > 0):
+            return INF                             # nearly parallel, clearly off the line
+        raise Ambiguous("nearly parallel, near the ray's line")
     t = (rx * (-ey) - (-ex) * ry) / det
     u = (dx * ry - rx * dy) / det
     slack = tol * (1 + abs(t) + math.hypot(rx, ry))
