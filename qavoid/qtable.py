@@ -136,6 +136,7 @@ class QTable:
         self.rng = np.random.default_rng(seed)
         self.discretiser = discretiser
         self.q = np.zeros((self.n_states, self.n_actions), dtype=np.float64)
+        self.visits = np.zeros(self.n_states, dtype=np.int64)  # updates made from each state
         self.steps = 0  # number of updates so far; drives the epsilon schedule
 
     @classmethod
@@ -164,6 +165,7 @@ class QTable:
         td_target = float(reward) + self.gamma * self.q[s_next].max() * (1.0 - float(bool(terminated)))
         td_error = td_target - self.q[s, a]
         self.q[s, a] += self.alpha * td_error
+        self.visits[s] += 1
         self.steps += 1
         return float(td_error)
 
@@ -224,23 +226,22 @@ class QTable:
         return self.discretiser(np.asarray(obs).reshape(-1, np.shape(obs)[-1]))
 
     # ---- views -------------------------------------------------------------------------
-    def policy_text(self, states=None, visited_only=True):
-        """The greedy policy as text, one line per state: bins (or index) -> best action and its Q.
+    def policy_text(self, states=None, top=None):
+        """The greedy policy as text, one line per state: bins (or index) -> best action, its Q, visits.
 
-        ``states`` selects the states to list (default: all, or only the visited ones, i.e.
-        rows that are not all zero, when ``visited_only``).
+        ``states`` selects the states to list; by default the visited states, most visited
+        first, at most ``top`` of them.
         """
         if states is None:
-            states = np.arange(self.n_states)
-            if visited_only:
-                states = states[np.any(self.q != 0.0, axis=1)]
+            visited = np.flatnonzero(self.visits)
+            states = visited[np.argsort(-self.visits[visited], kind="stable")][:top]
         names = ACTION_NAMES if self.n_actions == len(ACTION_NAMES) else [str(a) for a in range(self.n_actions)]
         labels = [self.discretiser.describe(s) if self.discretiser is not None else f"state {s}" for s in states]
         width = max((len(label) for label in labels), default=0)
         lines = []
         for s, label in zip(states, labels):
             a = int(np.argmax(self.q[s]))
-            lines.append(f"{label:<{width}} -> {names[a]:<7} (Q = {self.q[s, a]:8.2f})")
+            lines.append(f"{label:<{width}} -> {names[a]:<7} (Q = {self.q[s, a]:8.2f}, {self.visits[s]:,} visits)")
         return "\n".join(lines)
 
     # ---- saving ------------------------------------------------------------------------
@@ -258,7 +259,7 @@ class QTable:
 
     def save(self, path):
         """Write the table, hyperparameters, discretiser and RNG state to ``path`` (.npz, atomic)."""
-        save_npz(path, self.kind, self.format_version, {"q": self.q}, self.config())
+        save_npz(path, self.kind, self.format_version, {"q": self.q, "visits": self.visits}, self.config())
 
     @classmethod
     def load(cls, path):
@@ -276,6 +277,7 @@ class QTable:
         except (KeyError, TypeError) as exc:
             raise ValueError(f"file {str(path)!r} has an incomplete qtable config: {exc!r}") from exc
         agent.q[...] = require_array(arrays, "q", agent.q.shape, path, dtype=np.float64)
+        agent.visits[...] = require_array(arrays, "visits", agent.visits.shape, path, dtype=np.int64)
         return agent
 
     # ---- argument checks ---------------------------------------------------------------

@@ -181,3 +181,19 @@ def test_load_rejects_wrong_shaped_weights_and_other_kinds(tmp_path):
     path.write_bytes(b"\x00" * 100)
     with pytest.raises(ValueError, match="not an .npz"):
         MLPQ.load(path)
+
+
+def test_train_mlpq_example_runs_fast_and_writes_its_files(tmp_path):
+    import pathlib
+    import runpy
+    import sys
+    pytest.importorskip("qavoid.world")
+    script = pathlib.Path(__file__).resolve().parent.parent / "examples" / "train_mlpq.py"
+    argv, sys.argv = sys.argv, [str(script), "--fast", "--out", str(tmp_path)]
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    finally:
+        sys.argv = argv
+    agent = MLPQ.load(tmp_path / "mlpq.npz")
+    assert agent.online.sizes == (7, 256, 4)
+    assert (tmp_path / "loss.png").stat().st_size > 1000 and (tmp_path / "history.npz").exists()

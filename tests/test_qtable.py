@@ -180,7 +180,9 @@ def test_for_world_takes_observations_and_learns_through_them():
     assert agent.q[s, 0] == -500.0 and agent.q[s, 2] == 5.0
     assert agent.act(near, explore=False) == 2
     assert agent.act_batch(np.stack([near, near]), explore=False).tolist() == [2, 2]
-    assert "<2 | >=5 | >=5 -> LEFT" in agent.policy_text()
+    text = agent.policy_text()
+    assert text.splitlines()[0].startswith("<2 | >=5 | >=5 -> LEFT") and "2 visits" in text
+    assert len(text.splitlines()) == 1  # only the one visited state
 
 
 def test_save_load_round_trip_keeps_table_discretiser_and_rng(tmp_path):
@@ -191,6 +193,7 @@ def test_save_load_round_trip_keeps_table_discretiser_and_rng(tmp_path):
     agent.save(path)
     loaded = QTable.load(path)
     np.testing.assert_array_equal(loaded.q, agent.q)
+    np.testing.assert_array_equal(loaded.visits, agent.visits)
     assert loaded.discretiser.edges_m == agent.discretiser.edges_m
     assert loaded.steps == agent.steps and loaded.epsilon == agent.epsilon
     obs = np.random.default_rng(1).random((64, 3)).astype(np.float32)
@@ -202,9 +205,24 @@ def test_load_rejects_a_table_of_the_wrong_shape(tmp_path):
     agent = QTable(6, 4)
     config = agent.config()
     path = tmp_path / "bad.npz"
-    save_npz(path, "qtable", 1, {"q": np.zeros((5, 4))}, config)
+    save_npz(path, "qtable", 1, {"q": np.zeros((5, 4)), "visits": np.zeros(6, int)}, config)
     with pytest.raises(ValueError, match=r"'q' has shape \(5, 4\), expected \(6, 4\)"):
         QTable.load(path)
     save_npz(path, "mlpq", 1, {"q": np.zeros((6, 4))}, config)
     with pytest.raises(ValueError, match="holds a 'mlpq', expected 'qtable'"):
         QTable.load(path)
+
+
+def test_train_qtable_example_runs_fast_and_writes_its_files(tmp_path):
+    import pathlib
+    import runpy
+    import sys
+    pytest.importorskip("qavoid.world")
+    script = pathlib.Path(__file__).resolve().parent.parent / "examples" / "train_qtable.py"
+    argv, sys.argv = sys.argv, [str(script), "--fast", "--out", str(tmp_path)]
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    finally:
+        sys.argv = argv
+    assert QTable.load(tmp_path / "qtable.npz").q.shape == (4 ** 7, 4)
+    assert (tmp_path / "loss.png").stat().st_size > 1000 and (tmp_path / "history.npz").exists()
