@@ -270,9 +270,9 @@ class Scene:
     ``w x e = (Ax - px) ey - (Ay - py) ex = (A x e) - ey px + ex py``. So the scene
     stores, per shape, the 3x4 matrices ``Q`` with ``value = V^T Q P`` of
     ``d x e``, ``w x e``, ``w x d``, ``d x e - w x d`` (segments) and ``b``, ``g``
-    (circles). A one-origin query is then one matrix product ``(V P^T) . Q_cell``
-    over the cell's cached block; a batched query computes ``Q P`` per origin from
-    the shapes' coordinates and does one batched product with ``V``. One division
+    (circles). A one-origin query is then two matrix products, ``(Q_cell P) V``, over
+    the cell's cached block; a batched query computes ``Q P`` per origin from the
+    shapes' coordinates and does one batched product with ``V``. One division
     gives ``(t, u, 1 - u)``; the ray hits where all three are ``>= 0``.
 
     :meth:`collide_boxes` uses a second grid, built lazily per box size, of the
@@ -324,6 +324,7 @@ class Scene:
                                     [(np.nan, np.nan, 0.0)]])
         self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
         self._ray_blocks = {}
+        self._v_rows = {}
         self._box_cache = {}
 
     @staticmethod
@@ -371,14 +372,14 @@ class Scene:
         return i * ny + j
 
     def _ray_block(self, cell):
-        """(Ws, Wc, segment ids (1, Ws), Q block (12, 4 Ws + 2 Wc)) of one cell, cached."""
+        """(Ws, Wc, segment ids (1, Ws), Q block ((4 Ws + 2 Wc) 3, 4)) of one cell, cached."""
         block = self._ray_blocks.get(cell)
         if block is None:
             ws, wc = int(self._ray_seg_n[cell]), int(self._ray_circ_n[cell])
             sid, cid = self._ray_seg[cell, :ws], self._ray_circ[cell, :wc]
             q = np.concatenate([self._q_seg[sid].transpose(1, 0, 2, 3).reshape(4 * ws, 12),
                                 self._q_circ[cid].transpose(1, 0, 2, 3).reshape(2 * wc, 12)])
-            block = (ws, wc, sid[None], np.ascontiguousarray(q.T))
+            block = (ws, wc, sid[None], np.ascontiguousarray(q).reshape(-1, 4))
             if len(self._ray_blocks) >= _CACHED_CELLS:
                 self._ray_blocks.clear()
             self._ray_blocks[cell] = block
@@ -404,12 +405,13 @@ class Scene:
         if N == 1:                 # the World's per-step call: a cached block, one product
             ((x, y),) = o.tolist()
             ws, wc, seg_ids, q = self._ray_block(self._cell_of_point(x, y))
-            v = np.empty((R, 3, 1))
-            np.cos(a[0], out=v[:, 0, 0])
-            np.sin(a[0], out=v[:, 1, 0])
-            v[:, 2] = 1.0
-            vp = (v * np.array([1.0, x, y, x * x + y * y])).reshape(R, 12)
-            values = (vp @ q)[None]
+            v = self._v_rows.get(R)
+            if v is None:
+                v = self._v_rows[R] = np.ones((3, R))   # rows cos, sin, 1 (reused)
+            np.cos(a[0], out=v[0])
+            np.sin(a[0], out=v[1])
+            qp = q @ np.array([1.0, x, y, x * x + y * y])          # Q P per column
+            values = (qp.reshape(-1, 3) @ v)[None]
         else:
             values, seg_ids, ws, wc = self._batched_values(o.astype(np.float64, copy=False), a)
         best = self._nearest(values, seg_ids, ws, wc, o, a)
@@ -418,7 +420,7 @@ class Scene:
         return best
 
     def _batched_values(self, o, a):
-        """The ray-test quantities for N origins: ((N, R, 4 Ws + 2 Wc), ids, Ws, Wc)."""
+        """The ray-test quantities for N origins: ((N, 4 Ws + 2 Wc, R), ids, Ws, Wc)."""
         N, R = a.shape
         cells = self._cells(o)
         # rows list their shapes first: keep only as many columns as these cells need
@@ -440,44 +442,48 @@ class Scene:
             mc = m[:, :, 4 * ws:].reshape(N, 3, 2, wc)
             mc[:, 0, 0], mc[:, 1, 0] = fx, fy         # b = f . d
             mc[:, 2, 1] = fx * fx + fy * fy - r2      # g = |f|^2 - r^2
-        v = np.empty((N, R, 3))
-        np.cos(a, out=v[..., 0])
-        np.sin(a, out=v[..., 1])
-        v[..., 2] = 1.0
-        return v @ m, seg_ids, ws, wc
+        v = np.empty((N, 3, R))
+        np.cos(a, out=v[:, 0])
+        np.sin(a, out=v[:, 1])
+        v[:, 2] = 1.0
+        return np.matmul(m.transpose(0, 2, 1), v), seg_ids, ws, wc
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
-        """Nearest hit per ray from the (N, R, 4 Ws + 2 Wc) quantities: (N, R) float64."""
-        N, R = values.shape[:2]
+        """Nearest hit per ray from the (N, 4 Ws + 2 Wc, R) quantities: (N, R) float64.
+
+        Candidates run along axis 1 and rays along the last axis, so that every
+        elementwise step below loops over long contiguous runs.
+        """
+        N, R = values.shape[0], values.shape[2]
         if ws:
-            seg = values[..., :4 * ws].reshape(N, R, 4, ws)
-            denom = seg[..., :1, :]
+            seg = values[:, :4 * ws].reshape(N, 4, ws, R)
+            denom = seg[:, :1]
             if N == 1:                                # cheap check on a small array
                 parallel = np.count_nonzero(denom) < denom.size
                 if parallel:
                     with np.errstate(divide="ignore", invalid="ignore"):
-                        tuv = seg[..., 1:, :] / denom   # nan/inf where parallel: no hit below
+                        tuv = seg[:, 1:] / denom    # nan/inf where parallel: no hit below
                 else:
-                    tuv = seg[..., 1:, :] / denom       # (t, u, 1 - u)
+                    tuv = seg[:, 1:] / denom        # (t, u, 1 - u)
             else:                                     # let the FPU flag a zero denominator
                 flags = []
                 with np.errstate(divide="call", invalid="call", call=lambda *_: flags.append(1)):
-                    tuv = seg[..., 1:, :] / denom
+                    tuv = seg[:, 1:] / denom
                 parallel = bool(flags)
-            ok = np.minimum(np.minimum(tuv[..., 0, :], tuv[..., 1, :]), tuv[..., 2, :]) >= 0
-            best = np.minimum.reduce(np.where(ok, tuv[..., 0, :], np.inf), axis=-1,
+            ok = np.minimum(np.minimum(tuv[:, 0], tuv[:, 1]), tuv[:, 2]) >= 0
+            best = np.minimum.reduce(np.where(ok, tuv[:, 0], np.inf), axis=1,
                                      initial=self.max_range)
             if parallel:
                 self._add_collinear(best, seg, seg_ids, o, a)
         else:
             best = np.full((N, R), self.max_range)
         if wc:
-            b = values[..., 4 * ws:4 * ws + wc]
-            g = values[..., 4 * ws + wc:]
+            b = values[:, 4 * ws:4 * ws + wc]
+            g = values[:, 4 * ws + wc:]
             disc = b * b - g
             root = np.sqrt(np.maximum(disc, 0.0))
             ok = np.minimum(disc, b + root) >= 0     # real roots, the far one ahead
-            near = np.minimum.reduce(np.where(ok, b - root, np.inf), axis=-1,
+            near = np.minimum.reduce(np.where(ok, b - root, np.inf), axis=1,
                                      initial=self.max_range)
             np.minimum(best, near, out=best)
             np.maximum(best, 0.0, out=best)          # a ray starting inside a circle reads 0
@@ -485,7 +491,7 @@ class Scene:
 
     def _add_collinear(self, best, seg, seg_ids, o, a):
         """Fold in the segments lying on a ray's own line (rare: exact zeros only)."""
-        n, r, j = np.nonzero((seg[..., 0, :] == 0) & (seg[..., 1, :] == 0) & (seg[..., 2, :] == 0))
+        n, j, r = np.nonzero((seg[:, 0] == 0) & (seg[:, 1] == 0) & (seg[:, 2] == 0))
         if len(n):
             ax, ay, bx, by = self.segments[seg_ids[n, j]].T
             o64 = np.asarray(o, dtype=np.float64)
