@@ -8,7 +8,7 @@ from qavoid.pi import HCSR04, L298N, SensorError, sim
 
 @pytest.fixture
 def board():
-    return sim.Board(clock=sim.VirtualClock())
+    return sim.Board(clock=sim.VirtualClock(tick_s=1e-6))
 
 
 def ping(G, board, trig=23, high_s=10e-6):

@@ -15,10 +15,11 @@ from .control import FAULT, GO, STOP, ControlLoop, RunSummary, SafetyGate, StopG
 from .hcsr04 import HCSR04, Reading, SensorError
 from .l298n import L298N, HBridge
 from .policy import PolicyRunner, load_agent, wheel_speeds
+from .wiring import Wiring, attach_sim_car
 
 __all__ = ["gpio", "HCSR04", "Reading", "SensorError", "L298N", "HBridge", "SafetyGate",
            "Watchdog", "ControlLoop", "StopGo", "PolicyRunner", "RunSummary", "Terminated",
-           "load_agent", "wheel_speeds", "GO", "STOP", "FAULT"]
+           "load_agent", "wheel_speeds", "Wiring", "attach_sim_car", "GO", "STOP", "FAULT"]
 
 
 def _real_gpio():

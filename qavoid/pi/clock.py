@@ -6,14 +6,16 @@ clock object, never the ``time`` module directly, so one switch makes a whole ru
 * :class:`RealClock` reads ``time.perf_counter`` and sleeps with ``time.sleep``. Periodic jobs run
   on a daemon thread.
 * :class:`VirtualClock` holds its own time, in seconds. ``sleep(dt)`` moves it forward by exactly
-  ``dt`` and returns at once; every ``now()`` moves it forward by ``tick_s`` (1 us by default), so
-  a busy-wait loop such as ``while GPIO.input(ECHO) == 0: pass`` still ends. Periodic jobs
+  ``dt`` and returns at once; every ``now()`` moves it forward by ``tick_s`` (5 us by default,
+  about what a GPIO read or a clock read costs in Python on a Pi 3), so a busy-wait loop such as
+  ``while GPIO.input(ECHO) == 0: pass`` still ends, and measures to about 0.2 cm. Periodic jobs
   (``every``) run on the thread that advances the clock, at their exact virtual times. The
   virtual clock is meant for single-threaded programs plus its own periodic jobs.
 
 The original ``time`` functions are captured here at import, so patching ``time.sleep`` etc.
 (which :func:`qavoid.pi.sim.install` does in virtual-clock mode) never affects these clocks.
 """
+import math
 import threading
 import time
 
@@ -68,13 +70,14 @@ class VirtualClock:
 
     virtual = True
 
-    def __init__(self, start_s=0.0, tick_s=1e-6, epoch_s=None):
+    def __init__(self, start_s=0.0, tick_s=5e-6, epoch_s=None):
         if tick_s < 0:
             raise ValueError(f"tick_s must be >= 0, got {tick_s!r}")
         self._t = float(start_s)
         self.tick_s = float(tick_s)
         self.epoch_s = _time() if epoch_s is None else float(epoch_s)
-        self._timers = []          # [next_time, period, fn, alive]
+        self._timers = []          # _VirtualTimer objects
+        self._next_due = math.inf  # earliest next_s of a live timer (cancelled ones may linger)
         self._listeners = []       # fn(now) after every advance
         self._lock = threading.RLock()
         self._firing = False
@@ -105,6 +108,7 @@ class VirtualClock:
         timer = _VirtualTimer(self._t + period_s, period_s, fn)
         with self._lock:
             self._timers.append(timer)
+            self._next_due = min(self._next_due, timer.next_s)
         return timer
 
     def on_advance(self, fn):
@@ -112,6 +116,11 @@ class VirtualClock:
         self._listeners.append(fn)
 
     def _advance_to(self, target):
+        if target < self._next_due or self._firing:     # the common case: no job due
+            self._t = max(self._t, target)
+            for fn in self._listeners:
+                fn(self._t)
+            return
         # fire periodic jobs at their exact times on the way to target
         while True:
             due = [tm for tm in self._timers if tm.alive and tm.next_s <= target]
@@ -126,6 +135,7 @@ class VirtualClock:
             finally:
                 self._firing = False
         self._timers = [tm for tm in self._timers if tm.alive]
+        self._next_due = min((tm.next_s for tm in self._timers), default=math.inf)
         self._t = max(self._t, target)
         for fn in self._listeners:
             fn(self._t)

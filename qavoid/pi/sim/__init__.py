@@ -24,11 +24,11 @@ import types
 
 from ..clock import RealClock, VirtualClock
 from .board import Board
-from .devices import SimCar, SimHCSR04, SimL298N, SimMotor
+from .devices import Corridor, SimCar, SimHCSR04, SimL298N, SimMotor
 from .rpigpio import make_gpio
 
 __all__ = ["install", "uninstall", "installed", "make_gpio", "Board", "RealClock",
-           "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar"]
+           "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar", "Corridor"]
 
 _TIME_NAMES = ("sleep", "time", "perf_counter", "monotonic", "time_ns", "perf_counter_ns",
                "monotonic_ns")

@@ -8,7 +8,7 @@
 * :class:`SimMotor` is one bridge of an L298N with its DC motor: EN (PWM duty) and IN1/IN2 give
   forward, reverse, brake or coast (the datasheet's truth table), the duty passes a dead-band, and
   the speed follows the command with a first-order lag. :class:`SimL298N` holds the two bridges.
-* :class:`SimCar` is a differential-drive car: two motors move a World car through
+* :class:`SimCar` is a differential-drive car: two motors move a World car (or a :class:`Corridor`) through
   ``world.step_control(speed_sign, turn)`` and the World tells the sonar its distance.
 """
 import math
@@ -185,3 +185,33 @@ class SimCar:
     def front_distance_m(self):
         self.sync()
         return self.world.front_distance_m() / self.distance_scale
+
+
+class Corridor:
+    """A straight track with boxes on it: the smallest World-like object a :class:`SimCar` can drive.
+
+    The car starts at ``x = 0`` facing the boxes at ``obstacles_m`` (metres along the track) and
+    moves ``speed_sign * max_speed_mps * dt`` per step (``turn`` is ignored). ``front_distance_m``
+    is the gap from the front bumper to the nearest box ahead (``inf`` if none). Reaching a box is
+    a crash (``terminated``). ``obstacles_m`` may be changed at any time, e.g. to clear the road.
+    """
+
+    def __init__(self, obstacles_m=(1.0,), max_speed_mps=0.5, dt=0.01):
+        self.obstacles_m = list(obstacles_m)
+        self.max_speed_mps, self.dt = float(max_speed_mps), float(dt)
+        self.x = 0.0
+
+    def reset(self, seed=None):
+        self.x = 0.0
+        return None, {}
+
+    def step_control(self, speed_sign, turn):
+        self.x += float(speed_sign) * self.max_speed_mps * self.dt
+        gap = self.front_distance_m()
+        crashed = gap <= 0.0
+        info = {"collision": "obstacle" if crashed else None, "distances": [gap]}
+        return None, (-500.0 if crashed else 5.0), crashed, False, info
+
+    def front_distance_m(self):
+        ahead = [b - self.x for b in self.obstacles_m if b - self.x > -0.05]
+        return max(min(ahead), 0.0) if ahead else math.inf
