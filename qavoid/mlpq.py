@@ -17,7 +17,7 @@ Rewards enter the network multiplied by ``reward_scale`` (the paper's -500 / +5 
 :meth:`MLPQ.q_values` divides it out again, so its values are in the paper's reward units.
 """
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,50 +29,50 @@ from qavoid.replay import ReplayBuffer
 TARGET_UPDATES = ("hard", "polyak", "none")
 
 
+def _field(default, help_text):
+    """A dataclass field carrying its one-line description (``MLPQConfig.help()`` reads it)."""
+    return field(default=default, metadata={"help": help_text})
+
+
 @dataclass
 class MLPQConfig:
-    """Hyperparameters of :class:`MLPQ`, one per field (the CLI and the docs read these)."""
+    """Hyperparameters of :class:`MLPQ`, one per field; ``MLPQConfig.help()`` lists them.
 
-    hidden: tuple = (256,)
-    """Widths of the hidden ReLU layers (paper, Table 1: one layer of 256)."""
-    batch_size: int = 100
-    """Transitions per minibatch (paper, Table 1: 40, 100 or 400; Table 2 uses 100)."""
-    buffer_size: int = 50_000
-    """Replay buffer capacity in transitions (paper, Table 1: 10,000 or 50,000)."""
-    lr: float = 1e-3
-    """Optimiser learning rate (the paper's 0.9 is not a workable Adam step size)."""
-    gamma: float = 0.95
-    """Discount factor: 0.95 looks about 20 steps (20 m at 10 m/s) ahead."""
-    loss: str = "huber"
-    """TD loss on Q(s, a) - td_target: "huber", "mse" or "l1" (the paper's equation 2)."""
-    optimiser: str = "adam"
-    """Gradient-descent rule: "adam", "sgd", "momentum" or "rmsprop"."""
-    epsilon_start: float = 1.0
-    """Exploration rate at the first step."""
-    epsilon_end: float = 0.02
-    """Exploration rate after epsilon_decay_steps transitions (then constant)."""
-    epsilon_decay_steps: int = 30_000
-    """Transitions over which epsilon falls linearly from epsilon_start to epsilon_end."""
-    learning_starts: int = 1_000
-    """Transitions stored before the first learning step."""
-    train_every: int = 1
-    """One learning step every this many transitions."""
-    target_update: str = "hard"
-    """Target network: "hard" (copy every target_update_every steps), "polyak" (tau) or "none"."""
-    target_update_every: int = 500
-    """Learning steps between hard copies of the online network into the target network."""
-    tau: float = 0.005
-    """Polyak rate: target <- (1 - tau) target + tau online, after every learning step."""
-    double_dqn: bool = True
-    """Double DQN target: argmax by the online network, value by the target network."""
-    grad_clip: float = 10.0
-    """Maximum global L2 norm of the gradient (0 or None: no clipping)."""
-    reward_scale: float = 0.01
-    """Rewards are multiplied by this before learning (q_values divides it out again)."""
-    dtype: str = "float32"
-    """Float type of the network: "float32" (fast) or "float64" (gradient checks)."""
-    seed: int = None
-    """Seed of the weights, replay sampling and exploration (None: fresh randomness)."""
+    Each field's one-line description is in its ``metadata["help"]``, so the CLI and the
+    docs print the same text as this file.
+    """
+
+    hidden: tuple = _field((256,), "Widths of the hidden ReLU layers (paper, Table 1: one layer of 256).")
+    batch_size: int = _field(
+        100, "Transitions per minibatch (paper, Table 1: 40, 100 or 400; Table 2 uses 100).")
+    buffer_size: int = _field(
+        50_000, "Replay buffer capacity in transitions (paper, Table 1: 10,000 or 50,000).")
+    lr: float = _field(1e-3, "Optimiser learning rate (the paper's 0.9 is not a workable Adam step size).")
+    gamma: float = _field(0.95, "Discount factor: 0.95 looks about 20 steps (20 m at 10 m/s) ahead.")
+    loss: str = _field(
+        "huber", "TD loss on Q(s, a) - td_target: 'huber', 'mse' or 'l1' (the paper's equation 2).")
+    optimiser: str = _field("adam", 'Gradient-descent rule: "adam", "sgd", "momentum" or "rmsprop".')
+    epsilon_start: float = _field(1.0, "Exploration rate at the first step.")
+    epsilon_end: float = _field(
+        0.02, "Exploration rate after epsilon_decay_steps transitions (then constant).")
+    epsilon_decay_steps: int = _field(
+        30_000, "Transitions over which epsilon falls linearly from epsilon_start to epsilon_end.")
+    learning_starts: int = _field(1_000, "Transitions stored before the first learning step.")
+    train_every: int = _field(1, "One learning step every this many transitions.")
+    target_update: str = _field(
+        "hard", 'Target network: "hard" (copy every target_update_every steps), "polyak" (tau) or "none".')
+    target_update_every: int = _field(
+        500, "Learning steps between hard copies of the online network into the target network.")
+    tau: float = _field(
+        0.005, "Polyak rate: target <- (1 - tau) target + tau online, after every learning step.")
+    double_dqn: bool = _field(
+        True, "Double DQN target: argmax by the online network, value by the target network.")
+    grad_clip: float = _field(10.0, "Maximum global L2 norm of the gradient (0 or None: no clipping).")
+    reward_scale: float = _field(
+        0.01, "Rewards are multiplied by this before learning (q_values divides it out again).")
+    dtype: str = _field(
+        "float32", 'Float type of the network: "float32" (fast) or "float64" (gradient checks).')
+    seed: int = _field(None, "Seed of the weights, replay sampling and exploration (None: fresh randomness).")
 
     def __post_init__(self):
         self.hidden = tuple(int(h) for h in self.hidden)
@@ -94,6 +94,11 @@ class MLPQConfig:
         if not self.lr > 0 or not self.reward_scale > 0:
             raise ValueError(f"lr and reward_scale must be > 0, got lr={self.lr!r}, "
                              f"reward_scale={self.reward_scale!r}")
+
+    @classmethod
+    def help(cls):
+        """``{field name: one-line description}`` for every hyperparameter."""
+        return {f.name: f.metadata["help"] for f in dataclasses.fields(cls)}
 
     def to_dict(self):
         """The fields as a JSON-able dict."""

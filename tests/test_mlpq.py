@@ -197,3 +197,10 @@ def test_train_mlpq_example_runs_fast_and_writes_its_files(tmp_path):
     agent = MLPQ.load(tmp_path / "mlpq.npz")
     assert agent.online.sizes == (7, 256, 4)
     assert (tmp_path / "loss.png").stat().st_size > 1000 and (tmp_path / "history.npz").exists()
+
+
+def test_every_config_field_has_a_one_line_description():
+    import dataclasses
+    help_texts = MLPQConfig.help()
+    assert list(help_texts) == [f.name for f in dataclasses.fields(MLPQConfig)]
+    assert all(text and "\n" not in text and len(text) < 100 for text in help_texts.values())
