@@ -239,6 +239,7 @@ def _kinds_array(name, value, count):
 
 _SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start makes it miss
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
+_GROUPS, _GROUP_MIN = 4, 48  # batched casts: up to 4 groups of >= 48 cars
 
 
 class Scene:
@@ -272,8 +273,9 @@ class Scene:
     ``d x e``, ``w x e``, ``w x d``, ``d x e - w x d`` (segments) and ``b``, ``g``
     (circles). A one-origin query is then two matrix products, ``(Q_cell P) V``, over
     the cell's cached block; a batched query computes ``Q P`` per origin from the
-    shapes' coordinates and does one batched product with ``V``. One division
-    gives ``(t, u, 1 - u)``; the ray hits where all three are ``>= 0``.
+    shapes' coordinates and does one batched product with ``V``. The ray hits
+    where ``t = (w x e) / (d x e) >= 0`` and ``(w x d) (d x e - w x d) >= 0``, which
+    says ``0 <= u <= 1`` without a division.
 
     :meth:`collide_boxes` uses a second grid, built lazily per box size, of the
     shapes within ``box half-diagonal + cell half-diagonal`` of each cell centre.
@@ -412,17 +414,27 @@ class Scene:
             np.sin(a[0], out=v[1])
             qp = q @ np.array([1.0, x, y, x * x + y * y])          # Q P per column
             values = (qp.reshape(-1, 3) @ v)[None]
+            best = self._nearest(values, seg_ids, ws, wc, o, a)
         else:
-            values, seg_ids, ws, wc = self._batched_values(o.astype(np.float64, copy=False), a)
-        best = self._nearest(values, seg_ids, ws, wc, o, a)
+            o64 = o.astype(np.float64, copy=False)
+            cells = self._cells(o64)
+            groups = min(_GROUPS, N // _GROUP_MIN)
+            if groups > 1:
+                # cars in busy cells need wide candidate rows, the others do not: sort by
+                # candidate count and pad each group only to its own widest row
+                order = np.array_split(np.argsort(self._ray_seg_n[cells], kind="stable"), groups)
+                best = np.empty((N, R))
+                for part in order:
+                    best[part] = self._cast_batched(o64[part], a[part], cells[part])
+            else:
+                best = self._cast_batched(o64, a, cells)
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
         return best
 
-    def _batched_values(self, o, a):
-        """The ray-test quantities for N origins: ((N, 4 Ws + 2 Wc, R), ids, Ws, Wc)."""
+    def _cast_batched(self, o, a, cells):
+        """Nearest hits (N, R) of the rays from N origins (float64) in the given cells."""
         N, R = a.shape
-        cells = self._cells(o)
         # rows list their shapes first: keep only as many columns as these cells need
         ws, wc = int(self._ray_seg_n[cells].max()), int(self._ray_circ_n[cells].max())
         seg_ids, circ_ids = self._ray_seg[cells, :ws], self._ray_circ[cells, :wc]
@@ -446,7 +458,7 @@ class Scene:
         np.cos(a, out=v[:, 0])
         np.sin(a, out=v[:, 1])
         v[:, 2] = 1.0
-        return np.matmul(m.transpose(0, 2, 1), v), seg_ids, ws, wc
+        return self._nearest(np.matmul(m.transpose(0, 2, 1), v), seg_ids, ws, wc, o, a)
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
         """Nearest hit per ray from the (N, 4 Ws + 2 Wc, R) quantities: (N, R) float64.
@@ -457,22 +469,23 @@ class Scene:
         N, R = values.shape[0], values.shape[2]
         if ws:
             seg = values[:, :4 * ws].reshape(N, 4, ws, R)
-            denom = seg[:, :1]
+            denom, num_t, num_u, rest = seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3]
             if N == 1:                                # cheap check on a small array
                 parallel = np.count_nonzero(denom) < denom.size
                 if parallel:
                     with np.errstate(divide="ignore", invalid="ignore"):
-                        tuv = seg[:, 1:] / denom    # nan/inf where parallel: no hit below
+                        t = num_t / denom           # nan/inf where parallel: no hit below
                 else:
-                    tuv = seg[:, 1:] / denom        # (t, u, 1 - u)
+                    t = num_t / denom
             else:                                     # let the FPU flag a zero denominator
                 flags = []
                 with np.errstate(divide="call", invalid="call", call=lambda *_: flags.append(1)):
-                    tuv = seg[:, 1:] / denom
+                    t = num_t / denom
                 parallel = bool(flags)
-            ok = np.minimum(np.minimum(tuv[:, 0], tuv[:, 1]), tuv[:, 2]) >= 0
-            best = np.minimum.reduce(np.where(ok, tuv[:, 0], np.inf), axis=1,
-                                     initial=self.max_range)
+            # 0 <= u <= 1 iff w x d and d x e - w x d share a sign (then d x e, their sum,
+            # does too): one product instead of two divisions
+            ok = np.minimum(num_u * rest, t) >= 0
+            best = np.minimum.reduce(np.where(ok, t, np.inf), axis=1, initial=self.max_range)
             if parallel:
                 self._add_collinear(best, seg, seg_ids, o, a)
         else:
