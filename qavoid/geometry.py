@@ -577,20 +577,20 @@ class Scene:
         basis[:, 4:6, 0] = c
         basis[:, 6, 0] = 1.0
         # segments: (|mx|, |my|, |dx|, |dy|, |d x m|) @ test <= limit on all three axes
-        idx = table["seg"][cells]
-        w = idx.shape[1]
+        w = int(table["seg_n"][cells].max())      # rows list their shapes first
+        idx = table["seg"][cells, :w]
         result = np.full(N, -1, dtype=np.int64)
         if w:
             feats = np.abs((self._box_q_seg[idx].reshape(N, w * 5, 7) @ basis).reshape(N, w, 5))
             hit = ((feats @ table["test"]) <= table["limit"]).all(axis=-1)
-            result = np.maximum.reduce(table["seg_kind"][cells], axis=1, where=hit, initial=-1)
-        idx = table["circ"][cells]
-        w = idx.shape[1]
+            result = np.maximum.reduce(table["seg_kind"][cells, :w], axis=1, where=hit, initial=-1)
+        w = int(table["circ_n"][cells].max())
+        idx = table["circ"][cells, :w]
         if w:
             local = (self._box_q_circ[idx].reshape(N, w * 2, 7) @ basis).reshape(N, w, 2)
             gap = np.maximum(np.abs(local) - table["half"], 0.0)   # centre to box, per axis
             hit = (gap * gap).sum(axis=-1) <= self._box_r2[idx]
-            np.maximum(result, np.maximum.reduce(table["circ_kind"][cells], axis=1, where=hit,
+            np.maximum(result, np.maximum.reduce(table["circ_kind"][cells, :w], axis=1, where=hit,
                                                  initial=-1), out=result)
         return result
 
