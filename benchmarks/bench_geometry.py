@@ -118,10 +118,20 @@ def run(quick=False):
     t_all = _time(lambda: cast_rays_allpairs(centres, angles7, segs, circs, max_range), reps, 2)
     t_scene = _time(lambda: scene.cast(centres, angles7), reps, 10)
     rays = angles7.size
-    o1, a1, h1 = centres[:1], angles21[:1], headings[:1]
-    n_small = 300 if quick else 2000
-    t_cast1 = _time(lambda: scene.cast(o1, a1), reps, n_small)
-    t_box1 = _time(lambda: scene.collide_boxes(o1, h1, CAR_LENGTH, CAR_WIDTH), reps, n_small)
+    # one car per call, as World.step does: cycle through the 256 road poses
+    cars = [(centres[i:i + 1], angles21[i:i + 1], headings[i:i + 1]) for i in range(256)]
+
+    def cast_each():
+        for o1, a1, _ in cars:
+            scene.cast(o1, a1)
+
+    def collide_each():
+        for o1, _, h1 in cars:
+            scene.collide_boxes(o1, h1, CAR_LENGTH, CAR_WIDTH)
+
+    n_small = 2 if quick else 8
+    t_cast1 = _time(cast_each, reps, n_small) / len(cars)
+    t_box1 = _time(collide_each, reps, n_small) / len(cars)
     t_cast256 = _time(lambda: scene.cast(centres, angles21), reps, 20)
     t_box256 = _time(lambda: scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH), reps, 50)
     crashed = scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH)
@@ -152,9 +162,9 @@ def main():
     print(f"256 cars x 7 rays: all-pairs {r['allpairs_rays_per_s']:,.0f} rays/s, "
           f"Scene.cast {r['scene_rays_per_s']:,.0f} rays/s, speed-up {r['speedup']:.1f}x, "
           f"max |difference| {r['max_abs_diff']:.2e} m")
-    print(f"1 car:    cast 21 rays {r['cast_1x21_us']:.1f} us, collide_boxes {r['collide_1_us']:.1f} us, "
+    print(f"1 car (mean over 256 road poses): cast 21 rays {r['cast_1x21_us']:.1f} us, collide_boxes {r['collide_1_us']:.1f} us, "
           f"sum {r['cast_1x21_us'] + r['collide_1_us']:.1f} us")
-    print(f"256 cars: cast 21 rays {r['cast_256x21_us']:.0f} us, collide_boxes {r['collide_256_us']:.0f} us, "
+    print(f"256 cars at once: cast 21 rays {r['cast_256x21_us']:.0f} us, collide_boxes {r['collide_256_us']:.0f} us, "
           f"sum {r['cast_256x21_us'] + r['collide_256_us']:.0f} us "
           f"({r['boxes_touching']} of 256 random road poses touch something)")
 
