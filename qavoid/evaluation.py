@@ -49,6 +49,7 @@ class Report:
         truncations: episodes cut at the World's ``max_steps`` without a crash (int).
 
     Properties: ``precision``, ``recall``, ``f1`` (0.0 where a denominator is 0),
+    ``net_forward_km`` (forwards minus backwards),
     ``crashes`` (``fp + fn``), ``crashes_per_km``, ``mean_km_between_crashes``
     (``math.inf`` when there was no crash; ``None`` in :meth:`to_dict`, since JSON has no
     infinity) and ``reverse_share`` (``reverse_steps / steps``).
@@ -118,6 +119,15 @@ class Report:
         """Share of the steps on which the policy reversed, in [0, 1]."""
         return _ratio(self.reverse_steps, self.steps)
 
+    @property
+    def net_forward_km(self):
+        """Kilometres driven forwards minus kilometres driven backwards.
+
+        ``distance_km`` counts every step, so a car that shuffles forward and back covers
+        distance without getting anywhere; this is near 0 for such a car.
+        """
+        return self.distance_km * (1.0 - 2.0 * self.reverse_share)
+
     def to_dict(self):
         """Every count, score and metric as a JSON-able dict (``inf`` becomes ``None``)."""
         out = {"steps": self.steps, "tp": self.tp, "fp": self.fp, "fn": self.fn,
@@ -126,6 +136,7 @@ class Report:
                "crashes_per_km": self.crashes_per_km,
                "mean_km_between_crashes": self.mean_km_between_crashes,
                "reverse_steps": self.reverse_steps, "reverse_share": self.reverse_share,
+               "net_forward_km": self.net_forward_km,
                "truncations": self.truncations}
         return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in out.items()}
 
@@ -139,7 +150,8 @@ class Report:
             f"{self.steps:>7d} {self.tp:>7d} {self.fp:>6d} {self.fn:>6d} "
             f"{self.precision:>10.4f} {self.recall:>8.4f} {self.f1:>8.4f}",
             f"crashes {self.crashes} in {self.distance_km:.3f} km: {per_km} per km, "
-            f"mean distance between crashes {between}, reversing {100 * self.reverse_share:.1f}% of steps",
+            f"mean distance between crashes {between}, reversing {100 * self.reverse_share:.1f}% of steps "
+            f"(net forward {self.net_forward_km:.3f} km)",
         ])
 
 

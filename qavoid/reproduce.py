@@ -215,20 +215,21 @@ def run_one(spec, runs_dir):
     key = spec.key()
     world = World(layout=spec.train_layout, sensors=spec.sensors, seed=spec.seed)
     agent = make_agent(spec, world)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     history = train(agent, world, spec.iterations, seed=spec.seed, progress=False)
-    train_s = time.perf_counter() - t0
+    train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     model_path = os.path.join(runs_dir, f"{key}.npz")
     agent.save(model_path)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     report = evaluate(agent, World(layout=spec.test_layout, sensors=spec.sensors, seed=spec.eval_seed),
                       steps=spec.eval_steps)
-    eval_s = time.perf_counter() - t0
+    eval_s, eval_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     bin_size = max(1, spec.iterations // 1000)
     curve = loss_curve(np.abs(history.loss), bin_size)
     result = {
         "key": key, "label": spec.label(), "spec": spec.settings()["run"], "settings": spec.settings(),
         "report": report.to_dict(), "train_s": train_s, "eval_s": eval_s,
+        "train_cpu_s": train_cpu_s, "eval_cpu_s": eval_cpu_s,
         "train_crashes": int(history.crashes.sum()), "train_episodes": int(len(history.episode_return)),
         "loss_bin": bin_size, "loss_curve": [None if not math.isfinite(v) else float(v) for v in curve],
         "model": os.path.basename(model_path),
@@ -341,7 +342,8 @@ def run_grid(config, out_dir, jobs=None, log=print):
 
 # ---- summaries --------------------------------------------------------------------------------
 
-SCORES = ("tp", "fp", "fn", "precision", "recall", "f1", "crashes", "crashes_per_km")
+SCORES = ("tp", "fp", "fn", "precision", "recall", "f1", "crashes", "crashes_per_km", "reverse_share",
+          "net_forward_km")
 
 
 def summarise(results, config):
@@ -544,21 +546,15 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
             f"seed={config.eval_seed})`. MLP rows: hidden {list(config.hidden)}, batch "
             f"{config.table2_batch_size}, buffer {config.table2_buffer_size:,}. Paper's numbers in the "
             f"*paper* columns (17,492 steps).", "",
-            "| agent | sensors | TP | FP | FN | precision | recall | F1 | crashes/km | reverse share "
+            "| agent | sensors | TP | FP | FN | precision | recall | F1 | crashes/km | reverse share | net forward km "
             "| paper TP | paper FP | paper FN | paper P | paper R | paper F1 |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    share = {}
-    for r in results:
-        s = r["spec"]
-        share.setdefault((s["agent"], s["sensors"], s["batch_size"], s["buffer_size"]), []).append(
-            r["report"]["reverse_share"])
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for row in t2:
         p = PAPER_TABLE2.get((row["agent"], row["sensors"]), {})
-        rev = np.mean(share[(row["agent"], row["sensors"], row["batch_size"], row["buffer_size"])])
         out.append(f"| {AGENT_NAMES[row['agent']]} | {row['sensors']} | {_pm(row, 'tp', '.1f')} | "
                    f"{_pm(row, 'fp', '.1f')} | {_pm(row, 'fn', '.1f')} | {_pm(row, 'precision', '.4f')} | "
                    f"{_pm(row, 'recall', '.4f')} | {_pm(row, 'f1', '.4f')} | {_pm(row, 'crashes_per_km', '.3f')} | "
-                   f"{rev:.3f} | {p.get('tp', '')} | {p.get('fp', '')} | {p.get('fn', '')} | "
+                   f"{_pm(row, 'reverse_share', '.3f')} | {_pm(row, 'net_forward_km', '.2f')} | {p.get('tp', '')} | {p.get('fp', '')} | {p.get('fn', '')} | "
                    f"{p.get('precision', '')} | {p.get('recall', '')} | {p.get('f1', '')} |")
     out += ["", "## The issue's learning-quality targets", ""]
     out += [f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in checks] or ["- (no Table 2 cells ran)"]
@@ -592,21 +588,28 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
             "A second trap: a policy can avoid crashes by not going anywhere. Alternating FORWARD "
             "and REVERSE keeps the car in place and scores almost perfectly on steps. The *reverse "
             "share* column shows how much of its time each agent spent reversing; a share near 0.5 "
-            "means the F1 was earned by shuffling on the spot, not by driving."]
+            "means the F1 was earned by shuffling on the spot, not by driving, and *net forward km* "
+            "(kilometres forwards minus kilometres backwards) shows how far it really got."]
     if worst is not None:
         out += ["", f"In this run the Table 2 cell with the most crashes is {worst['agent']} with "
                 f"{worst['sensors']} sensors: {worst['crashes_mean']:.1f} crashes in {config.eval_steps:,} "
                 f"steps (F1 {worst['f1_mean']:.4f}, {worst['crashes_per_km_mean']:.3f} crashes per km)."]
-    per_kind = {}
+    per_kind, cpu_total = {}, 0.0
     for r in results:
         k = r["spec"]["agent"] if r["spec"]["agent"] == "qtable" else f"mlpq b{r['spec']['batch_size']}"
-        per_kind.setdefault(k, []).append(r["train_s"])
+        cpu = r.get("train_cpu_s", r["train_s"]) + r.get("eval_cpu_s", r["eval_s"])
+        per_kind.setdefault(k, []).append((r["train_s"], cpu))
+        cpu_total += cpu
     out += ["", "## Settings and cost", "",
             f"- Grid: {len(results)} runs ({stats['cached']} from the cache, {stats['trained']} trained "
             f"now, {len(stats['failed'])} failed) on {stats['jobs']} worker(s); this invocation took "
             f"{stats['total_s']:.1f} s ({stats['wall_s']:.1f} s training).",
-            "- Mean training time per run: " + ", ".join(
-                f"{k} {np.mean(v):.1f} s" for k, v in sorted(per_kind.items())) + " (measured when the run was trained).",
+            "- Mean time per run, training wall clock / training + evaluation CPU: " + ", ".join(
+                f"{k} {np.mean([w for w, _ in v]):.1f} s / {np.mean([c for _, c in v]):.1f} s"
+                for k, v in sorted(per_kind.items())) + " (measured when each run was trained; wall "
+            "clock grows when other programs share the cores, CPU time does not).",
+            f"- CPU time of all runs: {cpu_total:.0f} s, i.e. about {cpu_total / 60 / max(stats['jobs'], 1):.1f} min "
+            f"of wall clock on {stats['jobs']} otherwise idle core(s).",
             "- Grid settings (`ReproduceConfig`):", "", "```json", json.dumps(config.to_dict(), indent=1), "```", "",
             "- Agent settings of the best run, as used (defaults filled in):", "", "```json",
             json.dumps(best["settings"]["agent"], indent=1, default=str), "```", ""]

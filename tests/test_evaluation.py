@@ -21,6 +21,7 @@ def test_report_scores_match_hand_computation():
     assert r.crashes_per_km == pytest.approx(10.0)
     assert r.mean_km_between_crashes == pytest.approx(0.1)
     assert r.reverse_share == pytest.approx(0.1)
+    assert r.net_forward_km == pytest.approx(0.9 - 0.1)  # 900 steps forwards, 100 back, 1 m each
 
 
 @pytest.mark.parametrize("tp, fp, fn, p, rc, f1", [

@@ -108,7 +108,7 @@ def _result(agent, sensors, seed, crashes, batch=100, buffer=50_000, steps=1000)
     fp = crashes // 2
     report = {"steps": steps, "tp": steps - crashes, "fp": fp, "fn": crashes - fp, "crashes": crashes,
               "precision": 0.0, "recall": 0.0, "f1": 1 - crashes / steps, "crashes_per_km": crashes / 0.1,
-              "reverse_share": 0.0}
+              "reverse_share": 0.0, "net_forward_km": 0.1}
     spec = {"agent": agent, "sensors": sensors, "seed": seed,
             "hidden": [256] if agent == "mlpq" else None,
             "batch_size": batch if agent == "mlpq" else None, "buffer_size": buffer if agent == "mlpq" else None}
