@@ -86,7 +86,10 @@ class PolicyRunner(ControlLoop):
         if self._trip_pending.is_set():
             self._trip_pending.clear()
             self.gate.force_stop()
+        before = self.gate.state
         state = self.gate.update(readings[self.front])
+        if state != before:
+            self.log(f"gate {state} (front reading {readings[self.front].status})")
         obs = self.observe(readings)
         action = applied = None
         if obs is None:
