@@ -1,0 +1,55 @@
+"""Gymnasium adapter: ``import qavoid.gym`` registers ``qavoid/Urban-v0`` and ``qavoid/UrbanTest-v0``.
+
+Only this module imports gymnasium (a ``dev`` extra), so the core stays numpy-only::
+
+    import gymnasium
+    import qavoid.gym  # registers the environments
+    env = gymnasium.make("qavoid/Urban-v0", sensors=5)
+
+The environment is a thin wrapper over :class:`qavoid.World`; every keyword of ``World``
+(``sensors``, ``render_mode`` and the options) passes through ``gymnasium.make``.
+"""
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+except ImportError as exc:  # pragma: no cover - depends on the environment
+    raise ImportError("qavoid.gym needs gymnasium: pip install gymnasium (or qavoid[dev])") from exc
+
+import numpy as np
+
+from qavoid.world import World
+
+
+class UrbanEnv(gymnasium.Env):
+    """:class:`qavoid.World` as a ``gymnasium.Env`` (see World's docstring for the spec)."""
+
+    metadata = dict(World.metadata)
+
+    def __init__(self, layout="train", sensors=7, render_mode=None, **options):
+        self.world = World(layout=layout, sensors=sensors, render_mode=render_mode, **options)
+        self.render_mode = render_mode
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(self.world.obs_dim,), dtype=np.float32)
+        self.action_space = spaces.Discrete(self.world.n_actions)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        # the World keeps its own seeded generator; seed it from Gymnasium's on the first reset
+        if seed is None and not hasattr(self, "_seeded"):
+            seed = int(self.np_random.integers(2**31))
+        self._seeded = True
+        return self.world.reset(seed=seed, options=options)
+
+    def step(self, action):
+        return self.world.step(int(action) if isinstance(action, np.ndarray) else action)
+
+    def render(self):
+        return self.world.render()
+
+    def close(self):
+        self.world.close()
+
+
+for _id, _layout in (("qavoid/Urban-v0", "train"), ("qavoid/UrbanTest-v0", "test")):
+    if _id not in gymnasium.registry:
+        gymnasium.register(id=_id, entry_point="qavoid.gym:UrbanEnv", kwargs={"layout": _layout})
