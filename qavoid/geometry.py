@@ -239,7 +239,7 @@ def _kinds_array(name, value, count):
 
 _SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start makes it miss
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
-_GROUPS, _GROUP_MIN = 4, 48  # batched casts: up to 4 groups of >= 48 cars
+_GROUPS, _GROUP_MIN = 4, 48                      # batched casts: <= 4 groups of >= 48 cars
 
 
 class Scene:
@@ -576,23 +576,31 @@ class Scene:
         basis[:, 3, 0] = c[:, 0] * sn - c[:, 1] * cs
         basis[:, 4:6, 0] = c
         basis[:, 6, 0] = 1.0
-        # segments: (|mx|, |my|, |dx|, |dy|, |d x m|) @ test <= limit on all three axes
-        w = int(table["seg_n"][cells].max())      # rows list their shapes first
-        idx = table["seg"][cells, :w]
         result = np.full(N, -1, dtype=np.int64)
-        if w:
-            feats = np.abs((self._box_q_seg[idx].reshape(N, w * 5, 7) @ basis).reshape(N, w, 5))
-            hit = ((feats @ table["test"]) <= table["limit"]).all(axis=-1)
-            result = np.maximum.reduce(table["seg_kind"][cells, :w], axis=1, where=hit, initial=-1)
-        w = int(table["circ_n"][cells].max())
-        idx = table["circ"][cells, :w]
-        if w:
-            local = (self._box_q_circ[idx].reshape(N, w * 2, 7) @ basis).reshape(N, w, 2)
+        # most boxes touch few or no candidates: test a flat list of (box, shape) pairs
+        box, sid = self._pairs(table["seg"], table["seg_n"], cells)
+        if len(sid):
+            # (|mx|, |my|, |dx|, |dy|, |d x m|) @ test <= limit on all three axes
+            feats = np.abs(self._box_q_seg[sid] @ basis[box])[..., 0]
+            hit = ((feats @ table["test"]) <= table["limit"]).all(axis=1)
+            np.maximum.at(result, box[hit], self.segment_kind[sid[hit]])
+        box, cid = self._pairs(table["circ"], table["circ_n"], cells)
+        if len(cid):
+            local = (self._box_q_circ[cid] @ basis[box])[..., 0]
             gap = np.maximum(np.abs(local) - table["half"], 0.0)   # centre to box, per axis
-            hit = (gap * gap).sum(axis=-1) <= self._box_r2[idx]
-            np.maximum(result, np.maximum.reduce(table["circ_kind"][cells, :w], axis=1, where=hit,
-                                                 initial=-1), out=result)
+            hit = (gap * gap).sum(axis=1) <= self._box_r2[cid]
+            np.maximum.at(result, box[hit], self.circle_kind[cid[hit]])
         return result
+
+    @staticmethod
+    def _pairs(lists, counts, cells):
+        """Flat (query, shape) index pairs for the padded per-cell ``lists`` of ``cells``."""
+        n = counts[cells]
+        w = int(n.max())
+        if w == 0:
+            return n[:0], n[:0]
+        real = np.arange(w) < n[:, None]              # rows list their shapes first
+        return np.nonzero(real)[0], lists[cells, :w][real]
 
     def _box_table(self, length, width):
         """Candidate tables and test matrices for one box size (cached by size)."""
@@ -615,8 +623,6 @@ class Scene:
             one_list = True
         table = {
             "seg": seg, "seg_n": seg_n, "circ": circ, "circ_n": circ_n, "one_list": one_list,
-            "seg_kind": np.append(self.segment_kind, -1)[seg],
-            "circ_kind": np.append(self.circle_kind, -1)[circ],
             "test": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.5, 0.0, -hw],
                               [0.0, -0.5, -hl], [0.0, 0.0, 1.0]]),
             "limit": np.array([hl, hw, 0.0]), "half": np.array([hl, hw]), "blocks": {},
