@@ -127,8 +127,12 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
             agent (with its replay buffer), the History so far, the World's state and the
             loop's state to ``checkpoint_path`` (.npz, atomic).
         resume: a checkpoint file: restore ``agent`` and ``world`` from it (in place) and
-            continue up to ``iterations``; the result equals the uninterrupted run's.
+            continue up to ``iterations`` (the total, not the number still to run; ``seed``
+            is then not used). The result equals the uninterrupted run's.
     """
+    for name, value in (("iterations", iterations), ("log_every", log_every)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     env = world if hasattr(world, "n_cars") else _OneCar(world)
     n_cars = env.n_cars
     if iterations % n_cars:
@@ -279,7 +283,7 @@ def _world_state(env):
             meta[name] = {"rng": value.bit_generator.state}
         elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
             arrays[name] = value
-        elif isinstance(value, (bool, int, float, np.bool_, np.integer, np.floating)) or value is None:
+        elif isinstance(value, (bool, int, float, np.bool_, np.integer, np.floating)):
             meta[name] = {"scalar": value.item() if isinstance(value, np.generic) else value}
         elif isinstance(value, tuple) and all(isinstance(v, (int, float, np.integer, np.floating)) for v in value):
             meta[name] = {"tuple": [float(v) for v in value]}

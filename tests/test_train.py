@@ -188,6 +188,8 @@ def test_progress_line_goes_to_stderr(capsys):
 def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match="multiple of"):
         train(make_mlpq(), BatchCorridor(4), 10, progress=False)
+    with pytest.raises(ValueError, match="iterations must be an integer >= 1"):
+        train(make_mlpq(), Corridor(), 0, progress=False)
     with pytest.raises(ValueError, match="checkpoint_path"):
         train(make_mlpq(), Corridor(), 10, checkpoint_every=5, progress=False)
 
