@@ -309,6 +309,7 @@ class World(_Town):
     def __init__(self, layout="train", sensors=7, seed=None, render_mode=None, **options):
         self._check_seed(seed)
         super().__init__(layout, sensors, seed, render_mode, options)
+        self._v_list, self._w_list = self._v.tolist(), self._w.tolist()  # python floats: scalar maths
         self._pose = None          # (x, y, heading) floats; None until reset
         self._distances = None
         self._steps = 0
@@ -338,13 +339,13 @@ class World(_Town):
         self._pose = (float(x), float(y), float(h))
         self._steps = 0
         self._done = False
-        self._distances = self._sense(np.array([x]), np.array([y]), np.array([h]))[0]
+        self._distances = self._sense_one(self._pose[0], self._pose[1], self._pose[2])
         return self._obs(), self._info(None)
 
     def step(self, action):
         """Apply one action for ``dt`` seconds. Returns ``(obs, reward, terminated, truncated, info)``."""
-        a = self._check_action(action)
-        return self._advance(self._v[a], self._w[a])
+        a = action if type(action) is int and 0 <= action <= 3 else self._check_action(action)
+        return self._advance(self._v_list[a], self._w_list[a])
 
     def step_control(self, speed_fraction, turn_fraction):
         """Step with continuous commands, for hardware in the loop (the Pi's motors drive the car).
@@ -373,15 +374,31 @@ class World(_Town):
         x, y, h = x + chord * math.cos(mid), y + chord * math.sin(mid), h + w * self.dt
         h = (h + math.pi) % (2 * math.pi) - math.pi
         self._pose = (x, y, h)
-        xa, ya, ha = np.array([x]), np.array([y]), np.array([h])
-        code = int(self._crash_code(xa, ya, ha)[0])
-        self._distances = self._sense(xa, ya, ha)[0]
+        code = self._crash_one(x, y, h)
+        self._distances = self._sense_one(x, y, h)
         self._steps += 1
         terminated = code != NO_CRASH
         truncated = (not terminated) and self._steps >= self.max_steps
         self._done = terminated or truncated
         reward = REWARD_CRASH if terminated else REWARD_STEP
         return self._obs(), reward, terminated, truncated, self._info(COLLISION_NAMES[code])
+
+    # One car: the same sensing and crash test as _Town._sense / _crash_code, with the
+    # per-car set-up in scalar maths (numpy calls cost ~1 us each; this is the hot path).
+    def _sense_one(self, x, y, h):
+        half = self.car_length / 2
+        origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
+        d = self.scene.cast(origin, h + self._ray_offsets[None, :])[0]
+        if self._rays_per_sensor > 1:
+            d = d.reshape(self.n_sensors, self._rays_per_sensor).min(axis=1)
+        if self.noise_std > 0:
+            d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
+        return d
+
+    def _crash_one(self, x, y, h):
+        kind = int(self.scene.collide_boxes(np.array([[x, y]]), np.array([h]),
+                                            self.car_length, self.car_width)[0])
+        return CRASH_OBSTACLE if kind == OBSTACLE else CRASH_BORDER if kind == BORDER else NO_CRASH
 
     def _check_action(self, action):
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
@@ -397,10 +414,11 @@ class World(_Town):
         return int(action)
 
     def _obs(self):
-        return (self._distances / self.max_range).astype(np.float32)
+        return np.divide(self._distances, self.max_range, dtype=np.float32)
 
     def _info(self, collision):
-        return {"distances": self._distances.copy(), "collision": collision,
+        # _distances is a fresh array every step, so handing it out needs no copy
+        return {"distances": self._distances, "collision": collision,
                 "pose": self._pose, "steps": self._steps}
 
     @property
