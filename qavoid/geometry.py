@@ -239,7 +239,7 @@ def _kinds_array(name, value, count):
 
 _SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start makes it miss
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
-_GROUPS, _GROUP_MIN = 4, 48                      # batched casts: <= 4 groups of >= 48 cars
+_GROUP_MIN = 16                                   # batched casts: groups of >= 16 cars
 
 
 class Scene:
@@ -418,19 +418,34 @@ class Scene:
         else:
             o64 = o.astype(np.float64, copy=False)
             cells = self._cells(o64)
-            groups = min(_GROUPS, N // _GROUP_MIN)
-            if groups > 1:
+            if N >= 2 * _GROUP_MIN:
                 # cars in busy cells need wide candidate rows, the others do not: sort by
                 # candidate count and pad each group only to its own widest row
-                order = np.array_split(np.argsort(self._ray_seg_n[cells], kind="stable"), groups)
                 best = np.empty((N, R))
-                for part in order:
+                for part in self._groups(self._ray_seg_n[cells]):
                     best[part] = self._cast_batched(o64[part], a[part], cells[part])
             else:
                 best = self._cast_batched(o64, a, cells)
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
         return best
+
+    @staticmethod
+    def _groups(counts):
+        """Split queries into groups of similar candidate counts (a list of index arrays).
+
+        Group edges sit where the sorted count passes 8, 12, 18, 27, ... (x1.5 steps),
+        moved so that no group has fewer than ``_GROUP_MIN`` queries.
+        """
+        order = np.argsort(counts, kind="stable")
+        top = max(int(counts.max()), 1)
+        steps = 8.0 * 1.5 ** np.arange(max(1, math.ceil(math.log(top / 8.0, 1.5)) + 1) if top > 8 else 1)
+        edges, last = [], 0
+        for edge in np.searchsorted(counts[order], steps, side="right").tolist():
+            if edge - last >= _GROUP_MIN and len(order) - edge >= _GROUP_MIN:
+                edges.append(edge)
+                last = edge
+        return np.split(order, edges)
 
     def _cast_batched(self, o, a, cells):
         """Nearest hits (N, R) of the rays from N origins (float64) in the given cells."""
