@@ -22,9 +22,9 @@ which is 0 for a ray that starts inside the circle or on its boundary (``g <= 0`
 
 Readings never exceed ``max_range``: a ray that meets nothing within range reads
 ``max_range``. Angles may be any real number (they only enter through cos and sin).
-Non-finite angles read ``max_range``; non-finite origins are rejected.
+Non-finite angles read ``max_range``; non-finite origins or shapes are rejected.
 
-Two implementations give the same answers (to rounding, ~1e-12 relative):
+Two implementations give the same answers (to rounding: ~1e-12 relative, tested to 1e-9):
 
 * :func:`cast_rays_allpairs`, the clear version: every ray against every shape.
   :func:`cast_rays` uses it (building a :class:`Scene` index only pays off when the
@@ -47,7 +47,7 @@ __all__ = ["cast_rays", "cast_rays_allpairs", "Scene"]
 def _shapes_array(name, value, width):
     """Return ``value`` as a float64 (M, width) array or raise ValueError naming it."""
     arr = np.asarray(value, dtype=np.float64)
-    if arr.size == 0 and arr.ndim <= 2 and (arr.ndim < 2 or arr.shape[-1] in (0, width)):
+    if arr.size == 0 and (arr.ndim == 1 or (arr.ndim == 2 and arr.shape[0] == 0)):
         return np.zeros((0, width))
     if arr.ndim != 2 or arr.shape[1] != width:
         raise ValueError(f"{name} must have shape (M, {width}), got shape {arr.shape}")
@@ -240,6 +240,7 @@ def _kinds_array(name, value, count):
 _SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start makes it miss
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
 _GROUP_MIN = 16                                   # batched casts: groups of >= 16 cars
+_MAX_CELLS = 2_000_000                            # grid size limit (memory, build time)
 
 
 class Scene:
@@ -279,6 +280,10 @@ class Scene:
 
     :meth:`collide_boxes` uses a second grid, built lazily per box size, of the
     shapes within ``box half-diagonal + cell half-diagonal`` of each cell centre.
+
+    Building costs O(cells x shapes) time (about 0.1 s for the 700-segment benchmark
+    town) and O(cells x widest list) memory. Queries reuse small internal buffers, so
+    one Scene should not be queried from several threads at once.
     """
 
     def __init__(self, segments, circles, max_range, segment_kind=None, circle_kind=None,
@@ -308,6 +313,9 @@ class Scene:
         self._lo = lo - self._pad
         self._shape = tuple(int(n) for n in np.ceil((hi - lo + 2 * self._pad) / self.cell))
         nx, ny = self._shape
+        if nx * ny > _MAX_CELLS:
+            raise ValueError(f"cell={self.cell!r} m gives a grid of {nx} x {ny} cells for this "
+                             f"scene; pass a larger cell (at most {_MAX_CELLS:,} cells)")
         self._inv_cell = 1.0 / self.cell
         self._clip_hi = np.array([nx - 0.5, ny - 0.5])
         ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
@@ -404,7 +412,7 @@ class Scene:
         N, R = a.shape
         if N == 0 or R == 0:
             return np.full((N, R), self.max_range, dtype=_out_dtype(o.dtype, a.dtype, self._dtype))
-        if N == 1:                 # the World's per-step call: a cached block, one product
+        if N == 1:                 # the World's per-step call: a cached block, two products
             ((x, y),) = o.tolist()
             ws, wc, seg_ids, q = self._ray_block(self._cell_of_point(x, y))
             v = self._v_rows.get(R)
@@ -438,8 +446,7 @@ class Scene:
         moved so that no group has fewer than ``_GROUP_MIN`` queries.
         """
         order = np.argsort(counts, kind="stable")
-        top = max(int(counts.max()), 1)
-        steps = 8.0 * 1.5 ** np.arange(max(1, math.ceil(math.log(top / 8.0, 1.5)) + 1) if top > 8 else 1)
+        steps = 8.0 * 1.5 ** np.arange(16)
         edges, last = [], 0
         for edge in np.searchsorted(counts[order], steps, side="right").tolist():
             if edge - last >= _GROUP_MIN and len(order) - edge >= _GROUP_MIN:
