@@ -252,7 +252,8 @@ class Scene:
         max_range: the ray length (sensor range), metres.
         segment_kind, circle_kind: (S,) and (C,) non-negative ints labelling the shapes
             (the World uses 0 = road border, 1 = obstacle); default all 0.
-        cell: grid cell size in metres; default ``max_range / 4``.
+        cell: grid cell size in metres; default ``max_range / 4``, or coarser for a
+            scene so big that the grid would pass ~300 cells a side.
 
     Attributes (read-only): ``segments`` (S, 4), ``circles`` (C, 3) float64,
     ``segment_kind`` (S,), ``circle_kind`` (C,) int64, ``max_range``, ``cell``.
@@ -296,7 +297,12 @@ class Scene:
         self.max_range = _check_max_range(max_range)
         self.segment_kind = _kinds_array("segment_kind", segment_kind, len(segs))
         self.circle_kind = _kinds_array("circle_kind", circle_kind, len(circs))
-        cell = self.max_range / 4 if cell is None else cell
+        corners = np.concatenate([segs.reshape(-1, 2), circs[:, :2] - circs[:, 2:],
+                                  circs[:, :2] + circs[:, 2:]])
+        lo = corners.min(axis=0) if len(corners) else np.zeros(2)
+        hi = corners.max(axis=0) if len(corners) else np.zeros(2)
+        if cell is None:             # max_range / 4, coarser for big scenes (<= ~300 cells a side)
+            cell = max(self.max_range / 4, float((hi - lo).max() + 2 * self.max_range) / 300)
         if not (isinstance(cell, (int, float, np.number)) and math.isfinite(cell) and cell > 0):
             raise ValueError(f"cell must be a positive number of metres or None, got {cell!r}")
         self.cell = float(cell)
@@ -304,11 +310,7 @@ class Scene:
             arr.setflags(write=False)
         self.segments, self.circles = segs, circs
 
-        # --- the grid -------------------------------------------------------------
-        corners = np.concatenate([segs.reshape(-1, 2), circs[:, :2] - circs[:, 2:],
-                                  circs[:, :2] + circs[:, 2:]])
-        lo = corners.min(axis=0) if len(corners) else np.zeros(2)
-        hi = corners.max(axis=0) if len(corners) else np.zeros(2)
+        # --- the grid: the bounding box of the shapes grown by max_range + cell ----
         self._pad = self.max_range + self.cell
         self._lo = lo - self._pad
         self._shape = tuple(int(n) for n in np.ceil((hi - lo + 2 * self._pad) / self.cell))

@@ -379,6 +379,10 @@ def test_scene_rejects_bad_kinds_cell_and_box_arguments():
         Scene(segs, circs, 30.0, segment_kind=[0.5, 1.0])
     with pytest.raises(ValueError, match="cell"):
         Scene(segs, circs, 30.0, cell=0)
+    with pytest.raises(ValueError, match="cell"):                  # a grid far too fine
+        Scene([[0, 0, 1000, 1000]], circs, 30.0, cell=0.1)
+    with pytest.raises(ValueError, match="segments"):
+        Scene(np.zeros((3, 0)), circs, 30.0)
     scene = Scene(segs, circs, 30.0)
     with pytest.raises(ValueError, match="centers"):
         scene.collide_boxes(np.zeros(2), np.zeros(1), 4.0, 2.0)
@@ -482,3 +486,15 @@ def test_collide_boxes_with_no_shapes_is_minus_one():
     assert scene.collide_boxes([[0, 0], [5, 5]], [0.0, 1.0], 4.5, 1.9).tolist() == [-1, -1]
     assert scene.collide_boxes([[0, 0]], [0.0], 4.5, 1.9).tolist() == [-1]
     assert scene.collide_boxes(np.zeros((0, 2)), np.zeros(0), 4.5, 1.9).shape == (0,)
+
+
+def test_default_grid_of_a_big_scene_stays_coarse_and_correct():
+    rng = np.random.default_rng(30)
+    segs, circs = random_scene(rng, 60, 8, extent=4000)
+    scene = Scene(segs, circs, 30.0)
+    assert scene.cell > 7.5 and scene._shape[0] * scene._shape[1] < 200_000
+    origins = np.concatenate([segs[:20, :2] + rng.normal(0, 5, (20, 2)), circs[:, :2] + 6])
+    angles = rng.uniform(-4, 4, (len(origins), 12))
+    want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
+    np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
+    assert (want < 30).any()
