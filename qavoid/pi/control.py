@@ -219,6 +219,7 @@ class StopGo(ControlLoop):
             self.motors.stop()          # never moved yet: keep the bridge disabled
         self.history.append((reading.t_s, reading, state))
         if state != before:
-            d = "none" if reading.distance_m is None else f"{reading.distance_m * 100:.1f} cm"
+            d = ("none" if reading.distance_m is None else "over 4 m" if reading.status == "far"
+                 else f"{reading.distance_m * 100:.1f} cm")
             self.log(f"{state:5s} reading={d} status={reading.status}")
         return state
