@@ -93,6 +93,7 @@ def fig4(results, config, path, window_bins=20):
     kind = "MLP (Huber TD loss)" if agent == "mlpq" else "Q-table (|TD error|)"
     axes[0].set_title(f"(a) {kind}, {config.iterations:,} iterations")
     axes[1].set_title(f"(b) first {zoom:,} iterations")
+    axes[0].set_xlim(0, config.iterations)
     axes[1].set_xlim(0, zoom)
     for ax in axes:
         ax.set_xlabel("iteration")

@@ -386,10 +386,17 @@ def table2_rows(rows, config):
 
 
 def best_result(results):
-    """The run with the fewest test crashes (ties: the higher F1, then MLPQ, then more sensors)."""
+    """The run with the fewest test crashes among those that really drive; None without results.
+
+    "Really drive" means reversing on at most a quarter of the steps, so at least half the
+    distance is net forward progress: a car shuffling on the spot crashes least of all and
+    would otherwise win. If no run qualifies, the fewest crashes overall. Ties: the higher
+    F1, then MLPQ, then more sensors.
+    """
     if not results:
         return None
-    return min(results, key=lambda r: (r["report"]["crashes"], -r["report"]["f1"],
+    driving = [r for r in results if r["report"]["reverse_share"] <= 0.25] or results
+    return min(driving, key=lambda r: (r["report"]["crashes"], -r["report"]["f1"],
                                        r["spec"]["agent"] != "mlpq", -r["spec"]["sensors"]))
 
 
@@ -568,9 +575,11 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
     b = best["report"]
     between = b["mean_km_between_crashes"]
     out += ["", "## Figures", "", "![Fig. 4 reproduced](fig4.png)", "",
-            f"Best agent ({best['label'].split()[0]}, {best['spec']['sensors']} sensors, seed "
+            f"Best agent (fewest crashes among runs reversing on at most 25% of steps, if any; "
+            f"{best['label'].split()[0]}, {best['spec']['sensors']} sensors, seed "
             f"{best['spec']['seed']}: {b['crashes']} crashes in {b['steps']:,} steps, "
-            f"{'no crash' if between is None else f'{between:.2f} km between crashes'}) driving the "
+            f"{'no crash' if between is None else f'{between:.2f} km between crashes'}, reversing on "
+            f"{100 * b['reverse_share']:.0f}% of steps) driving the "
             f"test layout:", "", "![best agent](best_agent.gif)", "",
             "Frames: " + ", ".join(f"[{os.path.basename(f)}](frames/{os.path.basename(f)})" for f in frame_files), ""]
     out += ["## Deviations from the paper", ""]

@@ -135,9 +135,13 @@ def test_targets_compare_crashes_as_the_issue_states():
     assert list(verdicts.values()).count(False) == 2  # MLPQ > 12 crashes, and not better than QTable
 
 
-def test_best_result_has_fewest_crashes():
+def test_best_result_has_fewest_crashes_among_runs_that_drive():
     results = [_result("qtable", 7, 0, 3), _result("mlpq", 5, 0, 1), _result("mlpq", 7, 1, 2)]
     assert rp.best_result(results)["spec"]["sensors"] == 5
+    shuffler = _result("mlpq", 3, 0, 0)
+    shuffler["report"]["reverse_share"] = 0.5       # no crash, but it never gets anywhere
+    assert rp.best_result(results + [shuffler])["spec"]["sensors"] == 5
+    assert rp.best_result([shuffler]) is shuffler   # nothing drives: fewest crashes overall
 
 
 # ---- the whole job --------------------------------------------------------------------------
