@@ -136,7 +136,8 @@ def run(quick=False):
     t_box256 = _time(lambda: scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH), reps, 50)
     crashed = scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH)
     return {
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
+                   f"load average {os.getloadavg()[0]:.1f} (timings are best-of-repeats wall time)",
         "numpy": np.__version__,
         "segments": len(segs), "circles": len(circs), "grid": scene._shape,
         "ray_candidates_max": (scene._ray_seg.shape[1], scene._ray_circ.shape[1]),
