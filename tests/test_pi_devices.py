@@ -178,3 +178,12 @@ def test_virtual_clock_runs_periodic_jobs_at_their_exact_times():
     job.cancel()
     clock.sleep(1.0)
     assert seen == pytest.approx([0.25, 0.5, 0.75, 1.0])
+
+
+def test_a_stuck_echo_is_polled_at_the_ping_cycle_not_in_a_hot_loop(board):
+    sim.SimHCSR04(board, 23, 24, distance=1.0, fault="stuck_high")
+    s = HCSR04(sim.make_gpio(board), 23, 24)
+    t0 = board.clock.peek()
+    readings = [s.read() for _ in range(10)]
+    assert all(r.status == "stuck_high" for r in readings)
+    assert board.clock.peek() - t0 >= 9 * 0.06

@@ -81,7 +81,8 @@ class HCSR04:
         g, clock = self.gpio, self.clock
         clock.sleep_until(self._last_ping + self.cycle_s)   # let the previous echo die away
         if g.input(self.echo):
-            return Reading(None, "stuck_high", clock.now())
+            self._last_ping = clock.now()     # keep the pace even when we cannot ping
+            return Reading(None, "stuck_high", self._last_ping)
         g.output(self.trig, g.HIGH)
         clock.sleep(10e-6)
         g.output(self.trig, g.LOW)
