@@ -1,0 +1,70 @@
+"""Speed of the World: one car's step, N=256 cars' batched step, and ray casting (prints numbers).
+
+Run ``python benchmarks/bench_world.py`` (``--quick`` for fewer repeats). Targets on the
+2-core reference machine (issue "The urban World"): one car >= 20,000 steps/s, batched
+>= 300,000 car-steps/s at N=256, and the grid-indexed ray cast >= 5x the all-pairs formula
+on a ~700-segment town (that part is ``bench_geometry.py``, run from here too).
+
+Actions are uniformly random, so cars crash often and the reset path is included.
+"""
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+from qavoid import BatchWorld, World
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bench_geometry  # noqa: E402  (same folder)
+
+
+def single_car_steps_per_s(steps, layout="train", sensors=7, repeats=3):
+    world = World(layout=layout, sensors=sensors, seed=0)
+    actions = np.random.default_rng(0).integers(0, 4, steps).tolist()
+    best = 0.0
+    for _ in range(repeats):
+        world.reset(seed=0)
+        t = time.perf_counter()
+        for a in actions:
+            _, _, terminated, truncated, _ = world.step(a)
+            if terminated or truncated:
+                world.reset()
+        best = max(best, steps / (time.perf_counter() - t))
+    return best
+
+
+def batched_car_steps_per_s(calls, n_cars=256, layout="train", sensors=7, repeats=3):
+    world = BatchWorld(layout=layout, sensors=sensors, n_cars=n_cars, seed=0)
+    actions = np.random.default_rng(0).integers(0, 4, (calls, n_cars))
+    best = 0.0
+    for _ in range(repeats):
+        world.reset(seed=0)
+        t = time.perf_counter()
+        for a in actions:
+            world.step(a)
+        best = max(best, calls * n_cars / (time.perf_counter() - t))
+    return best
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    steps, calls = (3_000, 30) if args.quick else (30_000, 300)
+    print(f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}, numpy {np.__version__}")
+    for layout in ("train", "test"):
+        s = single_car_steps_per_s(steps, layout)
+        b = batched_car_steps_per_s(calls, 256, layout)
+        print(f"{layout:5s}: World.step one car {s:10,.0f} steps/s (target 20,000)   "
+              f"BatchWorld N=256 {b:10,.0f} car-steps/s (target 300,000)")
+    print("ray casting (bench_geometry):")
+    bench_geometry.run(quick=args.quick)
+
+
+if __name__ == "__main__":
+    main()
