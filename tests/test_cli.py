@@ -126,3 +126,8 @@ def test_console_script_is_the_same_command_line():
         pytest.skip("the qavoid console script is not installed next to this interpreter")
     result = subprocess.run([str(script), "eval", "--help"], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0 and "--steps" in result.stdout
+
+
+def test_render_window_runs_headless_with_the_dummy_video_driver():
+    result = run("render", "--policy", "random", "--window", "--steps", 3)
+    assert result.returncode == 0, result.stderr
