@@ -43,13 +43,29 @@ def random_buffer(rng):
             rng.random((BUFFER, OBS_DIM), dtype=np.float32), (rng.random(BUFFER) < 0.03).astype(np.float32))
 
 
-def time_per_call(fn, n, warmup=200):
+def time_per_call(fn, n, warmup=200, repeats=3):
+    """Seconds per call: the best of ``repeats`` runs of ``n`` calls, (wall clock, CPU time).
+
+    Shared machines make wall-clock times noisy; CPU time (of all this process's threads)
+    is steadier for single-threaded code. Both are printed.
+    """
     for _ in range(warmup):
         fn()
-    start = time.perf_counter()
-    for _ in range(n):
-        fn()
-    return (time.perf_counter() - start) / n
+    best_wall = best_cpu = float("inf")
+    for _ in range(repeats):
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(n):
+            fn()
+        best_wall = min(best_wall, (time.perf_counter() - wall) / n)
+        best_cpu = min(best_cpu, (time.process_time() - cpu) / n)
+    return best_wall, best_cpu
+
+
+def timed(fn):
+    """Run fn() once; return (wall seconds, CPU seconds)."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 # ---- 1a. qavoid --------------------------------------------------------------------------
@@ -150,21 +166,21 @@ def torch_step(data):
 
 # ---- 2. training with the World in the loop -------------------------------------------------
 def training_ratio(iterations, n_cars):
+    """(wall, CPU) seconds of train() for ``iterations``, and of as many bare learning steps."""
     from qavoid.mlpq import MLPQ
     from qavoid.train import train
     from qavoid.world import BatchWorld
     world = BatchWorld(layout="train", sensors=7, n_cars=n_cars, seed=0)
     # learning_starts=0: every iteration is a learning step, as in the bare loop below
     agent = MLPQ(world.obs_dim, world.n_actions, learning_starts=0, seed=0)
-    start = time.perf_counter()
-    train(agent, world, iterations, seed=0, progress=False, log_every=10_000)
-    t_train = time.perf_counter() - start
+    t_train = timed(lambda: train(agent, world, iterations, seed=0, progress=False, log_every=10_000))
     bare = MLPQ(world.obs_dim, world.n_actions, seed=0)
     bare.replay.add_batch(*random_buffer(np.random.default_rng(1)))
-    start = time.perf_counter()
-    for _ in range(iterations):
-        bare.learn()
-    t_bare = time.perf_counter() - start
+
+    def learn_steps():
+        for _ in range(iterations):
+            bare.learn()
+    t_bare = timed(learn_steps)
     return t_train, t_bare, agent.updates
 
 
@@ -182,27 +198,30 @@ def main():
           f"Huber, double DQN, clip {CLIP:g} (mean of {n_steps:,} steps)")
     t_ours = time_per_call(qavoid_step(data), n_steps)
     t_numpy = time_per_call(numpy_step(data), n_steps)
-    print(f"   qavoid MLPQ.learn      {t_ours * 1e6:8.1f} us")
-    print(f"   straightforward numpy  {t_numpy * 1e6:8.1f} us   (ours / numpy = {t_ours / t_numpy:.2f}, target <= 1)")
+    print("   (microseconds per step: wall clock / CPU time)")
+    print(f"   qavoid MLPQ.learn      {t_ours[0] * 1e6:8.1f} / {t_ours[1] * 1e6:8.1f}")
+    print(f"   straightforward numpy  {t_numpy[0] * 1e6:8.1f} / {t_numpy[1] * 1e6:8.1f}   "
+          f"ours / numpy = {t_ours[0] / t_numpy[0]:.2f} wall, {t_ours[1] / t_numpy[1]:.2f} CPU (target <= 1)")
     try:
         step, torch = torch_step(data)
     except ImportError:
         print("   PyTorch                not installed: skipped (pip install torch to compare)")
     else:
-        t_torch = time_per_call(step, n_steps)
-        print(f"   PyTorch {torch.__version__:<14} {t_torch * 1e6:8.1f} us   ({torch.get_num_threads()} threads; "
-              f"torch / ours = {t_torch / t_ours:.2f}, target >= 3)")
-        torch.set_num_threads(1)
-        t_torch1 = time_per_call(step, n_steps)
-        print(f"   PyTorch, 1 thread      {t_torch1 * 1e6:8.1f} us   (torch / ours = {t_torch1 / t_ours:.2f})")
+        for threads in sorted({torch.get_num_threads(), 1}, reverse=True):
+            torch.set_num_threads(threads)
+            t_torch = time_per_call(step, n_steps)
+            print(f"   PyTorch {torch.__version__}, {threads} thread(s) {t_torch[0] * 1e6:8.1f} / "
+                  f"{t_torch[1] * 1e6:8.1f}   torch / ours = {t_torch[0] / t_ours[0]:.2f} wall, "
+                  f"{t_torch[1] / t_ours[1]:.2f} CPU (target >= 3)")
 
     print(f"\n2. {iterations:,} iterations of 7-sensor MLPQ: train() on a BatchWorld of {args.n_cars} cars "
-          f"vs bare learning steps")
+          f"vs bare learning steps (seconds: wall clock / CPU time)")
     t_train, t_bare, updates = training_ratio(iterations, args.n_cars)
-    print(f"   train (World steps, acting, {updates:,} learning steps)  {t_train:7.2f} s "
-          f"({iterations / t_train:,.0f} it/s)")
-    print(f"   {iterations:,} bare learning steps                   {t_bare:7.2f} s")
-    print(f"   ratio train / bare = {t_train / t_bare:.2f} (target <= 1.5)")
+    print(f"   train (World steps, acting, {updates:,} learning steps)  {t_train[0]:7.2f} / {t_train[1]:7.2f} "
+          f"({iterations / t_train[0]:,.0f} it/s)")
+    print(f"   {iterations:,} bare learning steps                   {t_bare[0]:7.2f} / {t_bare[1]:7.2f}")
+    print(f"   ratio train / bare = {t_train[0] / t_bare[0]:.2f} wall, {t_train[1] / t_bare[1]:.2f} CPU "
+          f"(target <= 1.5)")
 
 
 if __name__ == "__main__":
