@@ -1,0 +1,84 @@
+"""docs/api.md is generated from the docstrings and is up to date with them."""
+import importlib.util
+import pathlib
+import re
+import subprocess
+import sys
+
+import qavoid
+
+DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
+MAKE_API = DOCS / "make_api.py"
+
+
+def _make_api():
+    spec = importlib.util.spec_from_file_location("make_api", MAKE_API)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _headings(text):
+    return set(re.findall(r"^###+ `([^`(]+)", text, re.M))
+
+
+def test_api_page_is_up_to_date_with_the_docstrings():
+    result = subprocess.run([sys.executable, str(MAKE_API), "--check"], capture_output=True, text=True)
+    assert result.returncode == 0, (
+        f"docs/api.md is stale; run `python docs/make_api.py` and commit it\n{result.stderr}")
+
+
+def test_check_fails_on_a_page_that_differs_from_the_docstrings(tmp_path):
+    stale = tmp_path / "api.md"
+    stale.write_text((DOCS / "api.md").read_text() + "\nA hand edit.\n")
+    result = subprocess.run([sys.executable, str(MAKE_API), "--check", "--output", str(stale)],
+                            capture_output=True, text=True)
+    assert result.returncode == 1
+    assert "out of date" in result.stderr
+
+
+def test_every_top_level_export_has_its_own_entry():
+    documented = {name.rsplit(".", 1)[-1] for name in _headings((DOCS / "api.md").read_text())}
+    missing = sorted(set(qavoid.__all__) - documented)
+    assert not missing, f"qavoid.__all__ names without an entry in docs/api.md: {missing}"
+
+
+def test_every_public_name_of_qavoid_pi_and_its_simulation_has_an_entry():
+    import qavoid.pi
+    import qavoid.pi.sim
+
+    headings = _headings((DOCS / "api.md").read_text())
+    for module in (qavoid.pi, qavoid.pi.sim):
+        missing = [n for n in module.__all__ if f"{module.__name__}.{n}" not in headings]
+        assert not missing, f"{module.__name__} names missing from docs/api.md: {missing}"
+
+
+def test_every_section_module_is_covered_with_its_own_functions_and_classes():
+    make_api = _make_api()
+    required = {"qavoid.world", "qavoid.qtable", "qavoid.mlp", "qavoid.optim", "qavoid.replay",
+                "qavoid.mlpq", "qavoid.train", "qavoid.evaluation", "qavoid.pi", "qavoid.pi.sim"}
+    assert required <= {m for m, _ in make_api.SECTIONS}
+    headings = _headings((DOCS / "api.md").read_text())
+    for name in ("qavoid.mlp.mse", "qavoid.mlp.l1", "qavoid.mlp.huber", "qavoid.optim.SGD",
+                 "qavoid.optim.Momentum", "qavoid.optim.Adam", "qavoid.qtable.Discretiser"):
+        assert name in headings, f"{name} missing from docs/api.md"
+
+
+def test_signatures_on_the_page_are_the_real_ones():
+    import inspect
+
+    text = (DOCS / "api.md").read_text()
+    for obj in (qavoid.World, qavoid.MLPQ, qavoid.ReplayBuffer, qavoid.QTable, qavoid.MLP):
+        assert f"`{obj.__name__}{inspect.signature(obj)}`" in text, obj.__name__
+    assert f"`train{inspect.signature(qavoid.train)}`" in text
+    assert f"`evaluate{inspect.signature(qavoid.evaluate)}`" in text
+
+
+def test_every_mlpq_config_field_is_listed_with_its_description():
+    import dataclasses
+
+    text = (DOCS / "api.md").read_text()
+    for f in dataclasses.fields(qavoid.MLPQConfig):
+        row = re.search(rf"^\| `{f.name}` \| .* \| (.*) \|$", text, re.M)
+        assert row is not None, f"MLPQConfig.{f.name} has no row in docs/api.md"
+        assert row.group(1) == f.metadata["help"].replace("|", "/")
