@@ -8,8 +8,9 @@
     qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
 
 Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
-setting) prints one line, ``qavoid: error: ...``, to stderr and exits with status 2 (bad
-arguments) or 1 (anything else); never a traceback.
+setting) prints one line, ``qavoid COMMAND: error: ...``, to stderr and exits with status 2
+(bad arguments) or 1 (anything else); never a traceback. An unexpected exception (a bug) is
+also reported in one line; ``QAVOID_DEBUG=1`` shows its traceback.
 """
 import argparse
 import dataclasses
@@ -249,6 +250,12 @@ def main(argv=None):
     except KeyboardInterrupt:
         print(f"qavoid {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # a bug, not a user error: still one line, traceback on request
+        if os.environ.get("QAVOID_DEBUG"):
+            raise
+        print(f"qavoid {args.command}: internal error: {type(exc).__name__}: {exc} "
+              "(set QAVOID_DEBUG=1 to see the traceback)", file=sys.stderr)
+        return EXIT_ERROR
 
 
 if __name__ == "__main__":

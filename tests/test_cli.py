@@ -77,6 +77,16 @@ def test_eval_of_a_corrupt_model_file_is_a_one_line_error(tmp_path, models):
     data = models["mlpq"][0].read_bytes()
     cut.write_bytes(data[: len(data) // 2])  # a download cut short
     assert "cut.npz" in assert_one_line_error(run("eval", cut), 1)
+    import numpy as np
+
+    plain = tmp_path / "plain.npz"
+    np.savez(plain, w=np.zeros(3))  # an archive, but no qavoid model
+    assert "plain.npz" in assert_one_line_error(run("eval", plain), 1)
+    from qavoid.io import save_npz
+
+    other = tmp_path / "history.npz"
+    save_npz(other, "history", 1, {"loss": np.zeros(3)}, {})
+    assert "'history'" in assert_one_line_error(run("eval", other), 1)
 
 
 @pytest.mark.parametrize("args", [
