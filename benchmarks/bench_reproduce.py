@@ -3,9 +3,12 @@
     python benchmarks/bench_reproduce.py                 # full-size runs (100,000 iterations)
     python benchmarks/bench_reproduce.py --iterations 20000   # shorter runs, scaled up linearly
 
+(Short runs underestimate the MLP: its first learning_starts = 1,000 transitions take no
+learning step, a larger share of a short run.)
+
 Each run is qavoid.reproduce.run_one, exactly what a grid worker does (train, save, evaluate
 17,492 steps), measured in this process with one BLAS thread. The grid estimate adds the
-measured time of every run of ReproduceConfig() and divides by the number of workers,
+measured CPU time of every run of ReproduceConfig() and divides by the number of workers,
 assuming they scale perfectly (two workers on two cores); `--grid` instead runs the real
 grid into a temporary directory and reports its wall time.
 """
@@ -42,18 +45,17 @@ def main():
                            eval_steps=args.eval_steps,
                            hidden=config.hidden if agent == "mlpq" else None, batch_size=batch,
                            buffer_size=50_000 if agent == "mlpq" else None)
-            t0 = time.perf_counter()
             result = run_one(spec, tmp)
-            total = time.perf_counter() - t0
-            train_s = result["train_s"] * scale
-            per_run[(agent, batch)] = train_s + result["eval_s"] + (total - result["train_s"] - result["eval_s"])
-            print(f"  {spec.label():<32} train {train_s:7.1f} s  ({train_s / config.iterations * 1e6:6.1f} us/iteration)"
-                  f"  eval {result['eval_s']:5.1f} s  ({result['eval_s'] / args.eval_steps * 1e6:5.1f} us/step)"
-                  f"  crashes {result['report']['crashes']}")
+            train_s, train_cpu = result["train_s"] * scale, result["train_cpu_s"] * scale
+            per_run[(agent, batch)] = train_cpu + result["eval_cpu_s"]
+            print(f"  {spec.label():<32} train {train_s:7.1f} s wall, {train_cpu:7.1f} s CPU "
+                  f"({train_cpu / config.iterations * 1e6:6.1f} us/iteration)  eval {result['eval_cpu_s']:5.1f} s CPU "
+                  f"({result['eval_cpu_s'] / args.eval_steps * 1e6:5.1f} us/step)  crashes {result['report']['crashes']}")
     runs = config.runs()
     core_s = sum(per_run[(s.agent, s.batch_size)] for s in runs)
-    print(f"full grid: {len(runs)} runs, {core_s:7.0f} core-seconds -> about {core_s / args.jobs / 60:5.1f} min "
-          f"on {args.jobs} worker(s) (budget: 15 min)")
+    print(f"full grid: {len(runs)} runs, {core_s:7.0f} CPU seconds -> about {core_s / args.jobs / 60:5.1f} min "
+          f"on {args.jobs} otherwise idle core(s) (budget: 15 min)")
+    print("  (CPU time, not wall clock: on a shared machine the wall clock also counts other programs)")
     if args.grid:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
