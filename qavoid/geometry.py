@@ -156,13 +156,16 @@ def cast_rays_allpairs(origins, angles, segments, circles, max_range):
     if not np.isfinite(o).all():
         raise ValueError("origins must be finite, got non-finite values")
     a = a.astype(np.float64)
-    px, py = o[:, 0, None, None], o[:, 1, None, None]
-    dx, dy = np.cos(a)[..., None], np.sin(a)[..., None]
     dist = np.full(a.shape, max_range)
-    if len(segs):
-        dist = np.minimum(dist, _segment_distances(px, py, dx, dy, segs).min(axis=-1))
-    if len(circs):
-        dist = np.minimum(dist, _circle_distances(px, py, dx, dy, circs).min(axis=-1))
+    step = max(1, 4_000_000 // (a.shape[1] * (len(segs) + len(circs)) + 1))
+    for start in range(0, len(o), step):        # chunks of rays bound the memory
+        rows = slice(start, start + step)
+        px, py = o[rows, 0, None, None], o[rows, 1, None, None]
+        dx, dy = np.cos(a[rows])[..., None], np.sin(a[rows])[..., None]
+        if len(segs):
+            dist[rows] = np.minimum(dist[rows], _segment_distances(px, py, dx, dy, segs).min(axis=-1))
+        if len(circs):
+            dist[rows] = np.minimum(dist[rows], _circle_distances(px, py, dx, dy, circs).min(axis=-1))
     return dist.astype(dtype, copy=False)
 
 
@@ -241,6 +244,7 @@ _SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start 
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
 _GROUP_MIN = 16                                   # batched casts: groups of >= 16 cars
 _MAX_CELLS = 2_000_000                            # grid size limit (memory, build time)
+_CHUNK = 4_000_000                                # values per batched step (~32 MB float64)
 
 
 class Scene:
@@ -423,19 +427,22 @@ class Scene:
             np.cos(a[0], out=v[0])
             np.sin(a[0], out=v[1])
             qp = q @ np.array([1.0, x, y, x * x + y * y])          # Q P per column
-            values = (qp.reshape(-1, 3) @ v)[None]
+            values = (qp.reshape(-1, 3) @ v)[:, None]
             best = self._nearest(values, seg_ids, ws, wc, o, a)
         else:
             o64 = o.astype(np.float64, copy=False)
             cells = self._cells(o64)
-            if N >= 2 * _GROUP_MIN:
-                # cars in busy cells need wide candidate rows, the others do not: sort by
-                # candidate count and pad each group only to its own widest row
-                best = np.empty((N, R))
-                for part in self._groups(self._ray_seg_n[cells]):
-                    best[part] = self._cast_batched(o64[part], a[part], cells[part])
-            else:
-                best = self._cast_batched(o64, a, cells)
+            # cars in busy cells need wide candidate rows, the others do not: sort by
+            # candidate count and pad each group only to its own widest row; split big
+            # groups so that the temporaries stay near _CHUNK values
+            best = np.empty((N, R))
+            parts = self._groups(self._ray_seg_n[cells]) if N >= 2 * _GROUP_MIN else [slice(None)]
+            for part in parts:
+                columns = 4 * self._ray_seg_n[cells[part]].max() + 2 * self._ray_circ_n[cells[part]].max()
+                step = max(1, _CHUNK // int(columns * R + 1))
+                for start in range(0, len(cells[part]), step):
+                    rows = np.arange(N)[part][start:start + step]
+                    best[rows] = self._cast_batched(o64[rows], a[rows], cells[rows])
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
         return best
@@ -482,18 +489,21 @@ class Scene:
         np.cos(a, out=v[:, 0])
         np.sin(a, out=v[:, 1])
         v[:, 2] = 1.0
-        return self._nearest(np.matmul(m.transpose(0, 2, 1), v), seg_ids, ws, wc, o, a)
+        # (N, columns, R) -> (columns, N, R): every later step then runs over one long
+        # contiguous block instead of N short runs
+        values = np.ascontiguousarray(np.matmul(m.transpose(0, 2, 1), v).transpose(1, 0, 2))
+        return self._nearest(values, seg_ids, ws, wc, o, a)
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
-        """Nearest hit per ray from the (N, 4 Ws + 2 Wc, R) quantities: (N, R) float64.
+        """Nearest hit per ray from the (4 Ws + 2 Wc, N, R) quantities: (N, R) float64.
 
-        Candidates run along axis 1 and rays along the last axis, so that every
-        elementwise step below loops over long contiguous runs.
+        Candidate columns run along axis 0, so each quantity below is one contiguous
+        (Ws, N, R) block and every elementwise step is a single long loop.
         """
-        N, R = values.shape[0], values.shape[2]
+        N, R = values.shape[1], values.shape[2]
         if ws:
-            seg = values[:, :4 * ws].reshape(N, 4, ws, R)
-            denom, num_t, num_u, rest = seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3]
+            seg = values[:4 * ws].reshape(4, ws, N, R)
+            denom, num_t, num_u, rest = seg
             if N == 1:                                # cheap check on a small array
                 parallel = np.count_nonzero(denom) < denom.size
                 if parallel:
@@ -509,18 +519,18 @@ class Scene:
             # 0 <= u <= 1 iff w x d and d x e - w x d share a sign (then d x e, their sum,
             # does too): one product instead of two divisions
             ok = np.minimum(num_u * rest, t) >= 0
-            best = np.minimum.reduce(np.where(ok, t, np.inf), axis=1, initial=self.max_range)
+            best = np.minimum.reduce(np.where(ok, t, np.inf), axis=0, initial=self.max_range)
             if parallel:
                 self._add_collinear(best, seg, seg_ids, o, a)
         else:
             best = np.full((N, R), self.max_range)
         if wc:
-            b = values[:, 4 * ws:4 * ws + wc]
-            g = values[:, 4 * ws + wc:]
+            b = values[4 * ws:4 * ws + wc]
+            g = values[4 * ws + wc:]
             disc = b * b - g
             root = np.sqrt(np.maximum(disc, 0.0))
             ok = np.minimum(disc, b + root) >= 0     # real roots, the far one ahead
-            near = np.minimum.reduce(np.where(ok, b - root, np.inf), axis=1,
+            near = np.minimum.reduce(np.where(ok, b - root, np.inf), axis=0,
                                      initial=self.max_range)
             np.minimum(best, near, out=best)
             np.maximum(best, 0.0, out=best)          # a ray starting inside a circle reads 0
@@ -528,7 +538,7 @@ class Scene:
 
     def _add_collinear(self, best, seg, seg_ids, o, a):
         """Fold in the segments lying on a ray's own line (rare: exact zeros only)."""
-        n, j, r = np.nonzero((seg[:, 0] == 0) & (seg[:, 1] == 0) & (seg[:, 2] == 0))
+        j, n, r = np.nonzero((seg[0] == 0) & (seg[1] == 0) & (seg[2] == 0))
         if len(n):
             ax, ay, bx, by = self.segments[seg_ids[n, j]].T
             o64 = np.asarray(o, dtype=np.float64)
