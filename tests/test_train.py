@@ -220,9 +220,9 @@ def test_training_on_the_world_cuts_crashes_and_raises_the_return():
 
 def test_mlpq_on_the_world_learns_within_a_short_run():
     world = world_or_skip(batched=True)
-    agent = MLPQ(world.obs_dim, world.n_actions, epsilon_decay_steps=5_000, learning_starts=500, seed=0)
-    history = train(agent, world, 12_000, seed=0, log_every=3_000, progress=False)
-    assert history.crashes[-1] < history.crashes[0] / 2, history.crashes
+    agent = MLPQ(world.obs_dim, world.n_actions, epsilon_decay_steps=4_000, learning_starts=500, seed=0)
+    history = train(agent, world, 8_000, seed=0, log_every=2_000, progress=False)
+    assert history.crashes[-1] < history.crashes[0] / 2, history.crashes  # seeds 0-2: 54 -> 13, 58 -> 6, 56 -> 7
 
 
 @pytest.mark.parametrize("batched", [False, True])
