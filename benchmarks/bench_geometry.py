@@ -82,16 +82,18 @@ def road_poses(n, size, pitch, road, rng):
 
 
 def _time(fn, repeats, number):
-    """Best over ``repeats`` of the mean time of ``number`` calls, seconds (the machine
-    may be shared: the best run is the least disturbed one)."""
+    """Best over ``repeats`` of the mean time of ``number`` calls, in seconds, as
+    (wall time by perf_counter, CPU time by process_time). On a shared machine the best
+    run is the least disturbed one, and CPU time leaves out waiting for a core."""
     fn()
-    samples = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         for _ in range(number):
             fn()
-        samples.append((time.perf_counter() - start) / number)
-    return float(np.min(samples))
+        wall.append((time.perf_counter() - w0) / number)
+        cpu.append((time.process_time() - c0) / number)
+    return min(wall), min(cpu)
 
 
 def run(quick=False):
@@ -115,8 +117,8 @@ def run(quick=False):
     max_diff = float(max(np.abs(ref - got).max(), np.abs(ref21 - got21).max(),
                          np.abs(ref21 - one).max()))
 
-    t_all = _time(lambda: cast_rays_allpairs(centres, angles7, segs, circs, max_range), reps, 2)
-    t_scene = _time(lambda: scene.cast(centres, angles7), reps, 10)
+    t_all, _ = _time(lambda: cast_rays_allpairs(centres, angles7, segs, circs, max_range), reps, 2)
+    t_scene, _ = _time(lambda: scene.cast(centres, angles7), reps, 10)
     rays = angles7.size
     # one car per call, as World.step does: cycle through the 256 road poses
     cars = [(centres[i:i + 1], angles21[i:i + 1], headings[i:i + 1]) for i in range(256)]
@@ -130,14 +132,15 @@ def run(quick=False):
             scene.collide_boxes(o1, h1, CAR_LENGTH, CAR_WIDTH)
 
     n_small = 2 if quick else 8
-    t_cast1 = _time(cast_each, reps, n_small) / len(cars)
-    t_box1 = _time(collide_each, reps, n_small) / len(cars)
-    t_cast256 = _time(lambda: scene.cast(centres, angles21), reps, 20)
-    t_box256 = _time(lambda: scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH), reps, 50)
+    t_cast1 = np.array(_time(cast_each, reps, n_small)) / len(cars)
+    t_box1 = np.array(_time(collide_each, reps, n_small)) / len(cars)
+    t_cast256 = np.array(_time(lambda: scene.cast(centres, angles21), reps, 20))
+    t_box256 = np.array(_time(lambda: scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH),
+                              reps, 50))
     crashed = scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH)
     return {
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
-                   f"load average {os.getloadavg()[0]:.1f} (timings are best-of-repeats wall time)",
+                   f"load average {os.getloadavg()[0]:.1f}",
         "numpy": np.__version__,
         "segments": len(segs), "circles": len(circs), "grid": scene._shape,
         "ray_candidates_max": (scene._ray_seg.shape[1], scene._ray_circ.shape[1]),
@@ -145,8 +148,9 @@ def run(quick=False):
         "build_s": build_s,
         "allpairs_rays_per_s": rays / t_all, "scene_rays_per_s": rays / t_scene,
         "speedup": t_all / t_scene, "max_abs_diff": max_diff,
-        "cast_1x21_us": t_cast1 * 1e6, "collide_1_us": t_box1 * 1e6,
-        "cast_256x21_us": t_cast256 * 1e6, "collide_256_us": t_box256 * 1e6,
+        # (wall, cpu) microseconds per call
+        "cast_1x21_us": tuple(t_cast1 * 1e6), "collide_1_us": tuple(t_box1 * 1e6),
+        "cast_256x21_us": tuple(t_cast256 * 1e6), "collide_256_us": tuple(t_box256 * 1e6),
         "boxes_touching": int((crashed >= 0).sum()),
     }
 
@@ -163,11 +167,12 @@ def main():
     print(f"256 cars x 7 rays: all-pairs {r['allpairs_rays_per_s']:,.0f} rays/s, "
           f"Scene.cast {r['scene_rays_per_s']:,.0f} rays/s, speed-up {r['speedup']:.1f}x, "
           f"max |difference| {r['max_abs_diff']:.2e} m")
-    print(f"1 car (mean over 256 road poses): cast 21 rays {r['cast_1x21_us']:.1f} us, collide_boxes {r['collide_1_us']:.1f} us, "
-          f"sum {r['cast_1x21_us'] + r['collide_1_us']:.1f} us")
-    print(f"256 cars at once: cast 21 rays {r['cast_256x21_us']:.0f} us, collide_boxes {r['collide_256_us']:.0f} us, "
-          f"sum {r['cast_256x21_us'] + r['collide_256_us']:.0f} us "
-          f"({r['boxes_touching']} of 256 random road poses touch something)")
+    for label, cast, box in (("1 car (mean over 256 road poses)", "cast_1x21_us", "collide_1_us"),
+                             ("256 cars at once", "cast_256x21_us", "collide_256_us")):
+        (cw, cc), (bw, bc) = r[cast], r[box]
+        print(f"{label}: cast 21 rays {cw:.1f} us (cpu {cc:.1f}), collide_boxes {bw:.1f} us "
+              f"(cpu {bc:.1f}), sum {cw + bw:.1f} us (cpu {cc + bc:.1f})")
+    print(f"({r['boxes_touching']} of the 256 random road poses touch something)")
 
 
 if __name__ == "__main__":
