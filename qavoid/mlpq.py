@@ -198,6 +198,8 @@ class MLPQ:
 
         Arrays as :meth:`~qavoid.replay.ReplayBuffer.add_batch`. Returns ``(N,)`` float64:
         the loss of the learning step due at each transition, NaN where none was due.
+        All N are stored before the first of these steps (one ``add_batch`` instead of N
+        ``add`` calls), so its minibatch may already hold the other cars' transitions.
         """
         n = len(actions)
         self.replay.add_batch(obs, actions, rewards, next_obs, terminated)
