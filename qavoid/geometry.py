@@ -582,6 +582,8 @@ class Scene:
             return np.zeros(0, dtype=np.int64)
         if c.shape[0] == 1:
             ((x, y),), hh = c.tolist(), float(h[0])
+            if not math.isfinite(hh):
+                raise ValueError(f"headings must be finite, got {hh}")
             cell = 0 if table["one_list"] else self._cell_of_point(x, y)
             block = table["blocks"].get(cell) or self._box_block(table, cell)
             ws, wc, seg_kind, circ_kind, k, r2 = block
@@ -601,6 +603,9 @@ class Scene:
                                      h.astype(np.float64, copy=False))
 
     def _collide_batched(self, table, c, h):
+        """collide_boxes for N > 1 boxes: centres (N, 2), headings (N,) float64."""
+        if not np.isfinite(h).all():
+            raise ValueError("headings must be finite, got non-finite values")
         N = c.shape[0]
         cells = np.zeros(N, np.intp) if table["one_list"] else self._cells(c)
         cs, sn = np.cos(h), np.sin(h)
@@ -679,26 +684,22 @@ class Scene:
         return block
 
     def _box_coefficients(self):
-        """Box-frame coordinate coefficients per segment (S+1, 5, 7), circle (C+1, 2, 7).
+        """Box-frame coordinate coefficients per segment (S, 5, 7), circle (C, 2, 7); r^2.
 
         Basis (cos h, sin h, X . u, X x u, Xx, Xy, 1) with u = (cos h, sin h), X the box
         centre: e.g. the box-frame x of point m is (m - X) . u = mx cos h + my sin h - X . u.
-        The last rows are sentinels placed 1e12 m away (never touched).
         """
         ax, ay, bx, by = self.segments.T
         mx, my, dx, dy = (ax + bx) / 2, (ay + by) / 2, bx - ax, by - ay
         S = len(mx)
-        q = np.zeros((S + 1, 5, 7))
-        q[:S, 0, 0], q[:S, 0, 1], q[:S, 0, 2] = mx, my, -1.0      # box-frame midpoint x
-        q[:S, 1, 0], q[:S, 1, 1], q[:S, 1, 3] = my, -mx, 1.0      # box-frame midpoint y
-        q[:S, 2, 0], q[:S, 2, 1] = dx, dy                         # box-frame d
-        q[:S, 3, 0], q[:S, 3, 1] = dy, -dx
-        q[:S, 4, 4], q[:S, 4, 5], q[:S, 4, 6] = dy, -dx, dx * my - dy * mx   # d x (m - X)
-        q[S, 0, 6] = 1e12
+        q = np.zeros((S, 5, 7))
+        q[:, 0, 0], q[:, 0, 1], q[:, 0, 2] = mx, my, -1.0         # box-frame midpoint x
+        q[:, 1, 0], q[:, 1, 1], q[:, 1, 3] = my, -mx, 1.0         # box-frame midpoint y
+        q[:, 2, 0], q[:, 2, 1] = dx, dy                           # box-frame d
+        q[:, 3, 0], q[:, 3, 1] = dy, -dx
+        q[:, 4, 4], q[:, 4, 5], q[:, 4, 6] = dy, -dx, dx * my - dy * mx      # d x (m - X)
         cx, cy, r = self.circles.T
-        C = len(cx)
-        qc = np.zeros((C + 1, 2, 7))
-        qc[:C, 0, 0], qc[:C, 0, 1], qc[:C, 0, 2] = cx, cy, -1.0
-        qc[:C, 1, 0], qc[:C, 1, 1], qc[:C, 1, 3] = cy, -cx, 1.0
-        qc[C, 0, 6] = 1e12
-        return q, qc, np.append(r * r, 0.0)
+        qc = np.zeros((len(cx), 2, 7))
+        qc[:, 0, 0], qc[:, 0, 1], qc[:, 0, 2] = cx, cy, -1.0      # box-frame centre x
+        qc[:, 1, 0], qc[:, 1, 1], qc[:, 1, 3] = cy, -cx, 1.0      # box-frame centre y
+        return q, qc, r * r

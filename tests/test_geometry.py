@@ -390,6 +390,13 @@ def test_scene_rejects_bad_kinds_cell_and_box_arguments():
         scene.collide_boxes(np.zeros((3, 2)), np.zeros(2), 4.0, 2.0)
     with pytest.raises(ValueError, match="length"):
         scene.collide_boxes(np.zeros((1, 2)), np.zeros(1), -4.0, 2.0)
+    for n in (1, 3):
+        with pytest.raises(ValueError, match="headings"):
+            scene.collide_boxes(np.zeros((n, 2)), np.full(n, np.nan), 4.0, 2.0)
+        with pytest.raises(ValueError, match="finite"):
+            scene.collide_boxes(np.full((n, 2), np.inf), np.zeros(n), 4.0, 2.0)
+        with pytest.raises(ValueError, match="origins"):
+            scene.cast(np.full((n, 2), np.nan), np.zeros((n, 2)))
 
 
 def test_scene_exposes_read_only_shapes_and_kinds():
