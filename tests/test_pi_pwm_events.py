@@ -195,7 +195,7 @@ def test_edges_of_a_device_are_found_at_their_timestamps(board):
     G.output(23, 0)
     board.clock.sleep(0.01)                        # virtual time passes; the edges are found on the way
     assert wait_until(lambda: len(times) == 2)
-    rec = G._sim._detects[24]
+    rec = G._sim.events.detects[24]
     assert rec.last_report_t - sonar.pings[0][0] == pytest.approx(430e-6 + 2 * 0.5 / 343, abs=1e-8)
 
 

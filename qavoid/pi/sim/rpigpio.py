@@ -6,24 +6,20 @@ as RPi.GPIO 0.7.1 (see the project's reference notes on the C source). Each modu
 "process": it remembers which channels *it* set up, like the C library's ``gpio_direction``
 array, while the board (pin functions and levels) outlives it, as real hardware does.
 
-Edge detection finds edges from the board's timestamps (``Board.next_change``) and from output
-writes, reports them with RPi.GPIO's timestamp debounce, and runs callbacks one after another on
-a single thread, printing and swallowing their exceptions, as the C library's epoll thread does.
+Edge detection lives in :mod:`qavoid.pi.sim.events`; this module checks the arguments.
 """
 import math
 import operator
-import threading
-import traceback
 import types
 import warnings
 
 from . import board as _board
+from .events import BOTH, FALLING, NO_BOUNCE as _NO_BOUNCE, RISING, EdgeEngine
 
 HIGH, LOW = 1, 0
 OUT, IN = 0, 1
 BOARD, BCM, UNKNOWN = 10, 11, -1
 PUD_OFF, PUD_DOWN, PUD_UP = 20, 21, 22
-RISING, FALLING, BOTH = 31, 32, 33
 SERIAL, SPI, I2C, HARD_PWM = 40, 41, 42, 43
 VERSION = "0.7.1"
 RPI_INFO = {"P1_REVISION": 3, "REVISION": "a02082", "TYPE": "Pi 3 Model B",
@@ -50,9 +46,7 @@ WARN_PULLUP = "A physical pull up resistor is fitted on this channel!"
 WARN_CLEANUP = ("No channels have been set up yet - nothing to clean up!  "
                 "Try cleaning up at the end of your program instead!")
 
-_NO_BOUNCE = -666          # the C library's "not given" value for bouncetime
 _MISSING = object()        # callback not passed at all (an explicit None is an error in C)
-_MAX_EDGES_PER_SCAN = 100_000
 
 
 def _i(x):
@@ -67,15 +61,6 @@ def _f(x):
     return float(x)
 
 
-class _Detect:
-    """Edge detection on one BCM line: what to report, the latch flag, the callbacks."""
-
-    def __init__(self, bcm, edge, bouncetime, level, t, added):
-        self.bcm, self.edge, self.bouncetime = bcm, edge, bouncetime
-        self.level, self.scan_t, self.last_report_t = level, t, None
-        self.callbacks, self.flag, self.added, self.hits = [], False, added, 0
-
-
 class SimGPIO:
     """The state of one RPi.GPIO "process" on a board; its bound methods become the module's functions."""
 
@@ -86,15 +71,7 @@ class SimGPIO:
         self._direction = {}          # bcm -> IN/OUT, channels this process set up
         self._module_setup = False
         self._pwm = {}                # bcm -> {"freq", "duty", "running"} (soft_pwm.c records)
-        self._detects = {}            # bcm -> _Detect from add_event_detect
-        self._waits = []              # temporary _Detect of running wait_for_edge calls
-        self._queue = []              # (callback, bcm) waiting for the callback thread
-        self._cond = threading.Condition(board.lock)
-        self._thread = None
-        board.before_change.append(self._scan)
-        board.after_change.append(self._after_change)
-        if board.clock.virtual:
-            board.clock.on_advance(self._on_advance)
+        self.events = EdgeEngine(board, self._channel_of)
 
     # -- numbering ----------------------------------------------------------------------------
     def _gpio_number(self, channel):
@@ -187,8 +164,7 @@ class SimGPIO:
             raise RuntimeError("You must setup() the GPIO channel first")
         with self.board.lock:
             t = self.board.clock.now()
-            if self._detects or self._waits:
-                self._scan(t)
+            self.events.poll(t)
             return self.board.level(bcm, t)
 
     def gpio_function(self, channel, /):
@@ -210,8 +186,7 @@ class SimGPIO:
         found = False
         if self._module_setup:
             if chans is None:
-                with self.board.lock:
-                    self._detects.clear()
+                self.events.remove()
                 for bcm in sorted(self._direction):
                     self._reset(bcm)
                     found = True
@@ -222,8 +197,7 @@ class SimGPIO:
                     if not isinstance(ch, int):
                         raise ValueError(MSG_CHAN)
                     bcm = self._gpio_number(ch)
-                    with self.board.lock:
-                        self._detects.pop(bcm, None)
+                    self.events.remove(bcm)
                     if bcm in self._direction:
                         self._reset(bcm)
                         del self._direction[bcm]
@@ -257,15 +231,7 @@ class SimGPIO:
             raise ValueError(MSG_EDGE)
         if bouncetime <= 0 and bouncetime != _NO_BOUNCE:
             raise ValueError(MSG_BOUNCE)
-        with self.board.lock:
-            if bcm in self._detects:
-                raise RuntimeError("Conflicting edge detection already enabled for this GPIO channel")
-            t = self.board.clock.now()
-            self._scan(t)
-            self._detects[bcm] = _Detect(bcm, edge, bouncetime, self.board.level(bcm, t), t, True)
-            if callback is not _MISSING:
-                self._detects[bcm].callbacks.append(callback)
-        self._start_thread()
+        self.events.add(bcm, edge, bouncetime, None if callback is _MISSING else callback)
 
     def add_event_callback(self, gpio, callback):
         channel = _i(gpio)
@@ -274,25 +240,14 @@ class SimGPIO:
         bcm = self._gpio_number(channel)
         if self._direction.get(bcm) != IN:
             raise RuntimeError(MSG_INPUT_FIRST)
-        with self.board.lock:
-            if bcm not in self._detects:
-                raise RuntimeError("Add event detection using add_event_detect first before adding a callback")
-            self._detects[bcm].callbacks.append(callback)
+        if not self.events.add_callback(bcm, callback):
+            raise RuntimeError("Add event detection using add_event_detect first before adding a callback")
 
     def remove_event_detect(self, channel, /):
-        bcm = self._gpio_number(_i(channel))
-        with self.board.lock:
-            self._detects.pop(bcm, None)
+        self.events.remove(self._gpio_number(_i(channel)))
 
     def event_detected(self, channel, /):
-        bcm = self._gpio_number(_i(channel))
-        with self.board.lock:
-            self._scan(self.board.clock.now())
-            rec = self._detects.get(bcm)
-            if rec is None or not rec.flag:
-                return False
-            rec.flag = False
-            return True
+        return self.events.take_flag(self._gpio_number(_i(channel)))
 
     def wait_for_edge(self, channel, edge, bouncetime=_NO_BOUNCE, timeout=-1):
         channel, edge = _i(channel), _i(edge)
@@ -306,101 +261,8 @@ class SimGPIO:
             raise ValueError(MSG_BOUNCE)
         if timeout <= 0 and timeout != -1:
             raise ValueError("Timeout must be greater than 0")
-        clock = self.board.clock
-        with self.board.lock:
-            existing = self._detects.get(bcm)
-            if existing is not None and (existing.callbacks or (
-                    bouncetime != _NO_BOUNCE and existing.bouncetime != bouncetime)):
-                raise RuntimeError("Conflicting edge detection events already exist for this GPIO channel")
-            t = clock.now()
-            self._scan(t)
-            waiter = _Detect(bcm, edge, bouncetime, self.board.level(bcm, t), t, False)
-            self._waits.append(waiter)
-        deadline = math.inf if timeout == -1 else t + timeout / 1000.0
-        try:
-            while True:
-                with self.board.lock:
-                    now = clock.now()
-                    self._scan(min(now, deadline))
-                    if waiter.hits:
-                        return channel
-                    if now >= deadline:
-                        return None
-                    wake = min(self.board.next_change(bcm, now), deadline)
-                    if clock.virtual and wake < math.inf:
-                        clock.sleep_until(wake + 1e-9)
-                    else:   # real time, or virtual with nothing scheduled: wait for another thread
-                        self._cond.wait(None if wake == math.inf else max(wake - now, 0.0) + 1e-5)
-        finally:
-            with self.board.lock:
-                self._waits.remove(waiter)
-
-    # -- the edge engine -------------------------------------------------------------------------
-    def _scan(self, t_end):
-        """Find every edge on detected lines up to ``t_end``: computed ones, then output-driven ones."""
-        recs = list(self._detects.values()) + self._waits
-        for rec in recs:
-            for _ in range(_MAX_EDGES_PER_SCAN):
-                tc = self.board.next_change(rec.bcm, rec.scan_t)
-                if tc > t_end:
-                    break
-                self._level_seen(rec, self.board.level(rec.bcm, tc), tc)
-                rec.scan_t = tc
-            rec.scan_t = max(rec.scan_t, t_end)
-            self._level_seen(rec, self.board.level(rec.bcm, t_end), t_end)
-
-    def _level_seen(self, rec, level, t):
-        if level == rec.level:
-            return
-        rec.level = level
-        wanted = rec.edge == BOTH or (rec.edge == RISING) == (level == 1)
-        if not wanted:
-            return
-        if (rec.bouncetime != _NO_BOUNCE and rec.last_report_t is not None
-                and (t - rec.last_report_t) * 1000.0 <= rec.bouncetime):
-            return
-        rec.last_report_t = t
-        rec.flag = True
-        rec.hits += 1
-        for cb in rec.callbacks:
-            self._queue.append((cb, rec.bcm))
-        self._cond.notify_all()
-
-    def _after_change(self, t):
-        if self._detects or self._waits:
-            self._scan(t)
-        self._cond.notify_all()
-
-    def _on_advance(self, t):
-        if self._detects or self._waits:
-            with self.board.lock:
-                self._scan(t)
-
-    def _start_thread(self):
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._callback_loop, name="qavoid-gpio-events",
-                                            daemon=True)
-            self._thread.start()
-
-    def _callback_loop(self):
-        clock = self.board.clock
-        while True:
-            with self.board.lock:
-                while not self._queue:
-                    if clock.virtual or not self._detects:
-                        self._cond.wait(0.05)
-                    else:
-                        now = clock.now()
-                        wake = min(self.board.next_change(r.bcm, now) for r in self._detects.values())
-                        self._cond.wait(min(max(wake - now, 0.0) + 1e-5, 0.05))
-                    if not clock.virtual and self._detects:
-                        self._scan(clock.now())
-                batch, self._queue = self._queue, []
-            for cb, bcm in batch:     # outside the lock: callbacks may call GPIO functions
-                try:
-                    cb(self._channel_of(bcm))
-                except Exception:
-                    traceback.print_exc()
+        hit = self.events.wait(bcm, edge, bouncetime, math.inf if timeout == -1 else timeout / 1000.0)
+        return channel if hit else None
 
 
 class _PWMBase:
