@@ -43,6 +43,7 @@ DEFAULT_OPTIONS = {
     "cone_deg": 15.0,       # full opening angle of each ultrasonic sensor (HC-SR04: ~15 deg)
     "rays_per_sensor": 3,   # rays spread across the cone; the reading is their minimum (1 = one ray)
     "noise_std": 0.0,       # m, Gaussian noise added to each reading (seeded), then clipped
+    "reward_reverse": 5.0,  # reward of a crash-free step that drives backwards (paper: +5, as any step)
     "car_length": 4.5,      # m
     "car_width": 1.8,       # m
     "layout_seed": None,    # seed of the town for layout="random"
@@ -94,6 +95,10 @@ def _check_options(options):
                 or not math.isfinite(v) or v <= 0:
             raise ValueError(f"option {name} must be a positive number, got {v!r}")
         opts[name] = float(v)
+    r = opts["reward_reverse"]
+    if isinstance(r, bool) or not isinstance(r, (int, float, np.integer, np.floating)) or not math.isfinite(r):
+        raise ValueError(f"option reward_reverse must be a finite number, got {r!r}")
+    opts["reward_reverse"] = float(r)
     for name in ("turn_rate", "noise_std"):
         v = opts[name]
         if not isinstance(v, (int, float, np.integer, np.floating)) or isinstance(v, bool) \
@@ -138,6 +143,7 @@ class _Town:
         self.car_length = opts["car_length"]
         self.car_width = opts["car_width"]
         self.noise_std = opts["noise_std"]
+        self.reward_reverse = opts["reward_reverse"]
         k = opts["rays_per_sensor"]
         half_cone = math.radians(opts["cone_deg"]) / 2
         spread = np.linspace(-half_cone, half_cone, k) if k > 1 else np.zeros(1)
@@ -274,7 +280,10 @@ class World(_Town):
     the nearest hit, or 30 m when nothing is in range.
 
     **Rewards.** +5 for every step without a crash, -500 for a crash into an obstacle or the
-    road border (paper, section 3).
+    road border (paper, section 3). Option ``reward_reverse`` sets the reward of a crash-free
+    step backwards (default +5, the paper's): with the paper's reward, shuttling forwards and
+    backwards on the spot never crashes and earns as much as driving, and agents find that out
+    (see the reproduction chapter); ``reward_reverse=0`` makes driving pay more.
 
     **Starting state.** A random valid spot on a road, within 1 m of its centre line,
     heading along it (either way) with 8 m clear ahead, drawn with the World's seeded
@@ -380,7 +389,7 @@ class World(_Town):
         terminated = code != NO_CRASH
         truncated = (not terminated) and self._steps >= self.max_steps
         self._done = terminated or truncated
-        reward = REWARD_CRASH if terminated else REWARD_STEP
+        reward = REWARD_CRASH if terminated else self.reward_reverse if v < 0 else REWARD_STEP
         return self._obs(), reward, terminated, truncated, self._info(COLLISION_NAMES[code])
 
     # One car: the same sensing and crash test as _Town._sense / _crash_code, with the
@@ -512,7 +521,8 @@ class BatchWorld(_Town):
         self._steps += 1
         terminated = code != NO_CRASH
         truncated = ~terminated & (self._steps >= self.max_steps)
-        rewards = np.where(terminated, REWARD_CRASH, REWARD_STEP)
+        rewards = np.where(terminated, REWARD_CRASH,
+                           np.where(self._v[a] < 0, self.reward_reverse, REWARD_STEP))
         final_obs = self._obs(distances)
         info = {"final_obs": final_obs, "distances": distances, "collision": code,
                 "poses": p.copy(), "steps": self._steps.copy()}

@@ -285,3 +285,19 @@ def test_import_qavoid_pulls_in_neither_pygame_nor_matplotlib():
             "print(bad); sys.exit(1 if bad else 0)")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_reward_reverse_option_sets_the_reward_of_backward_steps_only():
+    world = World(layout="train", sensors=7, reward_reverse=0.0)
+    world.reset(options={"pose": FREE_ROAD_POSE})
+    assert world.step(Action.REVERSE)[1] == 0.0
+    assert world.step(Action.FORWARD)[1] == 5.0
+    batch = BatchWorld(layout="train", sensors=7, n_cars=3, seed=0, reward_reverse=-1.0)
+    batch.reset()
+    _, rewards, terminated, _, _ = batch.step(np.array([1, 0, 2]))
+    expected = np.where(terminated, -500.0, [-1.0, 5.0, 5.0])
+    np.testing.assert_array_equal(rewards, expected)
+    # the paper's reward is the default: +5 for a step backwards too
+    default = World(layout="train", sensors=7)
+    default.reset(options={"pose": FREE_ROAD_POSE})
+    assert default.step(Action.REVERSE)[1] == 5.0
