@@ -20,7 +20,8 @@ class HBridge:
         self.pwm.start(0)
         self.speed, self._duty = 0.0, 0.0
         self._closed = False
-        self._lock = threading.Lock()     # the watchdog may stop us from another thread
+        # the watchdog may stop us from its thread, or (virtual clock) from inside our own write
+        self._lock = threading.RLock()
 
     def drive(self, speed):
         """``speed`` in -1..1: the sign picks forward/reverse, the size the PWM duty."""
