@@ -209,7 +209,7 @@ def main():
     else:
         for threads in sorted({torch.get_num_threads(), 1}, reverse=True):
             torch.set_num_threads(threads)
-            t_torch = time_per_call(step, n_steps)
+            t_torch = time_per_call(step, n_steps // 5, warmup=50)  # fewer: it can be slow
             print(f"   PyTorch {torch.__version__}, {threads} thread(s) {t_torch[0] * 1e6:8.1f} / "
                   f"{t_torch[1] * 1e6:8.1f}   torch / ours = {t_torch[0] / t_ours[0]:.2f} wall, "
                   f"{t_torch[1] / t_ours[1]:.2f} CPU (target >= 3)")
