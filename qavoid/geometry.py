@@ -436,12 +436,12 @@ class Scene:
             # candidate count and pad each group only to its own widest row; split big
             # groups so that the temporaries stay near _CHUNK values
             best = np.empty((N, R))
-            parts = self._groups(self._ray_seg_n[cells]) if N >= 2 * _GROUP_MIN else [slice(None)]
+            parts = self._groups(self._ray_seg_n[cells]) if N >= 2 * _GROUP_MIN else [np.arange(N)]
             for part in parts:
                 columns = 4 * self._ray_seg_n[cells[part]].max() + 2 * self._ray_circ_n[cells[part]].max()
                 step = max(1, _CHUNK // int(columns * R + 1))
-                for start in range(0, len(cells[part]), step):
-                    rows = np.arange(N)[part][start:start + step]
+                for start in range(0, len(part), step):
+                    rows = part[start:start + step]
                     best[rows] = self._cast_batched(o64[rows], a[rows], cells[rows])
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
