@@ -505,3 +505,17 @@ def test_default_grid_of_a_big_scene_stays_coarse_and_correct():
     want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
     np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
     assert (want < 30).any()
+
+
+def test_big_batches_split_into_groups_and_chunks_give_the_same_answers(monkeypatch):
+    import qavoid.geometry as geometry
+    rng = np.random.default_rng(31)
+    segs, circs = random_scene(rng, 300, 10, extent=50)
+    scene = Scene(segs, circs, 30.0, cell=4.0)
+    origins, angles = rng.uniform(-60, 60, (300, 2)), rng.uniform(-4, 4, (300, 5))
+    want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
+    whole = scene.cast(origins, angles)
+    monkeypatch.setattr(geometry, "_CHUNK", 2000)     # a few cars per step
+    np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(whole, want, rtol=1e-9, atol=1e-9)
+    assert len(Scene._groups(scene._ray_seg_n[scene._cells(origins.copy())])) > 1
