@@ -111,7 +111,8 @@ class MLPQ:
     """Deep Q-learning agent: an :class:`~qavoid.mlp.MLP` from observations to one Q-value per action.
 
     ``MLPQ(obs_dim, n_actions, hidden=(256,), batch_size=100, buffer_size=50_000, **fields)``
-    takes any :class:`MLPQConfig` field as a keyword, or a whole ``config=MLPQConfig(...)``.
+    takes any :class:`MLPQConfig` field as a keyword, or a whole ``config=MLPQConfig(...)``
+    (keywords given beside it override its fields).
 
     Attributes:
         online, target: the online and target :class:`~qavoid.mlp.MLP` (``obs_dim`` ->
@@ -124,11 +125,13 @@ class MLPQ:
     kind = "mlpq"
     format_version = 1
 
-    def __init__(self, obs_dim, n_actions, config=None, **fields):
-        if config is None:
-            config = MLPQConfig(**fields)
-        elif fields:
-            config = dataclasses.replace(config, **fields)
+    def __init__(self, obs_dim, n_actions, hidden=None, batch_size=None, buffer_size=None, *, config=None,
+                 **fields):
+        # hidden, batch_size, buffer_size (the paper's Table 1 knobs) may be given by position;
+        # None keeps the config's value: (256,), 100, 50_000 by default
+        named = {"hidden": hidden, "batch_size": batch_size, "buffer_size": buffer_size}
+        fields.update({k: v for k, v in named.items() if v is not None})
+        config = MLPQConfig(**fields) if config is None else dataclasses.replace(config, **fields)
         self.config = config
         self.obs_dim, self.n_actions = int(obs_dim), int(n_actions)
         if self.obs_dim < 1 or self.n_actions < 1:

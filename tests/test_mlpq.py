@@ -126,6 +126,10 @@ def test_config_rejects_unknown_choices_and_bad_values():
         MLPQ(3, 2, hiden=(3,))  # a misspelt field is an error, not ignored
     agent = MLPQ(3, 2, config=MLPQConfig(hidden=(4,)), lr=0.5)
     assert agent.config.hidden == (4,) and agent.config.lr == 0.5
+    positional = MLPQ(3, 2, (8, 8), 40, 10_000)
+    assert (positional.config.hidden, positional.config.batch_size, positional.config.buffer_size) == \
+        ((8, 8), 40, 10_000)
+    assert positional.online.sizes == (3, 8, 8, 2) and positional.replay.capacity == 10_000
 
 
 def trained_agent():
