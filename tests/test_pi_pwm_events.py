@@ -226,3 +226,22 @@ def test_wait_for_edge_works_beside_add_event_detect_without_callbacks(GPIO, boa
     board.clock.every(0.1, lambda now: GPIO.output(27, 1 - board.pins[27].latch))
     assert GPIO.wait_for_edge(17, GPIO.RISING, timeout=500) == 17
     assert GPIO.event_detected(17) is True
+
+
+def test_pwm_and_event_checks_run_in_the_c_order(board):
+    G = sim.make_gpio(board)
+    with pytest.raises(TypeError, match="^Parameter must be callable$"):
+        G.add_event_detect(17, G.RISING, callback=5)          # before the mode check
+    with pytest.raises(RuntimeError, match="^Please set pin numbering mode"):
+        G.add_event_detect(17, G.RISING)
+    G.setmode(G.BCM)
+    G.setup(17, G.IN)
+    with pytest.raises(RuntimeError, match="as an output first"):
+        G.PWM(17, 0)                                           # output check before the frequency
+    G.setup(18, G.OUT)
+    kept = G.PWM(18, 50)                                       # (an unreferenced PWM stops at once)
+    with pytest.raises(RuntimeError, match="^A PWM object already exists"):
+        G.PWM(18, 0)                                           # exists check before the frequency
+    kept.stop()
+    with pytest.raises(ValueError, match="^The edge must be set"):
+        G.add_event_detect(17, 99, bouncetime=0)               # edge before bouncetime
