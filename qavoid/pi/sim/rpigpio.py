@@ -220,10 +220,8 @@ class SimGPIO:
             self.board.set_pwm(bcm, rec["freq"], rec["duty"])
 
     # -- edge detection -------------------------------------------------------------------------
-    def add_event_detect(self, gpio, edge, callback=_MISSING, bouncetime=_NO_BOUNCE):
-        channel, edge, bouncetime = _i(gpio), _i(edge), _i(bouncetime)
-        if callback is not _MISSING and not callable(callback):
-            raise TypeError("Parameter must be callable")
+    def _edge_args(self, channel, edge, bouncetime):
+        """The checks add_event_detect and wait_for_edge share, in the C order; returns the BCM number."""
         bcm = self._gpio_number(channel)
         if self._direction.get(bcm) != IN:
             raise RuntimeError(MSG_INPUT_FIRST)
@@ -231,6 +229,13 @@ class SimGPIO:
             raise ValueError(MSG_EDGE)
         if bouncetime <= 0 and bouncetime != _NO_BOUNCE:
             raise ValueError(MSG_BOUNCE)
+        return bcm
+
+    def add_event_detect(self, gpio, edge, callback=_MISSING, bouncetime=_NO_BOUNCE):
+        channel, edge, bouncetime = _i(gpio), _i(edge), _i(bouncetime)
+        if callback is not _MISSING and not callable(callback):
+            raise TypeError("Parameter must be callable")
+        bcm = self._edge_args(channel, edge, bouncetime)
         self.events.add(bcm, edge, bouncetime, None if callback is _MISSING else callback)
 
     def add_event_callback(self, gpio, callback):
@@ -252,13 +257,7 @@ class SimGPIO:
     def wait_for_edge(self, channel, edge, bouncetime=_NO_BOUNCE, timeout=-1):
         channel, edge = _i(channel), _i(edge)
         bouncetime, timeout = _i(bouncetime), _i(timeout)
-        bcm = self._gpio_number(channel)
-        if self._direction.get(bcm) != IN:
-            raise RuntimeError(MSG_INPUT_FIRST)
-        if edge not in (RISING, FALLING, BOTH):
-            raise ValueError(MSG_EDGE)
-        if bouncetime <= 0 and bouncetime != _NO_BOUNCE:
-            raise ValueError(MSG_BOUNCE)
+        bcm = self._edge_args(channel, edge, bouncetime)
         if timeout <= 0 and timeout != -1:
             raise ValueError("Timeout must be greater than 0")
         hit = self.events.wait(bcm, edge, bouncetime, math.inf if timeout == -1 else timeout / 1000.0)
