@@ -245,3 +245,18 @@ def test_pwm_and_event_checks_run_in_the_c_order(board):
     kept.stop()
     with pytest.raises(ValueError, match="^The edge must be set"):
         G.add_event_detect(17, 99, bouncetime=0)               # edge before bouncetime
+
+
+def test_the_callback_thread_ends_when_detection_is_removed(GPIO, board):
+    wire_input(GPIO, board)
+    seen = []
+    GPIO.add_event_detect(17, GPIO.RISING, callback=seen.append)
+    thread = GPIO._sim.events._thread
+    GPIO.output(27, 1)
+    assert wait_until(lambda: seen == [17])
+    GPIO.remove_event_detect(17)
+    thread.join(2.0)
+    assert not thread.is_alive()
+    GPIO.add_event_detect(17, GPIO.FALLING, callback=seen.append)   # and a new one starts
+    GPIO.output(27, 0)
+    assert wait_until(lambda: seen == [17, 17])

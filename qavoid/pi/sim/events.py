@@ -60,10 +60,10 @@ class EdgeEngine:
             self.detects[bcm] = rec = Detect(bcm, edge, bouncetime, self.board.level(bcm, t), t)
             if callback is not None:
                 rec.callbacks.append(callback)
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._callback_loop, name="qavoid-gpio-events",
-                                            daemon=True)
-            self._thread.start()
+            if self._thread is None:       # the thread ends when nothing is detected any more
+                self._thread = threading.Thread(target=self._callback_loop, name="qavoid-gpio-events",
+                                                daemon=True)
+                self._thread.start()
 
     def add_callback(self, bcm, callback):
         """Add a callback to an existing detection; False if there is none."""
@@ -174,7 +174,10 @@ class EdgeEngine:
         while True:
             with self.board.lock:
                 while not self._queue:
-                    if clock.virtual or not self.detects:
+                    if not self.detects:
+                        self._thread = None
+                        return
+                    if clock.virtual:
                         self._cond.wait(0.05)
                     else:       # real time: wake at the next change a device or PWM will make
                         now = clock.now()
