@@ -1,0 +1,111 @@
+"""The tutorial holds together: every chapter follows the template, has a self-checked
+exercise, and is linked from docs/index.md; no relative link in the docs is broken.
+
+The template (Spinning Up style, see docs/index.md "For lecturers") is seven level-2
+headings in this order; a chapter may add its own ``###`` subsections under them.
+"""
+import ast
+import pathlib
+import re
+
+import pytest
+
+DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
+TEMPLATE = ["Background", "Key equations", "Pseudocode", "The code, walked through",
+            "You should know", "Exercises", "References"]
+EXPECTED_CHAPTERS = ["00", "01", "02", "03", "04", "05", "06"]
+FENCE = re.compile(r"^```.*?^```[ \t]*$", re.S | re.M)
+PYTHON_BLOCK = re.compile(r"^```python[^\n]*\n(.*?)^```", re.S | re.M)
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+CHAPTERS = sorted(DOCS.glob("0*-*.md"))
+IDS = [p.name for p in CHAPTERS]
+
+
+def level2_headings(text):
+    """The ``## `` headings of a Markdown text, ignoring lines inside code fences."""
+    return re.findall(r"^## (.+?)\s*$", FENCE.sub("", text), re.M)
+
+
+def section(text, title):
+    """The text of the ``## title...`` section, up to the next level-2 heading (fences kept)."""
+    lines, inside, fenced = [], False, False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        if not fenced and line.startswith("## "):
+            inside = line[3:].startswith(title)
+            continue
+        if inside:
+            lines.append(line)
+    return "\n".join(lines)
+
+
+def prints_pass_fail(block):
+    """True if a Python block calls print and has string literals saying pass and fail."""
+    try:
+        tree = ast.parse(block)
+    except SyntaxError:
+        return False
+    calls_print = any(isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "print"
+                      for n in ast.walk(tree))
+    strings = " ".join(n.value.lower() for n in ast.walk(tree)
+                       if isinstance(n, ast.Constant) and isinstance(n.value, str))
+    return calls_print and "pass" in strings and "fail" in strings
+
+
+def test_every_chapter_of_the_course_exists():
+    numbers = sorted(p.name[:2] for p in CHAPTERS)
+    missing = [n for n in EXPECTED_CHAPTERS if n not in numbers]
+    assert not missing, f"chapters missing from docs/: {missing} (found {IDS})"
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS, ids=IDS)
+def test_chapter_has_the_template_headings_in_order(chapter):
+    headings = level2_headings(chapter.read_text())
+    found = [t for h in headings for t in TEMPLATE if h.startswith(t)]
+    assert found == TEMPLATE, (
+        f"{chapter.name}: template headings found {found}, expected {TEMPLATE} "
+        f"(its level-2 headings: {headings})")
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS, ids=IDS)
+def test_chapter_starts_with_a_title(chapter):
+    first = chapter.read_text().lstrip().splitlines()[0]
+    assert first.startswith("# "), f"{chapter.name}: first line {first!r} is not a '# ' title"
+
+
+@pytest.mark.parametrize("chapter", CHAPTERS, ids=IDS)
+def test_chapter_has_a_self_checking_exercise(chapter):
+    exercises = section(chapter.read_text(), "Exercises")
+    blocks = [b for b in PYTHON_BLOCK.findall(exercises) if not b.lstrip().startswith("# skip-test")]
+    assert any(prints_pass_fail(b) for b in blocks), (
+        f"{chapter.name}: no runnable ```python block under '## Exercises' that prints pass/fail "
+        f"({len(blocks)} python blocks there)")
+
+
+def test_the_self_check_detector_tells_a_check_from_a_plain_print():
+    assert prints_pass_fail("ok = 1 == 1\nprint(f\"{'pass' if ok else 'FAIL'}\")")
+    assert not prints_pass_fail("print('hello')")
+    assert not prints_pass_fail("x = 'pass or fail'")
+
+
+def test_index_links_every_chapter_and_the_api_page():
+    links = {pathlib.PurePosixPath(link.split("#")[0]).name
+             for link in LINK.findall((DOCS / "index.md").read_text())}
+    missing = [p.name for p in CHAPTERS if p.name not in links]
+    assert not missing, f"docs/index.md does not link {missing}"
+    assert "api.md" in links, "docs/index.md does not link the API reference api.md"
+
+
+@pytest.mark.parametrize("page", sorted(DOCS.glob("*.md")), ids=lambda p: p.name)
+def test_relative_links_point_at_files_that_exist(page):
+    text = FENCE.sub("", page.read_text())
+    broken = []
+    for link in LINK.findall(text):
+        target = link.split("#")[0]
+        if not target or re.match(r"^[a-z][a-z0-9+.-]*:", target):  # anchors, http:, mailto:
+            continue
+        if not (page.parent / target).exists():
+            broken.append(link)
+    assert not broken, f"{page.name}: links to missing files {broken}"
