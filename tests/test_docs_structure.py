@@ -1,14 +1,19 @@
 """The tutorial holds together: every chapter follows the template, has a self-checked
-exercise, and is linked from docs/index.md; no relative link in the docs is broken.
+exercise, and is linked from docs/index.md; no relative link in the docs is broken; the figures are made by docs/make_figures.py and small.
 
 The template (Spinning Up style, see docs/index.md "For lecturers") is seven level-2
 headings in this order; a chapter may add its own ``###`` subsections under them.
 """
 import ast
+import os
 import pathlib
 import re
+import subprocess
+import sys
 
+import numpy as np
 import pytest
+from PIL import Image
 
 DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
 TEMPLATE = ["Background", "Key equations", "Pseudocode", "The code, walked through",
@@ -109,3 +114,29 @@ def test_relative_links_point_at_files_that_exist(page):
         if not (page.parent / target).exists():
             broken.append(link)
     assert not broken, f"{page.name}: links to missing files {broken}"
+
+
+MAX_FIGURE_BYTES = 300 * 1024
+
+
+def test_committed_figures_are_small():
+    figures = sorted((DOCS / "figures").glob("*"))
+    assert figures, "docs/figures is empty: run python docs/make_figures.py"
+    big = [f"{p.name} {p.stat().st_size // 1024} KB" for p in figures if p.stat().st_size > MAX_FIGURE_BYTES]
+    assert not big, f"figures over {MAX_FIGURE_BYTES // 1024} KB: {big}"
+
+
+def test_make_figures_remakes_every_figure_it_owns(tmp_path):
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg")
+    result = subprocess.run([sys.executable, str(DOCS / "make_figures.py"), "--out", str(tmp_path)],
+                            capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    made = sorted(p.name for p in tmp_path.iterdir())
+    assert made == ["drive-reflex.gif", "sensor-fan.png", "world-test.png", "world-train.png"], made
+    for name in made:
+        assert (tmp_path / name).stat().st_size <= MAX_FIGURE_BYTES, name
+        assert (DOCS / "figures" / name).exists(), f"docs/figures/{name} is not committed"
+    # the PNGs are real images of the town: mostly road white and block grey, some obstacle red
+    town = np.asarray(Image.open(tmp_path / "world-train.png").convert("RGB"))
+    red = np.all(town == (220, 30, 30), axis=-1).mean()
+    assert town.shape[0] > 200 and town.shape[1] > 200 and 0 < red < 0.1, (town.shape, red)
