@@ -1,5 +1,6 @@
 """The tutorial holds together: every chapter follows the template, has a self-checked
-exercise, and is linked from docs/index.md; no relative link in the docs is broken; the figures are made by docs/make_figures.py and small.
+exercise, and is linked from docs/index.md; no relative link in the docs is broken; the
+figures are made by docs/make_figures.py and stay small.
 
 The template (Spinning Up style, see docs/index.md "For lecturers") is seven level-2
 headings in this order; a chapter may add its own ``###`` subsections under them.
