@@ -104,7 +104,10 @@ def test_index_links_every_chapter_and_the_api_page():
     assert "api.md" in links, "docs/index.md does not link the API reference api.md"
 
 
-@pytest.mark.parametrize("page", sorted(DOCS.glob("*.md")), ids=lambda p: p.name)
+PAGES = sorted(DOCS.glob("*.md")) + [p for p in [DOCS.parent / "README.md"] if p.exists()]
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
 def test_relative_links_point_at_files_that_exist(page):
     text = FENCE.sub("", page.read_text())
     broken = []
