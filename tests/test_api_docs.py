@@ -70,8 +70,13 @@ def test_signatures_on_the_page_are_the_real_ones():
     text = (DOCS / "api.md").read_text()
     for obj in (qavoid.World, qavoid.MLPQ, qavoid.ReplayBuffer, qavoid.QTable, qavoid.MLP):
         assert f"`{obj.__name__}{inspect.signature(obj)}`" in text, obj.__name__
-    assert f"`train{inspect.signature(qavoid.train)}`" in text
-    assert f"`evaluate{inspect.signature(qavoid.evaluate)}`" in text
+    # the functions from their modules: the page documents qavoid.train.train and
+    # qavoid.evaluation.evaluate (qavoid.train can be the submodule once it is imported)
+    from qavoid.evaluation import evaluate
+    from qavoid.train import train
+
+    assert f"`train{inspect.signature(train)}`" in text
+    assert f"`evaluate{inspect.signature(evaluate)}`" in text
 
 
 def test_every_mlpq_config_field_is_listed_with_its_description():
