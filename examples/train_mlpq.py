@@ -12,7 +12,8 @@ import pathlib
 
 import numpy as np
 
-from qavoid import MLPQ, BatchWorld, World, evaluate, train
+from qavoid import MLPQ, BatchWorld, World, evaluate
+from qavoid.train import train  # not "from qavoid import train": see qavoid/train.py
 
 
 def plot_loss(history, path, window=1000):

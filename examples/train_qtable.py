@@ -13,7 +13,8 @@ import pathlib
 
 import numpy as np
 
-from qavoid import BatchWorld, QTable, World, evaluate, train
+from qavoid import BatchWorld, QTable, World, evaluate
+from qavoid.train import train  # not "from qavoid import train": see qavoid/train.py
 
 
 def plot_td_error(history, path, window=1000):

@@ -6,9 +6,14 @@ and both environments: a :class:`~qavoid.world.World` (one car) or a
 collects experience). An *iteration* is one transition of one car, so 100,000 iterations
 on a BatchWorld of 16 cars are 6,250 calls of ``step``.
 
+Import the function as ``from qavoid.train import train``: once this module has been
+imported (by anything), the package attribute ``qavoid.train`` is the module itself, so
+``from qavoid import train`` can hand back the module instead of the function.
+
 Example::
 
-    from qavoid import World, MLPQ, train
+    from qavoid import World, MLPQ
+    from qavoid.train import train
     world = World(layout="train", sensors=7, seed=0)
     agent = MLPQ(world.obs_dim, world.n_actions, seed=0)
     history = train(agent, world, iterations=100_000, seed=0)
