@@ -589,8 +589,9 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
     out += ["", "## Discussion: what F1 on steps does and does not say", "",
             "The paper counts every crash-free step as a true positive. Crash-free steps outnumber "
             "crashes so heavily that precision, recall and F1 sit near 1 for any agent that is not "
-            f"hopeless: one that crashes once every 100 steps (every 100 m at 10 m/s) scores F1 = "
-            f"{flattering_f1(100):.4f}, one that crashes every 20 m still {flattering_f1(20):.4f}. The "
+            f"hopeless: one that crashes once every 100 steps (100 m at 10 m/s with the World's default "
+            f"dt of 0.1 s) scores F1 = {flattering_f1(100):.4f}, one that crashes every 20 steps still "
+            f"{flattering_f1(20):.4f}. The "
             "paper's Q-learning with 3 sensors (F1 0.9782) crashes once every 23 steps on average. "
             "Crashes per km and the distance between crashes are the numbers a driver would care "
             "about, so both are reported above.", "",
@@ -599,6 +600,14 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
             "share* column shows how much of its time each agent spent reversing; a share near 0.5 "
             "means the F1 was earned by shuffling on the spot, not by driving, and *net forward km* "
             "(kilometres forwards minus kilometres backwards) shows how far it really got."]
+    shufflers = [r for r in t2 if r["reverse_share_mean"] > 0.4]
+    if shufflers:
+        out += ["", f"**In this run {len(shufflers)} of the {len(t2)} Table 2 cells reverse on more than 40% "
+                f"of their steps** (" + ", ".join(f"{r['agent']} {r['sensors']} sensors "
+                                                 f"{r['reverse_share_mean']:.2f}" for r in shufflers) +
+                "): their near-perfect scores come from oscillating on the spot, not from driving "
+                "around the obstacles. The reward (+5 for every step without a crash, whatever the "
+                "car does) pays for that, in the paper as in our World."]
     if worst is not None:
         out += ["", f"In this run the Table 2 cell with the most crashes is {worst['agent']} with "
                 f"{worst['sensors']} sensors: {worst['crashes_mean']:.1f} crashes in {config.eval_steps:,} "
