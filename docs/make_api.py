@@ -31,6 +31,8 @@ API_MD = HERE / "api.md"
 # shows up here without editing this list.
 SECTIONS = [
     ("qavoid.world", "The World"),
+    ("qavoid.geometry", "Ray casting and collision tests"),
+    ("qavoid.layouts", "The towns"),
     ("qavoid.qtable", "Tabular Q-learning (Algorithm 1)"),
     ("qavoid.mlp", "The multi-layer perceptron and its losses"),
     ("qavoid.optim", "Optimisers"),
@@ -39,6 +41,7 @@ SECTIONS = [
     ("qavoid.train", "Training"),
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
     ("qavoid.render", "Rendering"),
+    ("qavoid.io", "Saved models (.npz)"),
     ("qavoid.pi", "Raspberry Pi"),
     ("qavoid.pi.sim", "Simulated Raspberry Pi hardware"),
 ]
