@@ -168,7 +168,7 @@ def torch_step(data):
 def training_ratio(iterations, n_cars):
     """(wall, CPU) seconds of train() for ``iterations``, and of as many bare learning steps."""
     from qavoid.mlpq import MLPQ
-    from qavoid.train import train
+    from qavoid.training import train
     from qavoid.world import BatchWorld
     world = BatchWorld(layout="train", sensors=7, n_cars=n_cars, seed=0)
     # learning_starts=0: every iteration is a learning step, as in the bare loop below

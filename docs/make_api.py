@@ -38,7 +38,7 @@ SECTIONS = [
     ("qavoid.optim", "Optimisers"),
     ("qavoid.replay", "Experience replay"),
     ("qavoid.mlpq", "Q-learning with an MLP (Algorithm 2)"),
-    ("qavoid.train", "Training"),
+    ("qavoid.training", "Training"),
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
     ("qavoid.render", "Rendering"),
     ("qavoid.io", "Saved models (.npz)"),

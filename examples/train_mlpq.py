@@ -4,7 +4,7 @@
     python examples/train_mlpq.py --sensors 3 --batch-size 40
     python examples/train_mlpq.py --fast               # a few seconds (used by the test suite)
 
-Writes to --out: mlpq.npz (the model; MLPQ.load reads it), history.npz (qavoid.train.History)
+Writes to --out: mlpq.npz (the model; MLPQ.load reads it), history.npz (qavoid.training.History)
 and loss.png (moving average of the training loss, as the paper's Figure 4).
 """
 import argparse
@@ -13,7 +13,7 @@ import pathlib
 import numpy as np
 
 from qavoid import MLPQ, BatchWorld, World, evaluate
-from qavoid.train import train  # not "from qavoid import train": see qavoid/train.py
+from qavoid import train
 
 
 def plot_loss(history, path, window=1000):

@@ -14,7 +14,7 @@ import pathlib
 import numpy as np
 
 from qavoid import BatchWorld, QTable, World, evaluate
-from qavoid.train import train  # not "from qavoid import train": see qavoid/train.py
+from qavoid import train
 
 
 def plot_td_error(history, path, window=1000):

@@ -24,8 +24,8 @@ _EXPORTS = {
     "ReplayBuffer": "qavoid.replay",
     "MLPQ": "qavoid.mlpq",
     "MLPQConfig": "qavoid.mlpq",
-    "train": "qavoid.train",
-    "History": "qavoid.train",
+    "train": "qavoid.training",
+    "History": "qavoid.training",
     "evaluate": "qavoid.evaluation",
     "Report": "qavoid.evaluation",
 }

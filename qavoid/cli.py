@@ -68,7 +68,7 @@ def _layouts():
 
 def cmd_train(args):
     from qavoid.reproduce import RunSpec, make_agent
-    from qavoid.train import train
+    from qavoid.training import train
     from qavoid.world import World
 
     world = World(layout=args.layout, sensors=args.sensors, seed=args.seed)

@@ -209,7 +209,7 @@ def loss_curve(loss, bin_size):
 def run_one(spec, runs_dir):
     """Train, save and evaluate one run; write ``runs_dir/<key>.json`` and ``<key>.npz``; return the result."""
     from qavoid.evaluation import evaluate
-    from qavoid.train import train
+    from qavoid.training import train
     from qavoid.world import World
 
     key = spec.key()

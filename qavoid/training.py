@@ -6,14 +6,13 @@ and both environments: a :class:`~qavoid.world.World` (one car) or a
 collects experience). An *iteration* is one transition of one car, so 100,000 iterations
 on a BatchWorld of 16 cars are 6,250 calls of ``step``.
 
-Import the function as ``from qavoid.train import train``: once this module has been
-imported (by anything), the package attribute ``qavoid.train`` is the module itself, so
-``from qavoid import train`` can hand back the module instead of the function.
+The module is called ``training`` (not ``train``) so that ``from qavoid import train``
+always gives the function: a submodule named ``train`` would replace the package
+attribute once anything imported it.
 
 Example::
 
-    from qavoid import World, MLPQ
-    from qavoid.train import train
+    from qavoid import World, MLPQ, train
     world = World(layout="train", sensors=7, seed=0)
     agent = MLPQ(world.obs_dim, world.n_actions, seed=0)
     history = train(agent, world, iterations=100_000, seed=0)

@@ -56,7 +56,7 @@ def test_every_public_name_of_qavoid_pi_and_its_simulation_has_an_entry():
 def test_every_section_module_is_covered_with_its_own_functions_and_classes():
     make_api = _make_api()
     required = {"qavoid.world", "qavoid.qtable", "qavoid.mlp", "qavoid.optim", "qavoid.replay",
-                "qavoid.mlpq", "qavoid.train", "qavoid.evaluation", "qavoid.pi", "qavoid.pi.sim"}
+                "qavoid.mlpq", "qavoid.training", "qavoid.evaluation", "qavoid.pi", "qavoid.pi.sim"}
     assert required <= {m for m, _ in make_api.SECTIONS}
     headings = _headings((DOCS / "api.md").read_text())
     for name in ("qavoid.mlp.mse", "qavoid.mlp.l1", "qavoid.mlp.huber", "qavoid.optim.SGD",
@@ -70,10 +70,10 @@ def test_signatures_on_the_page_are_the_real_ones():
     text = (DOCS / "api.md").read_text()
     for obj in (qavoid.World, qavoid.MLPQ, qavoid.ReplayBuffer, qavoid.QTable, qavoid.MLP):
         assert f"`{obj.__name__}{inspect.signature(obj)}`" in text, obj.__name__
-    # the functions from their modules: the page documents qavoid.train.train and
-    # qavoid.evaluation.evaluate (qavoid.train can be the submodule once it is imported)
+    # the functions from their modules: the page documents qavoid.training.train and
+    # qavoid.evaluation.evaluate (qavoid.training can be the submodule once it is imported)
     from qavoid.evaluation import evaluate
-    from qavoid.train import train
+    from qavoid.training import train
 
     assert f"`train{inspect.signature(train)}`" in text
     assert f"`evaluate{inspect.signature(evaluate)}`" in text

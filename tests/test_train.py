@@ -4,7 +4,7 @@ import pytest
 
 from qavoid.mlpq import MLPQ
 from qavoid.qtable import QTable
-from qavoid.train import History, train
+from qavoid.training import History, train
 
 
 class Corridor:
