@@ -107,7 +107,7 @@ def _segment_distances(px, py, dx, dy, segments):
     denom = dx * ey - dy * ex                      # d x e
     num_t = wx * ey - wy * ex                      # w x e
     num_u = wx * dy - wy * dx                      # w x d
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         t = num_t / denom                          # nan/inf where parallel: no hit below
         u = num_u / denom
     dist = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
@@ -507,13 +507,13 @@ class Scene:
             if N == 1:                                # cheap check on a small array
                 parallel = np.count_nonzero(denom) < denom.size
                 if parallel:
-                    with np.errstate(divide="ignore", invalid="ignore"):
+                    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                         t = num_t / denom           # nan/inf where parallel: no hit below
                 else:
                     t = num_t / denom
             else:                                     # let the FPU flag a zero denominator
                 flags = []
-                with np.errstate(divide="call", invalid="call", call=lambda *_: flags.append(1)):
+                with np.errstate(divide="call", invalid="call", over="ignore", call=lambda *_: flags.append(1)):
                     t = num_t / denom
                 parallel = bool(flags)
             # 0 <= u <= 1 iff w x d and d x e - w x d share a sign (then d x e, their sum,
