@@ -95,6 +95,17 @@ class Renderer:
         return surf
 
     def draw(self, poses, sensor_angles, distances, car_length, car_width):
+        """Draw the town with N cars and their sensor rays; return the frame, or show it.
+
+        ``poses`` (N, 3) float: ``x_m, y_m, heading_rad`` of each car's centre.
+        ``sensor_angles`` (S,) float array: ray angles in radians relative to the heading.
+        ``distances`` (N, S) float: length in metres of each ray, measured from the middle of the
+        car's front bumper (where the rays are drawn from). ``car_length`` and ``car_width`` are
+        in metres.
+
+        Returns an (H, W, 3) uint8 RGB array (``(W, H) == self.size``), or None when the renderer
+        has a window: then the frame is shown and the call waits to keep to ``fps`` frames/s.
+        """
         pg = self.pygame
         surf = self.surface
         surf.blit(self.background, (0, 0))
@@ -124,6 +135,7 @@ class Renderer:
         return np.ascontiguousarray(pg.surfarray.array3d(surf).transpose(1, 0, 2))
 
     def close(self):
+        """Close the window if one is open (later ``draw`` calls return arrays); safe to call twice."""
         if self.window:
             self.pygame.display.quit()
             self.window = False

@@ -30,13 +30,16 @@ class RealClock:
     virtual = False
 
     def now(self):
+        """Seconds from ``time.perf_counter()`` (monotonic, arbitrary origin)."""
         return _perf_counter()
 
     def sleep(self, dt_s):
+        """Block for ``dt_s`` seconds with ``time.sleep``; return at once if ``dt_s <= 0``."""
         if dt_s > 0:
             _sleep(dt_s)
 
     def sleep_until(self, t_s):
+        """Block until ``now()`` reaches ``t_s`` seconds; return at once if that time has passed."""
         self.sleep(t_s - self.now())
 
     def every(self, period_s, fn):
@@ -83,6 +86,10 @@ class VirtualClock:
         self._firing = False
 
     def now(self):
+        """Spend one ``tick_s`` and return the new time in seconds (float).
+
+        Periodic jobs that fall due run first, and the advance listeners are called.
+        """
         with self._lock:
             self._advance_to(self._t + self.tick_s)
             return self._t
@@ -92,10 +99,16 @@ class VirtualClock:
         return self._t
 
     def sleep(self, dt_s):
+        """Move time forward by exactly ``dt_s`` seconds (negative counts as 0) and return at once.
+
+        Periodic jobs that fall due on the way run at their exact times. ``advance`` is the same
+        method.
+        """
         with self._lock:
             self._advance_to(self._t + max(float(dt_s), 0.0))
 
     def sleep_until(self, t_s):
+        """Move time forward to ``t_s`` seconds (it stays put if ``t_s`` has passed) and return at once."""
         with self._lock:
             self._advance_to(max(float(t_s), self._t))
 

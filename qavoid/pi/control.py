@@ -69,20 +69,29 @@ class Watchdog:
         self.tripped = False
 
     def start(self):
+        """Count the time from now and run :meth:`check` every ``period_s`` seconds on ``clock``."""
         self._last = self.clock.now()
         self._timer = self.clock.every(self.period_s, self.check)
 
     def beat(self):
+        """Report that the loop is alive: restart the timeout from now and re-arm the watchdog after a trip."""
         self._last = self.clock.now()
         self.tripped = False
 
     def check(self, now):
+        """Trip if more than ``timeout_s`` passed between the last beat and ``now`` (clock seconds).
+
+        A trip sets ``tripped``, appends ``now`` to ``trips`` and calls ``on_trip()``; it happens
+        at most once until the next :meth:`beat`, and never before the first :meth:`start` or
+        :meth:`beat`. Returns None.
+        """
         if self._last is not None and not self.tripped and now - self._last > self.timeout_s:
             self.tripped = True
             self.trips.append(now)
             self.on_trip()
 
     def cancel(self):
+        """Stop the periodic checks (a no-op if not started or already cancelled)."""
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
@@ -204,6 +213,13 @@ class StopGo(ControlLoop):
         self._has_driven = False
 
     def step(self):
+        """One cycle: one ping, update the gate, then drive forward at ``cruise`` on GO, else brake.
+
+        A watchdog trip since the last step first forces the gate back to STOP. When the gate is
+        not GO the motors brake, or stay disabled (``stop()``) if the car has not driven yet.
+        Appends ``(t_s, reading, state)`` to ``history``, logs a line when the state changes, and
+        returns the new state: ``"GO"``, ``"STOP"`` or ``"FAULT"``.
+        """
         reading = self.sensor.read()
         if self._trip_pending.is_set():
             self._trip_pending.clear()

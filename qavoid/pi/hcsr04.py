@@ -40,10 +40,12 @@ class Reading:
 
     @property
     def fault(self):
+        """True for ``"no_echo"`` and ``"stuck_high"`` (no distance); ``"far"`` and ``"too_close"`` are not faults."""
         return self.status in ("no_echo", "stuck_high")
 
     @property
     def distance_cm(self):
+        """``distance_m`` in centimetres (``inf`` stays ``inf``), or None when there is no distance."""
         return None if self.distance_m is None else self.distance_m * 100.0
 
 

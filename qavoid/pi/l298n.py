@@ -90,13 +90,19 @@ class L298N:
             self.b.drive(left if right is None else right)
 
     def brake(self):
+        """Brake every bridge (EN HIGH, IN1 = IN2 = HIGH): the fast stop. Closed bridges are left alone."""
         for b in self.bridges:
             b.brake()
 
     def stop(self):
+        """Put every bridge in the safe state: EN duty 0, IN1 = IN2 = LOW (the motors coast)."""
         for b in self.bridges:
             b.stop()
 
     def close(self):
+        """Stop every motor, then its PWM; later drive/brake/stop calls do nothing. Safe to call twice.
+
+        (``drive`` still raises ValueError for a speed outside [-1, 1].) Does not call GPIO.cleanup().
+        """
         for b in self.bridges:
             b.close()

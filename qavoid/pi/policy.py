@@ -82,6 +82,16 @@ class PolicyRunner(ControlLoop):
         return np.clip(d / self.max_range_m, 0.0, 1.0).astype(np.float32)
 
     def step(self):
+        """One cycle: ping every sensor, update the gate on the front one, act on the policy's action.
+
+        A watchdog trip since the last step first forces the gate back to STOP. Any faulty reading
+        brakes the car without asking the agent. Otherwise the action of
+        ``agent.act(obs, explore=False)`` is driven when the gate is GO or the action is REVERSE,
+        and the car brakes when it is not. Appends ``(t_s, obs, action, applied, state)`` to
+        ``history`` and returns ``applied``: the action driven (int 0..3), or None if the car
+        braked. Raises ValueError (from :func:`wheel_speeds`) if the gate is GO and the action is
+        not 0..3.
+        """
         readings = [s.read() for s in self.sensors]
         if self._trip_pending.is_set():
             self._trip_pending.clear()

@@ -141,6 +141,12 @@ class Board:
                 fn(t)
 
     def write(self, bcm, level):
+        """Set the output latch of ``bcm`` to 1 if ``level`` is truthy else 0, at the clock's now.
+
+        Runs the change hooks and watchers and appends ``(t_s, bcm, latch)`` to ``trace``. The
+        latch only shows on the net while the pin is an output; ``bcm`` is not checked here
+        (the GPIO layer does that).
+        """
         pin = self.pins[bcm]
 
         def apply():
@@ -149,6 +155,10 @@ class Board:
         self._change(bcm, apply, lambda t: self.trace.append((t, bcm, pin.latch)))
 
     def set_function(self, bcm, function, pull=None):
+        """Make ``bcm`` an input (IN), output (OUT) or alternate function; ``pull`` (PULL_*) if not None.
+
+        Runs the change hooks and watchers like a write, but records nothing in ``trace``.
+        """
         pin = self.pins[bcm]
 
         def apply():

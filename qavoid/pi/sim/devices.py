@@ -45,6 +45,11 @@ class SimHCSR04:
         board.attach(self)
 
     def distance_m(self, t):
+        """The true range in metres (float, before noise) at board time ``t`` (clock seconds).
+
+        A callable ``distance`` is given ``t - board.t0``; a World-like object is asked for its
+        current ``front_distance_m()`` (``t`` is then unused).
+        """
         d = self.distance
         if hasattr(d, "front_distance_m"):
             return float(d.front_distance_m())
@@ -74,11 +79,13 @@ class SimHCSR04:
         self.pings.append((t, d, width))
 
     def level(self, t):
+        """ECHO level (int 0 or 1) at clock time ``t``: 1 while the last ping's echo is up, always 1 when stuck high."""
         if self.fault == "stuck_high":
             return 1
         return 1 if self._rise <= t < self._fall else 0
 
     def next_change(self, t):
+        """The next time after ``t`` (clock seconds) at which ECHO rises or falls by itself; ``inf`` if none."""
         if self.fault == "stuck_high":
             return math.inf
         if t < self._rise:
@@ -130,6 +137,7 @@ class SimMotor:
         return target + (self._speed - target) * math.exp(-dt / tau)
 
     def mode(self):
+        """The bridge's mode now: ``"forward"``, ``"reverse"``, ``"brake"`` or ``"coast"`` (see :meth:`command`)."""
         return self.command()[0]
 
     def _catch_up(self, t):
@@ -169,6 +177,13 @@ class SimCar:
         self.board.before_change.insert(0, self.sync)   # before the motors update their state
 
     def sync(self, t=None):
+        """Step the World in ``dt_s`` steps up to board time ``t`` (clock seconds, default now).
+
+        Each step reads both motor speeds at that step's time and calls
+        ``world.step_control(speed_sign, turn)`` with both clipped to [-1, 1]; a termination is
+        recorded in ``crashes`` as ``(t_s, info["collision"])``, and the World is reset after a
+        termination or truncation. A remainder under ``dt_s`` waits for the next call. Returns None.
+        """
         t = self.board.clock.now() if t is None else t
         while self._t + self.dt_s <= t:
             self._t += self.dt_s
@@ -183,6 +198,7 @@ class SimCar:
                 self.world.reset()
 
     def front_distance_m(self):
+        """Catch up to now (:meth:`sync`), then the World's front distance divided by ``distance_scale``, in metres."""
         self.sync()
         return self.world.front_distance_m() / self.distance_scale
 
@@ -202,10 +218,18 @@ class Corridor:
         self.x = 0.0
 
     def reset(self, seed=None):
+        """Put the car back at ``x = 0``; ``seed`` is ignored. Returns ``(None, {})`` (there is no observation)."""
         self.x = 0.0
         return None, {}
 
     def step_control(self, speed_sign, turn):
+        """Move ``speed_sign * max_speed_mps * dt`` metres along the track (``turn`` is ignored).
+
+        Returns ``(None, reward, terminated, False, info)`` like ``World.step_control``: reward
+        -500.0 and ``terminated=True`` when the gap to the box ahead is 0 (a crash), else 5.0 and
+        False; ``info = {"collision": "obstacle" or None, "distances": [gap_m]}``. A crash does
+        not reset the car; call :meth:`reset`.
+        """
         self.x += float(speed_sign) * self.max_speed_mps * self.dt
         gap = self.front_distance_m()
         crashed = gap <= 0.0
@@ -213,5 +237,9 @@ class Corridor:
         return None, (-500.0 if crashed else 5.0), crashed, False, info
 
     def front_distance_m(self):
+        """Gap in metres (float, >= 0) to the nearest box ahead, ``inf`` if none.
+
+        A box the car has passed by less than 5 cm still counts, with gap 0.
+        """
         ahead = [b - self.x for b in self.obstacles_m if b - self.x > -0.05]
         return max(min(ahead), 0.0) if ahead else math.inf
