@@ -58,6 +58,35 @@ def _int_list(text):
     return values
 
 
+# MLPQConfig fields that `train` sets through its own options (or never: the seed is --seed)
+_MLPQ_SET_ELSEWHERE = ("hidden", "batch_size", "buffer_size", "seed")
+
+
+def _mlpq_option_names():
+    from qavoid.mlpq import MLPQConfig
+
+    return [f.name for f in dataclasses.fields(MLPQConfig) if f.name not in _MLPQ_SET_ELSEWHERE]
+
+
+def _parse_bool(text):
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _parse_like(default):
+    """An argparse type that parses text into the type of ``default`` (bool, int, float or str)."""
+    if isinstance(default, bool):
+        return _parse_bool
+    if isinstance(default, int):
+        return lambda text: int(text.replace("_", ""))
+    if isinstance(default, float):
+        return float
+    return str
+
+
 def _layouts():
     from qavoid.layouts import LAYOUT_NAMES
 
@@ -74,7 +103,17 @@ def cmd_train(args):
     world = World(layout=args.layout, sensors=args.sensors, seed=args.seed)
     spec = RunSpec(agent=args.agent, sensors=args.sensors, seed=args.seed, iterations=args.iterations,
                    hidden=tuple(args.hidden), batch_size=args.batch_size, buffer_size=args.buffer_size)
-    agent = make_agent(spec, world)
+    overrides = {name: getattr(args, name) for name in _mlpq_option_names() if getattr(args, name) is not None}
+    if overrides and args.agent != "mlpq":
+        raise ValueError(f"options {sorted('--' + n.replace('_', '-') for n in overrides)} set MLPQ "
+                         f"hyperparameters and need --agent mlpq, got --agent {args.agent}")
+    if overrides:
+        from qavoid.mlpq import MLPQ
+
+        agent = MLPQ(world.obs_dim, world.n_actions, hidden=spec.hidden, batch_size=spec.batch_size,
+                     buffer_size=spec.buffer_size, seed=spec.seed, **overrides)
+    else:
+        agent = make_agent(spec, world)
     history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False)
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
@@ -186,6 +225,15 @@ def build_parser():
     p.add_argument("--hidden", type=_int_list, default=(256,), help="MLP hidden widths, e.g. 256 or 128,128 (default: 256)")
     p.add_argument("--batch-size", type=_positive_int, default=100, help="MLP minibatch size (default: 100)")
     p.add_argument("--buffer-size", type=_positive_int, default=50_000, help="MLP replay buffer size (default: 50000)")
+    group = p.add_argument_group("MLP hyperparameters (MLPQConfig fields; default: the agent's own default)")
+    from qavoid.mlpq import MLPQConfig
+
+    for f in dataclasses.fields(MLPQConfig):
+        if f.name in _MLPQ_SET_ELSEWHERE:
+            continue
+        group.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=_parse_like(f.default), default=None,
+                           metavar=type(f.default).__name__.upper(),
+                           help=f"{f.metadata.get('help', '')} (default: {f.default})")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="do not print progress lines")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.set_defaults(func=cmd_train)

@@ -141,3 +141,16 @@ def test_console_script_is_the_same_command_line():
 def test_render_window_runs_headless_with_the_dummy_video_driver():
     result = run("render", "--policy", "random", "--window", "--steps", 3)
     assert result.returncode == 0, result.stderr
+
+
+def test_train_exposes_every_mlpq_config_field_as_an_option(tmp_path):
+    path = tmp_path / "m.npz"
+    result = run("train", "--agent", "mlpq", "--sensors", 3, "--iterations", 200, "--lr", "0.01",
+                 "--double-dqn", "false", "--loss", "l1", "--out", path)
+    assert result.returncode == 0, result.stderr
+    from qavoid.mlpq import MLPQ
+
+    config = MLPQ.load(path).config
+    assert (config.lr, config.double_dqn, config.loss) == (0.01, False, "l1")
+    line = assert_one_line_error(run("train", "--agent", "qtable", "--lr", "0.1", "--out", tmp_path / "q.npz"), 1)
+    assert "--lr" in line
