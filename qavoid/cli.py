@@ -269,6 +269,10 @@ def build_parser():
     p.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--out", default="qavoid-results", help="output directory (default: ./qavoid-results)")
     for f in dataclasses.fields(ReproduceConfig):
+        if f.name == "world_options":
+            p.add_argument("--world-option", dest="world_options", action="append", default=None,
+                           metavar="NAME=VALUE", help=f"{f.metadata['help']}; repeat for several")
+            continue
         if isinstance(f.default, tuple):
             kind = _int_list
         elif isinstance(f.default, int):

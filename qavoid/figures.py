@@ -163,7 +163,7 @@ def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
     agent = load_agent(os.path.join(out_dir, "runs", best["model"]))
     spec = best["spec"]
     world = World(layout=spec["test_layout"], sensors=spec["sensors"], seed=spec["eval_seed"],
-                  render_mode="rgb_array")
+                  render_mode="rgb_array", **spec.get("world_options", {}))
     try:
         frames = drive_frames(agent, world, config.gif_steps)
     finally:

@@ -64,6 +64,8 @@ class ReproduceConfig:
     table2_batch_size: int = field(default=100, metadata={"help": "MLP batch size of the Table 2 rows (paper: 100)"})
     table2_buffer_size: int = field(default=50_000, metadata={"help": "MLP buffer of the Table 2 rows (paper: not stated)"})
     gif_steps: int = field(default=300, metadata={"help": "steps of the best agent recorded in the GIF"})
+    world_options: tuple = field(default=(), metadata={
+        "help": "World options NAME=VALUE for training and test Worlds, e.g. reward_reverse=0 (default: none)"})
 
     def __post_init__(self):
         ints = ("iterations", "seeds", "eval_steps", "gif_steps", "table2_batch_size", "table2_buffer_size")
@@ -71,11 +73,12 @@ class ReproduceConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        for name in ("sensors", "hidden", "batch_sizes", "buffer_sizes"):
+        for name in ("sensors", "hidden", "batch_sizes", "buffer_sizes"):  # world_options: below
             v = tuple(getattr(self, name))
             if not v or any(isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < 1 for x in v):
                 raise ValueError(f"{name} must be a non-empty sequence of integers >= 1, got {v!r}")
             object.__setattr__(self, name, tuple(int(x) for x in v))
+        object.__setattr__(self, "world_options", parse_world_options(self.world_options))
         bad = [s for s in self.sensors if s not in (3, 5, 7)]
         if bad:
             raise ValueError(f"sensors must be chosen from 3, 5, 7, got {self.sensors!r}")
@@ -99,7 +102,8 @@ class ReproduceConfig:
             for seed in range(self.seeds):
                 common = dict(sensors=sensors, seed=seed, iterations=self.iterations,
                               train_layout=self.train_layout, test_layout=self.test_layout,
-                              eval_steps=self.eval_steps, eval_seed=self.eval_seed)
+                              eval_steps=self.eval_steps, eval_seed=self.eval_seed,
+                              world_options=self.world_options)
                 specs.append(RunSpec(agent="qtable", **common))
                 for batch in self.batch_sizes:
                     for buffer in self.buffer_sizes:
@@ -110,6 +114,7 @@ class ReproduceConfig:
     def to_dict(self):
         """The fields as a JSON-able dict."""
         d = dataclasses.asdict(self)
+        d["world_options"] = dict(self.world_options)
         return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
 
@@ -128,6 +133,7 @@ class RunSpec:
     hidden: tuple = None
     batch_size: int = None
     buffer_size: int = None
+    world_options: tuple = ()  # ((name, value), ...) for World(**options)
 
     def label(self):
         """Short text naming the run, e.g. ``mlpq s7 b100 buf50000 seed0``."""
@@ -158,6 +164,11 @@ class RunSpec:
 
         spec = dataclasses.asdict(self)
         spec["hidden"] = None if self.hidden is None else list(self.hidden)
+        # omitted when empty, so that runs with the World's defaults keep the keys they had
+        # before this field existed
+        spec["world_options"] = dict(self.world_options)
+        if not self.world_options:
+            del spec["world_options"]
         return {"cache_version": CACHE_VERSION, "run": spec, "agent": self.agent_settings(),
                 "world": dict(DEFAULT_OPTIONS)}
 
@@ -170,6 +181,37 @@ class RunSpec:
         """Rough relative run time, to start the slowest runs first (learning steps dominate)."""
         per_step = 1.0 if self.agent == "qtable" else 2.0 + self.batch_size / 60
         return self.iterations * per_step
+
+
+def parse_world_options(options):
+    """World options as a sorted tuple of ``(name, value)``, from ``"name=value"`` strings or pairs.
+
+    Values are read as numbers where they look like numbers. Unknown names raise ValueError
+    (the World's own list of options is the reference).
+    """
+    from qavoid.world import DEFAULT_OPTIONS
+
+    if isinstance(options, dict):
+        options = tuple(options.items())
+    pairs = []
+    for item in options:
+        if isinstance(item, str):
+            name, sep, text = item.partition("=")
+            if not sep or not name:
+                raise ValueError(f"world option must look like NAME=VALUE, got {item!r}")
+            try:
+                value = int(text)
+            except ValueError:
+                try:
+                    value = float(text)
+                except ValueError:
+                    value = text
+        else:
+            name, value = item
+        if name not in DEFAULT_OPTIONS:
+            raise ValueError(f"unknown World option {name!r}; valid options are {sorted(DEFAULT_OPTIONS)}")
+        pairs.append((name, value))
+    return tuple(sorted(pairs))
 
 
 # ---- one run --------------------------------------------------------------------------------
@@ -213,7 +255,8 @@ def run_one(spec, runs_dir):
     from qavoid.world import World
 
     key = spec.key()
-    world = World(layout=spec.train_layout, sensors=spec.sensors, seed=spec.seed)
+    options = dict(spec.world_options)
+    world = World(layout=spec.train_layout, sensors=spec.sensors, seed=spec.seed, **options)
     agent = make_agent(spec, world)
     t0, c0 = time.perf_counter(), time.process_time()
     history = train(agent, world, spec.iterations, seed=spec.seed, progress=False)
@@ -221,7 +264,7 @@ def run_one(spec, runs_dir):
     model_path = os.path.join(runs_dir, f"{key}.npz")
     agent.save(model_path)
     t0, c0 = time.perf_counter(), time.process_time()
-    report = evaluate(agent, World(layout=spec.test_layout, sensors=spec.sensors, seed=spec.eval_seed),
+    report = evaluate(agent, World(layout=spec.test_layout, sensors=spec.sensors, seed=spec.eval_seed, **options),
                       steps=spec.eval_steps)
     eval_s, eval_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     bin_size = max(1, spec.iterations // 1000)
@@ -552,7 +595,9 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
             f"{config.eval_steps:,} greedy steps on `World(layout=\"{config.test_layout}\", sensors=s, "
             f"seed={config.eval_seed})`. MLP rows: hidden {list(config.hidden)}, batch "
             f"{config.table2_batch_size}, buffer {config.table2_buffer_size:,}. Paper's numbers in the "
-            f"*paper* columns (17,492 steps).", "",
+            f"*paper* columns (17,492 steps)."
+            + (f" World options: {', '.join(f'{k}={v}' for k, v in config.world_options)}."
+               if config.world_options else ""), "",
             "| agent | sensors | TP | FP | FN | precision | recall | F1 | crashes/km | reverse share | net forward km "
             "| paper TP | paper FP | paper FN | paper P | paper R | paper F1 |",
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]

@@ -210,3 +210,14 @@ def test_run_grid_retrains_a_run_whose_cache_file_is_corrupt(tmp_path):
     results, stats = rp.run_grid(config, str(tmp_path), jobs=1, log=lines.append)
     assert (stats["cached"], stats["trained"]) == (1, 1)
     assert json.loads(victim.read_text())["key"] == config.runs()[0].key()
+
+
+def test_world_options_reach_the_runs_and_their_keys_but_leave_default_keys_alone():
+    plain = rp.ReproduceConfig(seeds=1).runs()[0]
+    assert "world_options" not in plain.settings()["run"]   # keys of default runs never change
+    config = rp.ReproduceConfig(seeds=1, world_options=("reward_reverse=0", "dt=0.05"))
+    assert config.world_options == (("dt", 0.05), ("reward_reverse", 0))
+    spec = config.runs()[0]
+    assert spec.world_options == config.world_options and spec.key() != plain.key()
+    with pytest.raises(ValueError, match="unknown World option"):
+        rp.ReproduceConfig(world_options=("warp=9",))
