@@ -158,7 +158,11 @@ def run(quick=False):
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats")
-    r = run(quick=parser.parse_args().quick)
+    print_report(run(quick=parser.parse_args().quick))
+
+
+def print_report(r):
+    """Print the numbers of :func:`run` as a few lines of text."""
     print(f"machine: {r['machine']}, numpy {r['numpy']}")
     print(f"town: {r['segments']} segments, {r['circles']} circles; grid {r['grid']}, "
           f"ray candidates per cell: max {r['ray_candidates_max']}, "

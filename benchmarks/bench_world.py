@@ -63,7 +63,7 @@ def main():
         print(f"{layout:5s}: World.step one car {s:10,.0f} steps/s (target 20,000)   "
               f"BatchWorld N=256 {b:10,.0f} car-steps/s (target 300,000)")
     print("ray casting (bench_geometry):")
-    bench_geometry.run(quick=args.quick)
+    bench_geometry.print_report(bench_geometry.run(quick=args.quick))
 
 
 if __name__ == "__main__":
