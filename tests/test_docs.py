@@ -1,4 +1,4 @@
-"""Every ```python block in docs/*.md runs, top to bottom, one namespace per chapter.
+"""Every ```python block in docs/*.md and README.md runs, top to bottom, one namespace per file.
 
 A block whose first line is ``# skip-test`` is shown to readers but not run (used only for
 commands that need real hardware, such as the Raspberry Pi's own GPIO). Each chapter runs in
@@ -17,7 +17,8 @@ def code_blocks(path):
     return [b for b in BLOCK.findall(path.read_text()) if not b.lstrip().startswith("# skip-test")]
 
 
-CHAPTERS = sorted(p for p in DOCS.glob("*.md") if code_blocks(p))
+README = DOCS.parent / "README.md"
+CHAPTERS = sorted(p for p in DOCS.glob("*.md") if code_blocks(p)) + [README]
 
 
 def test_docs_have_runnable_chapters():
