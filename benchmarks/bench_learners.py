@@ -15,6 +15,7 @@ Measures, on this machine:
 Run: ``python benchmarks/bench_learners.py`` (``--quick`` for a short run with fewer steps).
 """
 import argparse
+import contextlib
 import os
 import platform
 import time
@@ -27,11 +28,9 @@ GAMMA, LR, CLIP, TARGET_EVERY, DELTA = 0.95, 1e-3, 10.0, 500, 1.0
 
 def machine():
     cpu = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    # Linux names the CPU in /proc/cpuinfo; elsewhere keep platform's (often empty) answer
+    with contextlib.suppress(OSError, StopIteration), open("/proc/cpuinfo") as f:
+        cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     return (f"{cpu}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.release()}, "
             f"Python {platform.python_version()}, numpy {np.__version__}")
 
