@@ -40,6 +40,8 @@ SECTIONS = [
     ("qavoid.mlpq", "Q-learning with an MLP (Algorithm 2)"),
     ("qavoid.training", "Training"),
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
+    ("qavoid.reproduce", "Reproducing the experiment grid"),
+    ("qavoid.report", "The reproduction report"),
     ("qavoid.render", "Rendering"),
     ("qavoid.io", "Saved models (.npz)"),
     ("qavoid.pi", "Raspberry Pi"),

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from qavoid import figures
+from qavoid import report
 from qavoid import reproduce as rp
 
 
@@ -100,8 +101,8 @@ def test_moving_average_matches_a_brute_force_loop():
 
 def test_f1_on_steps_flatters_an_agent_that_crashes_every_100_steps():
     # 99 crash-free steps and one crash (half obstacle, half border) per 100: P = R = 99 / 99.5
-    assert rp.flattering_f1(100) == pytest.approx(99 / 99.5)
-    assert rp.flattering_f1(100) > 0.994
+    assert report.flattering_f1(100) == pytest.approx(99 / 99.5)
+    assert report.flattering_f1(100) > 0.994
 
 
 def _result(agent, sensors, seed, crashes, batch=100, buffer=50_000, steps=1000):
@@ -118,7 +119,7 @@ def _result(agent, sensors, seed, crashes, batch=100, buffer=50_000, steps=1000)
 def test_summary_gives_mean_and_sample_std_over_seeds():
     config = rp.ReproduceConfig(seeds=3)
     results = [_result("mlpq", 7, s, c) for s, c in enumerate((4, 8, 12))]
-    (row,) = rp.summarise(results, config)
+    (row,) = report.summarise(results, config)
     assert row["n"] == 3 and row["seeds"] == [0, 1, 2]
     assert row["crashes_mean"] == pytest.approx(8.0)
     assert row["crashes_std"] == pytest.approx(4.0)   # sqrt(((4-8)^2 + 0 + (12-8)^2) / 2)
@@ -128,20 +129,20 @@ def test_targets_compare_crashes_as_the_issue_states():
     config = rp.ReproduceConfig(seeds=1, eval_steps=17_492)
     good = [_result("mlpq", s, 0, c) for s, c in ((3, 40), (5, 20), (7, 10))] + \
            [_result("qtable", s, 0, c) for s, c in ((3, 500), (5, 400), (7, 300))]
-    checks = rp.targets(rp.summarise(good, config), config)
+    checks = report.targets(report.summarise(good, config), config)
     assert checks and all(ok for _, ok in checks)
     bad = [_result("mlpq", 7, 0, 13), _result("qtable", 7, 0, 12)]
-    verdicts = dict(rp.targets(rp.summarise(bad, config), config))
+    verdicts = dict(report.targets(report.summarise(bad, config), config))
     assert list(verdicts.values()).count(False) == 2  # MLPQ > 12 crashes, and not better than QTable
 
 
 def test_best_result_has_fewest_crashes_among_runs_that_drive():
     results = [_result("qtable", 7, 0, 3), _result("mlpq", 5, 0, 1), _result("mlpq", 7, 1, 2)]
-    assert rp.best_result(results)["spec"]["sensors"] == 5
+    assert report.best_result(results)["spec"]["sensors"] == 5
     shuffler = _result("mlpq", 3, 0, 0)
     shuffler["report"]["reverse_share"] = 0.5       # no crash, but it never gets anywhere
-    assert rp.best_result(results + [shuffler])["spec"]["sensors"] == 5
-    assert rp.best_result([shuffler]) is shuffler   # nothing drives: fewest crashes overall
+    assert report.best_result(results + [shuffler])["spec"]["sensors"] == 5
+    assert report.best_result([shuffler]) is shuffler   # nothing drives: fewest crashes overall
 
 
 # ---- the whole job --------------------------------------------------------------------------

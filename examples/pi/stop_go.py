@@ -16,7 +16,6 @@ import argparse
 import math
 import os
 import sys
-import time
 
 from qavoid import pi
 from qavoid.pi import sim
