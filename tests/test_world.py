@@ -301,3 +301,15 @@ def test_reward_reverse_option_sets_the_reward_of_backward_steps_only():
     default = World(layout="train", sensors=7)
     default.reset(options={"pose": FREE_ROAD_POSE})
     assert default.step(Action.REVERSE)[1] == 5.0
+
+
+def test_human_render_mode_shows_frames_in_a_window_and_returns_none():
+    # SDL's dummy video driver (tests/conftest.py) gives pygame a window without a display
+    world = World(layout="train", sensors=3, seed=0, render_mode="human")
+    world.reset()
+    assert world.render() is None
+    import pygame
+
+    assert pygame.display.get_surface() is not None and pygame.display.get_surface().get_size()[0] > 0
+    world.close()
+    assert not pygame.display.get_init()
