@@ -147,9 +147,13 @@ class _Town:
         k = opts["rays_per_sensor"]
         half_cone = math.radians(opts["cone_deg"]) / 2
         spread = np.linspace(-half_cone, half_cone, k) if k > 1 else np.zeros(1)
-        # (n_sensors * k,) ray directions relative to the heading, sensor-major
-        self._ray_offsets = (self.sensor_angles[:, None] + spread[None, :]).ravel()
-        self._rays_per_sensor = k
+        # Each sensor's cone is k rays relative to the heading. Neighbouring cones can share an
+        # edge ray (with 7 sensors, 45 + 7.5 = 60 - 7.5 deg), so cast each distinct direction
+        # once: _ray_offsets (U,) are the distinct directions, _ray_of (n_sensors, k) says which
+        # of them each cone ray is (7 sensors x 3 rays: 17 casts instead of 21).
+        cone_rays = np.round(self.sensor_angles[:, None] + spread[None, :], 12)
+        self._ray_offsets, ray_of = np.unique(cone_rays, return_inverse=True)
+        self._ray_of = ray_of.reshape(self.n_sensors, k)
         self.scene = Scene(self.layout.segments, self.layout.circles, self.max_range,
                            segment_kind=self.layout.segment_kind,
                            circle_kind=self.layout.circle_kind)
@@ -166,9 +170,7 @@ class _Town:
         half = self.car_length / 2
         origins = np.stack([x + half * np.cos(heading), y + half * np.sin(heading)], axis=1)
         angles = heading[:, None] + self._ray_offsets[None, :]
-        d = self.scene.cast(origins, angles)
-        if self._rays_per_sensor > 1:
-            d = d.reshape(len(x), self.n_sensors, self._rays_per_sensor).min(axis=2)
+        d = self.scene.cast(origins, angles)[:, self._ray_of].min(axis=2)  # nearest ray per cone
         if self.noise_std > 0:
             d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
         return d
@@ -397,9 +399,7 @@ class World(_Town):
     def _sense_one(self, x, y, h):
         half = self.car_length / 2
         origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
-        d = self.scene.cast(origin, h + self._ray_offsets[None, :])[0]
-        if self._rays_per_sensor > 1:
-            d = d.reshape(self.n_sensors, self._rays_per_sensor).min(axis=1)
+        d = self.scene.cast(origin, h + self._ray_offsets[None, :])[0][self._ray_of].min(axis=1)
         if self.noise_std > 0:
             d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
         return d

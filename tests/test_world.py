@@ -313,3 +313,22 @@ def test_human_render_mode_shows_frames_in_a_window_and_returns_none():
     assert pygame.display.get_surface() is not None and pygame.display.get_surface().get_size()[0] > 0
     world.close()
     assert not pygame.display.get_init()
+
+
+@pytest.mark.parametrize("sensors, rays", [(7, 3), (5, 3), (3, 1), (7, 4)])
+def test_each_reading_is_the_nearest_of_its_own_cone_rays(sensors, rays):
+    # reference: cast every ray of every cone with the all-pairs formula, no sharing of rays
+    from qavoid.geometry import cast_rays_allpairs
+
+    world = World(layout="test", sensors=sensors, seed=5, rays_per_sensor=rays)
+    half = math.radians(world.options["cone_deg"]) / 2
+    spread = np.linspace(-half, half, rays) if rays > 1 else np.zeros(1)
+    layout = world.layout
+    for _ in range(20):
+        _, info = world.reset()
+        x, y, h = world.pose
+        front = np.array([[x + 2.25 * math.cos(h), y + 2.25 * math.sin(h)]])
+        angles = (h + world.sensor_angles[:, None] + spread[None, :]).reshape(1, -1)
+        ref = cast_rays_allpairs(front, angles, layout.segments, layout.circles, 30.0)
+        np.testing.assert_allclose(info["distances"], ref.reshape(sensors, rays).min(axis=1),
+                                   rtol=0, atol=1e-9)
