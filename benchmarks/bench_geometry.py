@@ -3,7 +3,8 @@
 Run ``python benchmarks/bench_geometry.py`` (``--quick`` for fewer repeats). Compares the
 all-pairs formula with the grid-indexed :class:`qavoid.geometry.Scene`, checks that they
 agree, and times the World's per-step calls: one car with 21 rays (7 sensors x a 3-ray
-cone) and one car's collision test, then 256 cars at once.
+cone) and one car's collision test, then 256 cars at once (21 rays, and the 17 distinct
+ones).
 """
 
 import argparse
@@ -108,14 +109,18 @@ def run(quick=False):
     centres, headings = road_poses(256, size, pitch, road, rng)
     angles7 = headings[:, None] + np.radians(SENSORS_DEG)
     angles21 = (angles7[:, :, None] + np.radians(CONE_DEG)).reshape(256, -1)
+    # the same fan without repeated directions (the +-45/60/75 cones overlap): 17 rays
+    angles17 = headings[:, None] + np.radians(np.unique(SENSORS_DEG[:, None] + CONE_DEG))
 
     ref = cast_rays_allpairs(centres, angles7, segs, circs, max_range)
     got = scene.cast(centres, angles7)
     got21 = scene.cast(centres, angles21)
     ref21 = cast_rays_allpairs(centres, angles21, segs, circs, max_range)
     one = np.concatenate([scene.cast(centres[i:i + 1], angles21[i:i + 1]) for i in range(256)])
+    ref17 = cast_rays_allpairs(centres, angles17, segs, circs, max_range)
     max_diff = float(max(np.abs(ref - got).max(), np.abs(ref21 - got21).max(),
-                         np.abs(ref21 - one).max()))
+                         np.abs(ref21 - one).max(),
+                         np.abs(ref17 - scene.cast(centres, angles17)).max()))
 
     t_all, _ = _time(lambda: cast_rays_allpairs(centres, angles7, segs, circs, max_range), reps, 2)
     t_scene, _ = _time(lambda: scene.cast(centres, angles7), reps, 10)
@@ -135,6 +140,7 @@ def run(quick=False):
     t_cast1 = np.array(_time(cast_each, reps, n_small)) / len(cars)
     t_box1 = np.array(_time(collide_each, reps, n_small)) / len(cars)
     t_cast256 = np.array(_time(lambda: scene.cast(centres, angles21), reps, 20))
+    t_cast256_17 = np.array(_time(lambda: scene.cast(centres, angles17), reps, 20))
     t_box256 = np.array(_time(lambda: scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH),
                               reps, 50))
     crashed = scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH)
@@ -151,6 +157,7 @@ def run(quick=False):
         # (wall, cpu) microseconds per call
         "cast_1x21_us": tuple(t_cast1 * 1e6), "collide_1_us": tuple(t_box1 * 1e6),
         "cast_256x21_us": tuple(t_cast256 * 1e6), "collide_256_us": tuple(t_box256 * 1e6),
+        "cast_256x17_us": tuple(t_cast256_17 * 1e6),
         "boxes_touching": int((crashed >= 0).sum()),
     }
 
@@ -176,6 +183,8 @@ def print_report(r):
         (cw, cc), (bw, bc) = r[cast], r[box]
         print(f"{label}: cast 21 rays {cw:.1f} us (cpu {cc:.1f}), collide_boxes {bw:.1f} us "
               f"(cpu {bc:.1f}), sum {cw + bw:.1f} us (cpu {cc + bc:.1f})")
+    print(f"256 cars at once, 17 distinct rays (the overlapping cone rays once): cast "
+          f"{r['cast_256x17_us'][0]:.1f} us (cpu {r['cast_256x17_us'][1]:.1f})")
     print(f"({r['boxes_touching']} of the 256 random road poses touch something)")
 
 

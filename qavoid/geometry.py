@@ -119,6 +119,28 @@ def _segment_distances(px, py, dx, dy, segments):
     return dist
 
 
+def _pair_segment_distances(px, py, dx, dy, ax, ay, bx, by):
+    """Distance along rays to one segment per row (inf where missed): (K, R).
+
+    The all-pairs formula, collinear case included, for K origins ``px, py`` (K, 1),
+    their rays ``dx, dy`` (K, R) and one segment ``A, B`` (K, 1) each.
+    """
+    ex, ey = bx - ax, by - ay
+    wx, wy = ax - px, ay - py
+    denom = dx * ey - dy * ex
+    num_t = wx * ey - wy * ex
+    num_u = wx * dy - wy * dx
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        t = num_t / denom
+        u = num_u / denom
+    dist = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
+    collinear = (denom == 0) & (num_t == 0) & (num_u == 0)
+    if collinear.any():
+        near = _collinear_distance(px, py, dx, dy, ax, ay, bx, by)
+        dist[collinear] = near[collinear]
+    return dist
+
+
 def _circle_distances(px, py, dx, dy, circles):
     """Distance from each ray to each circle, inf where missed: (N, R, C)."""
     cx, cy, r = circles.T
@@ -243,6 +265,7 @@ def _kinds_array(name, value, count):
 _SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start makes it miss
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
 _GROUP_MIN = 16                                   # batched casts: groups of >= 16 cars
+_MIN_SPREAD_COS = 1e-3                            # cull behind only if all rays within ~89.9 deg
 _MAX_CELLS = 2_000_000                            # grid size limit (memory, build time)
 _CHUNK = 4_000_000                                # values per batched step (~32 MB float64)
 
@@ -269,7 +292,10 @@ class Scene:
     clipped to the nearest cell; it is more than ``max_range`` from every shape, so the
     exact test finds nothing, as it should. All the rays of one origin share its
     cell's list; batched queries pad the lists to one width with *sentinel* shapes
-    (NaN start points, so every comparison fails: they never hit).
+    (NaN start points, so every comparison fails: they never hit). A cell's list
+    surrounds the cell, but the World's rays of one car fan out over less than 180
+    degrees: a batch of 32 or more origins first drops, per origin, the shapes that lie
+    wholly behind all of its rays (an exact half-plane test, see ``_reachable``).
 
     Folding the maths into matrix products. Each quantity of the ray tests is
     bilinear in ``V = (cos a, sin a, 1)`` (per ray) and, for a fixed shape, in
@@ -339,6 +365,12 @@ class Scene:
         self._circ_raw = np.vstack([np.stack([circs[:, 0], circs[:, 1], circs[:, 2] ** 2], axis=1),
                                     [(np.nan, np.nan, 0.0)]])
         self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
+        listed = np.arange(self._ray_seg.shape[1]) < self._ray_seg_n[:, None]
+        self._ray_seg_flat = self._ray_seg[listed]           # the lists end to end
+        self._ray_seg_first = np.cumsum(self._ray_seg_n) - self._ray_seg_n
+        self._seg_x1, self._seg_y1, self._seg_x2, self._seg_y2 = (
+            np.ascontiguousarray(col) for col in segs.T)
+        self._extent = float(np.abs(corners).max(initial=0.0))
         self._ray_blocks = {}
         self._v_rows = {}
         self._box_cache = {}
@@ -431,18 +463,14 @@ class Scene:
             best = self._nearest(values, seg_ids, ws, wc, o, a)
         else:
             o64 = o.astype(np.float64, copy=False)
+            a64 = a.astype(np.float64, copy=False)
             cells = self._cells(o64)
-            # cars in busy cells need wide candidate rows, the others do not: sort by
-            # candidate count and pad each group only to its own widest row; split big
-            # groups so that the temporaries stay near _CHUNK values
             best = np.empty((N, R))
-            parts = self._groups(self._ray_seg_n[cells]) if N >= 2 * _GROUP_MIN else [np.arange(N)]
-            for part in parts:
-                columns = 4 * self._ray_seg_n[cells[part]].max() + 2 * self._ray_circ_n[cells[part]].max()
-                step = max(1, _CHUNK // int(columns * R + 1))
-                for start in range(0, len(part), step):
-                    rows = part[start:start + step]
-                    best[rows] = self._cast_batched(o64[rows], a[rows], cells[rows])
+            widest = int(self._ray_seg_n[cells].max()) + int(self._ray_circ_n[cells].max())
+            span = max(1, _CHUNK // (16 * widest + 1))     # origins per culling pass
+            for first in range(0, N, span):
+                block = slice(first, first + span)
+                self._cast_many(o64[block], a64[block], cells[block], best[block])
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
         return best
@@ -451,11 +479,11 @@ class Scene:
     def _groups(counts):
         """Split queries into groups of similar candidate counts (a list of index arrays).
 
-        Group edges sit where the sorted count passes 8, 12, 18, 27, ... (x1.5 steps),
+        Group edges sit where the sorted count passes 8, 16, 32, ... (x2 steps),
         moved so that no group has fewer than ``_GROUP_MIN`` queries.
         """
         order = np.argsort(counts, kind="stable")
-        steps = 8.0 * 1.5 ** np.arange(16)
+        steps = 8.0 * 2.0 ** np.arange(16)
         edges, last = [], 0
         for edge in np.searchsorted(counts[order], steps, side="right").tolist():
             if edge - last >= _GROUP_MIN and len(order) - edge >= _GROUP_MIN:
@@ -463,36 +491,135 @@ class Scene:
                 last = edge
         return np.split(order, edges)
 
-    def _cast_batched(self, o, a, cells):
-        """Nearest hits (N, R) of the rays from N origins (float64) in the given cells."""
+    def _cast_many(self, o, a, cells, out):
+        """Write into ``out`` (N, R) the nearest hits of the rays from N origins (float64)."""
         N, R = a.shape
-        # rows list their shapes first: keep only as many columns as these cells need
-        ws, wc = int(self._ray_seg_n[cells].max()), int(self._ray_circ_n[cells].max())
-        seg_ids, circ_ids = self._ray_seg[cells, :ws], self._ray_circ[cells, :wc]
-        m = np.zeros((N, 3, 4 * ws + 2 * wc))       # Q P per origin: what V multiplies
+        with np.errstate(invalid="ignore"):      # non-finite angles: NaN, they read max_range
+            cs, sn = np.cos(a), np.sin(a)
+        if N >= 2 * _GROUP_MIN:
+            seg_ids, seg_n, circ_car, circ_id = self._reachable(o, cs, sn, cells)
+        else:                     # a few cars: culling would cost more than it saves
+            seg_n = self._ray_seg_n[cells]
+            seg_ids = self._ray_seg[cells, :seg_n.max()]
+            circ_car, circ_id = self._pairs(self._ray_circ, self._ray_circ_n, cells)
+        # cars near many shapes need wide candidate rows, the others do not: sort by
+        # candidate count and pad each group only to its own widest row; split big
+        # groups so that the temporaries stay near _CHUNK values
+        parts = self._groups(seg_n) if N >= 2 * _GROUP_MIN else [np.arange(N)]
+        for part in parts:
+            step = max(1, _CHUNK // int(3 * seg_n[part].max() * R + 1))
+            for start in range(0, len(part), step):
+                rows = part[start:start + step]
+                out[rows] = self._cast_batched(o[rows], cs[rows], sn[rows],
+                                               seg_ids[rows, :seg_n[rows].max()])
+        if len(circ_id):          # few (origin, circle) pairs: the all-pairs formula on each
+            # circles of shape (1, K, 3): _circle_distances' circles.T gives cx of shape (K, 1)
+            near = _circle_distances(o[circ_car, :1], o[circ_car, 1:], cs[circ_car], sn[circ_car],
+                                     self.circles[circ_id][None])
+            np.minimum.at(out, circ_car, near)
+
+    def _reachable(self, o, cs, sn, cells):
+        """Per origin, the candidates of its cell that its own rays can reach.
+
+        Args: origins ``o`` (N, 2), ray directions ``cs, sn`` (N, R) = cos, sin of the
+        angles, grid ``cells`` (N,). Returns ``(seg_ids (N, Ws), seg_n (N,), circ_car
+        (K,), circ_id (K,))``: per origin its segments, listed first and padded with the
+        sentinel S, and the (origin, circle) pairs.
+
+        A cell's list holds every shape within ``max_range + half-diagonal`` of the cell
+        centre, all around it. With ``u`` the mean of the rays' unit vectors, when every
+        ray is within 90 degrees of ``u`` (``d . u > 0``), no point ``o + t d`` of a ray
+        has ``(q - o) . u < 0``; that open half-plane is convex, so a segment with both
+        ends in it, or a circle with ``(c - o) . u < -r``, is missed by every ray. The
+        test keeps a 1e-9 relative margin and culls nothing for an origin whose rays
+        spread over ~90 degrees or more (or are not finite). Circles farther than
+        ``max_range`` from the origin itself are dropped too.
+        """
+        ux, uy = cs.sum(axis=1), sn.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            norm = np.hypot(ux, uy)
+            ux, uy = ux / norm, uy / norm
+            spread = (cs * ux[:, None] + sn * uy[:, None]).min(axis=1)   # cos of widest angle
+        cull = spread > _MIN_SPREAD_COS                                   # False for NaN
+        ux, uy = np.where(cull, ux, 0.0), np.where(cull, uy, 0.0)      # u = 0: culls nothing
+        N = len(o)
+
+        # flat (origin, segment) pairs from the cells' lists, stored end to end
+        n = self._ray_seg_n[cells]
+        car = np.repeat(np.arange(N), n)
+        sid = self._ray_seg_flat[np.arange(len(car)) + np.repeat(self._ray_seg_first[cells]
+                                                                 - (np.cumsum(n) - n), n)]
+        if len(sid):
+            # behind: max(A . u, B . u) < o . u by more than 1e-9 of the coordinates' size
+            slack = 1e-9 * (np.abs(o[:, 0]) + np.abs(o[:, 1]) + self._extent + 4 * self._pad)
+            limit = (o[:, 0] * ux + o[:, 1] * uy - slack)[car]
+            cux, cuy = ux[car], uy[car]
+            ends = np.maximum(self._seg_x1[sid] * cux + self._seg_y1[sid] * cuy,
+                              self._seg_x2[sid] * cux + self._seg_y2[sid] * cuy)
+            keep = ~(ends < limit)
+            car, sid = car[keep], sid[keep]
+        counts = np.bincount(car, minlength=N)
+        seg_ids = np.full((N, int(counts.max(initial=0))), len(self.segments), dtype=np.intp)
+        if len(sid):                  # each origin's survivors to the front of its row
+            seg_ids[car, np.arange(len(car)) - (np.cumsum(counts) - counts)[car]] = sid
+
+        car, cid = self._pairs(self._ray_circ, self._ray_circ_n, cells)
+        if len(cid):
+            cx, cy, r = self.circles[cid].T
+            fx, fy = cx - o[car, 0], cy - o[car, 1]              # c - o
+            behind = fx * ux[car] + fy * uy[car] < -r - 1e-9 * (np.abs(fx) + np.abs(fy) + r)
+            far = np.hypot(fx, fy) - r > self.max_range * (1 + 1e-9) + 1e-9
+            keep = ~(behind | far)
+            car, cid = car[keep], cid[keep]
+        return seg_ids, counts, car, cid
+
+    def _cast_batched(self, o, cs, sn, seg_ids):
+        """Nearest segment hits (N, R) of the rays from N origins (float64).
+
+        ``cs, sn`` (N, R) are cos and sin of the ray angles; ``seg_ids`` (N, Ws) lists
+        each origin's candidate segments, padded with the sentinel.
+
+        As in ``_nearest``, but dividing ``d x e`` by ``w x e`` (per origin and
+        segment, before the product) gives ``1 / t`` directly: the nearest hit ahead is
+        the largest ``1 / t >= 0``, with no division per ray and candidate. Pairs whose
+        origin lies on the segment's line (``w x e`` ~ 0: the reading is 0, or the
+        collinear case) and zero-length segments take the all-pairs formula instead.
+        """
+        N, R = cs.shape
+        ws = seg_ids.shape[1]
+        if ws == 0:
+            return np.full((N, R), self.max_range)
         px, py = o[:, 0, None], o[:, 1, None]
-        if ws:
-            ax, ay, ex, ey = self._seg_raw[seg_ids].transpose(2, 0, 1)
-            wx, wy = ax - px, ay - py                 # w = A - p, (N, Ws)
-            ms = m[:, :, :4 * ws].reshape(N, 3, 4, ws)
-            ms[:, 0, 0], ms[:, 1, 0] = ey, -ex        # d x e
-            ms[:, 2, 1] = wx * ey - wy * ex           # w x e
-            ms[:, 0, 2], ms[:, 1, 2] = -wy, wx        # w x d
-            ms[:, 0, 3], ms[:, 1, 3] = ey + wy, -ex - wx   # d x e - w x d
-        if wc:
-            cx, cy, r2 = self._circ_raw[circ_ids].transpose(2, 0, 1)
-            fx, fy = cx - px, cy - py                 # f = c - p
-            mc = m[:, :, 4 * ws:].reshape(N, 3, 2, wc)
-            mc[:, 0, 0], mc[:, 1, 0] = fx, fy         # b = f . d
-            mc[:, 2, 1] = fx * fx + fy * fy - r2      # g = |f|^2 - r^2
-        v = np.empty((N, 3, R))
-        np.cos(a, out=v[:, 0])
-        np.sin(a, out=v[:, 1])
-        v[:, 2] = 1.0
-        # (N, columns, R) -> (columns, N, R): every later step then runs over one long
-        # contiguous block instead of N short runs
-        values = np.ascontiguousarray(np.matmul(m.transpose(0, 2, 1), v).transpose(1, 0, 2))
-        return self._nearest(values, seg_ids, ws, wc, o, a)
+        ax, ay, ex, ey = self._seg_raw[seg_ids].transpose(2, 0, 1)
+        wx, wy = ax - px, ay - py                     # w = A - p, (N, Ws)
+        num_t = wx * ey - wy * ex                     # w x e
+        on_line = np.abs(num_t) <= 1e-150 * (np.abs(ex) + np.abs(ey))
+        inv = 1.0 / np.where(on_line, 1.0, num_t)
+        m = np.empty((N, 2, 3, ws))                   # Q P per origin: what (cos, sin) multiplies
+        m[:, 0, 0], m[:, 1, 0] = ey * inv, -ex * inv  # (d x e) / (w x e) = 1 / t
+        m[:, 0, 1], m[:, 1, 1] = -wy, wx              # w x d
+        m[:, 0, 2], m[:, 1, 2] = ey + wy, -ex - wx    # d x e - w x d
+        on_line_any = bool(on_line.any())
+        if on_line_any:
+            m[:, 0, 2][on_line] = np.nan              # NaN: never a hit here
+        v = np.empty((N, 2, R))
+        v[:, 0], v[:, 1] = cs, sn
+        # the products land in a (columns, N, R) array: every later step then runs over
+        # one long contiguous block instead of N short runs
+        values = np.empty((3 * ws, N, R))
+        np.matmul(m.reshape(N, 2, 3 * ws).transpose(0, 2, 1), v, out=values.transpose(1, 0, 2))
+        inv_t, num_u, rest = values.reshape(3, ws, N, R)
+        # 0 <= u <= 1 iff w x d and d x e - w x d share a sign (the sentinel's NaN fails)
+        np.multiply(num_u, rest, out=num_u)
+        inv_max = np.maximum.reduce(np.where(num_u >= 0, inv_t, 0.0), axis=0, initial=0.0)
+        with np.errstate(divide="ignore"):
+            best = np.minimum(1.0 / inv_max, self.max_range)
+        if on_line_any:
+            n, j = np.nonzero(on_line)
+            x1, y1, x2, y2 = (col[:, None] for col in self.segments[seg_ids[n, j]].T)
+            np.minimum.at(best, n, _pair_segment_distances(px[n], py[n], cs[n], sn[n],
+                                                           x1, y1, x2, y2))
+        return best
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
         """Nearest hit per ray from the (4 Ws + 2 Wc, N, R) quantities: (N, R) float64.

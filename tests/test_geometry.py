@@ -519,3 +519,115 @@ def test_big_batches_split_into_groups_and_chunks_give_the_same_answers(monkeypa
     np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(whole, want, rtol=1e-9, atol=1e-9)
     assert len(Scene._groups(scene._ray_seg_n[scene._cells(origins.copy())])) > 1
+
+
+# ----------------------------------------------------------------------------------
+# batched casts of sensor fans (the World's rays span less than 180 degrees, so a batch
+# of >= 32 cars drops the candidates behind each car)
+# ----------------------------------------------------------------------------------
+
+FAN_DEG = np.array([0, 45, -45, 60, -60, 75, -75])[:, None] + np.array([-7.5, 0.0, 7.5])
+
+
+def fan_angles(headings, offsets_deg):
+    """(N, R) ray angles: each heading plus the same offsets (degrees)."""
+    return np.asarray(headings, float)[:, None] + np.radians(np.ravel(offsets_deg))[None, :]
+
+
+@pytest.mark.parametrize("offsets", [FAN_DEG, np.unique(FAN_DEG), [0.0], [-89.0, 0.0, 89.0],
+                                     [-95.0, 0.0, 95.0], [0.0, 180.0], [-20.0, 20.0]],
+                         ids=["21 rays", "17 rays", "1 ray", "178 deg", "190 deg", "opposite",
+                              "40 deg"])
+@pytest.mark.parametrize("seed", range(3))
+def test_batched_sensor_fans_match_allpairs_and_the_reference(offsets, seed):
+    rng = np.random.default_rng(100 + seed)
+    segs, circs = random_scene(rng, 150, 12, extent=50)
+    segs[:5, 2:] = segs[:5, :2]                       # some zero-length segments
+    origins = rng.uniform(-90, 90, (60, 2))           # some outside the grid
+    origins[:3] = circs[:3, :2]                       # at circle centres
+    origins[3:6] = segs[:3, :2]                       # at zero-length segments
+    angles = fan_angles(rng.uniform(-7, 7, 60), offsets)
+    scene = Scene(segs, circs, 30.0, cell=float(rng.uniform(3, 12)))
+    want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
+    got = scene.cast(origins, angles)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    one = np.concatenate([scene.cast(origins[i:i + 1], angles[i:i + 1]) for i in range(60)])
+    np.testing.assert_allclose(one, want, rtol=1e-9, atol=1e-9)
+    assert_matches_ref(got[:10], ref_cast(origins[:10], angles[:10], segs, circs, 30.0))
+    assert (want < 30).mean() > 0.2                   # the scene is busy enough to matter
+
+
+fan_offset = st.floats(-89.5, 89.5)
+
+
+@settings(max_examples=60, deadline=None)
+@given(segs=st.lists(st.tuples(coord, coord, coord, coord), max_size=8),
+       circs=st.lists(st.tuples(coord, coord, st.floats(0, 8)), max_size=4),
+       origins=st.lists(st.tuples(coord, coord), min_size=2, max_size=5),
+       heading=st.floats(-10, 10),
+       offsets=st.lists(fan_offset, min_size=1, max_size=5),
+       cell=st.sampled_from([None, 1.0, 7.0, 50.0]))
+def test_batched_fans_match_the_scalar_reference_hypothesis(segs, circs, origins, heading,
+                                                             offsets, cell):
+    segs = np.array(segs, float).reshape(-1, 4)
+    circs = np.array(circs, float).reshape(-1, 3)
+    origins = np.resize(np.array(origins, float), (40, 2))   # enough cars to cull
+    angles = fan_angles(heading + 0.37 * np.arange(40), offsets)
+    ref = ref_cast(origins, angles, segs, circs, 25.0)
+    assume(any(d is not None for row in ref for d in row))
+    scene = Scene(segs, circs, 25.0, cell=cell)
+    assert_matches_ref(scene.cast(origins, angles), ref)
+
+
+def test_batched_fans_along_axis_aligned_walls_match_the_reference():
+    # heading exactly 0 or pi/2 next to kerbs: the 0-degree ray runs along a wall, or
+    # starts on one; a degenerate wall of zero length sits ahead of one car
+    segs = np.array([[0, 0, 50, 0], [0, 6, 50, 6], [20, 0, 20, 2], [-5, 3, 0.5, 3],
+                     [30, 3, 40, 3], [12, 3, 12, 3]], float)
+    origins = np.array([[1, 3], [10, 0], [25, 3], [45, 3], [5, 3], [20, 1]], float)
+    headings = np.array([0.0, 0.0, math.pi, 0.0, 0.0, math.pi / 2])
+    angles = fan_angles(headings, np.unique(FAN_DEG))
+    scene = Scene(segs, EMPTY_CIRCS, 30.0)
+    got = scene.cast(origins, angles)
+    assert_matches_ref(got, ref_cast(origins, angles, segs, EMPTY_CIRCS, 30.0))
+    np.testing.assert_allclose(got, cast_rays_allpairs(origins, angles, segs, EMPTY_CIRCS, 30.0),
+                               rtol=1e-9, atol=1e-9)
+    zero = np.unique(FAN_DEG).tolist().index(0.0)
+    assert got[0, zero] == 11.0 and got[4, zero] == 7.0   # the point at 12, 3 ahead
+    assert got[1, zero] == 0.0                              # starts on the kerb it runs along
+
+
+def test_batched_rows_with_non_finite_angles_read_max_range_and_cull_nothing():
+    rng = np.random.default_rng(7)
+    segs, circs = random_scene(rng, 80, 6, extent=30)
+    origins = rng.uniform(-30, 30, (40, 2))
+    angles = fan_angles(rng.uniform(-4, 4, 40), FAN_DEG)
+    angles[3, 4], angles[9, :] = np.nan, np.inf
+    scene = Scene(segs, circs, 30.0)
+    got = scene.cast(origins, angles)
+    assert got[3, 4] == 30.0 and (got[9] == 30.0).all()
+    finite = np.isfinite(angles)
+    want = cast_rays_allpairs(origins, np.where(finite, angles, 0.0), segs, circs, 30.0)
+    np.testing.assert_allclose(got[finite], want[finite], rtol=1e-9, atol=1e-9)
+
+
+def test_culling_drops_shapes_behind_a_fan_and_keeps_everything_for_a_wide_spread():
+    # a car at the origin heading +x: a wall 5 m behind it and a circle 5 m behind it
+    # are dropped, a wall ahead and one crossing the car's line are kept
+    segs = np.array([[-5, -3, -5, 3], [5, -3, 5, 3], [-4, 2, 4, 2]], float)
+    circs = np.array([[-6, 0, 0.5], [6, 0, 0.5]], float)
+    scene = Scene(segs, circs, 30.0)
+    origins = np.zeros((2, 2))
+
+    def reachable(offsets_deg):
+        a = fan_angles([0.0, 0.0], offsets_deg)
+        seg_ids, seg_n, circ_car, circ_id = scene._reachable(
+            origins, np.cos(a), np.sin(a), scene._cells(origins.copy()))
+        return ({frozenset(row[:n].tolist()) for row, n in zip(seg_ids, seg_n)},
+                sorted(circ_id[circ_car == 0].tolist()))
+
+    assert reachable(FAN_DEG) == ({frozenset({1, 2})}, [1])
+    assert reachable([-95.0, 0.0, 95.0]) == ({frozenset({0, 1, 2})}, [0, 1])
+    got = scene.cast(origins, fan_angles([0.0, 0.0], FAN_DEG))
+    np.testing.assert_allclose(got, cast_rays_allpairs(origins, fan_angles([0.0, 0.0], FAN_DEG),
+                                                       segs, circs, 30.0), rtol=1e-12)
