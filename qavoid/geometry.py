@@ -292,10 +292,7 @@ class Scene:
     clipped to the nearest cell; it is more than ``max_range`` from every shape, so the
     exact test finds nothing, as it should. All the rays of one origin share its
     cell's list; batched queries pad the lists to one width with *sentinel* shapes
-    (NaN start points, so every comparison fails: they never hit). A cell's list
-    surrounds the cell, but the World's rays of one car fan out over less than 180
-    degrees: a batch of 32 or more origins first drops, per origin, the shapes that lie
-    wholly behind all of its rays (an exact half-plane test, see ``_reachable``).
+    (NaN start points, so every comparison fails: they never hit).
 
     Folding the maths into matrix products. Each quantity of the ray tests is
     bilinear in ``V = (cos a, sin a, 1)`` (per ray) and, for a fixed shape, in
