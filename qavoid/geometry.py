@@ -355,12 +355,10 @@ class Scene:
         reach = (self.max_range + self._half_diag) * (1 + 1e-9) + 1e-9
         (self._ray_seg, self._ray_seg_n,
          self._ray_circ, self._ray_circ_n) = _near_lists(self._centres, segs, circs, reach)
-        # shape coordinates for the batched path; the last row is the sentinel
+        # segment coordinates (A, B - A) for the batched path; the last row is the sentinel
         ax, ay, bx, by = segs.T
         self._seg_raw = np.vstack([np.stack([ax, ay, bx - ax, by - ay], axis=1),
                                    [(np.nan, np.nan) + _SENTINEL_DIRECTION]])
-        self._circ_raw = np.vstack([np.stack([circs[:, 0], circs[:, 1], circs[:, 2] ** 2], axis=1),
-                                    [(np.nan, np.nan, 0.0)]])
         self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
         listed = np.arange(self._ray_seg.shape[1]) < self._ray_seg_n[:, None]
         self._ray_seg_flat = self._ray_seg[listed]           # the lists end to end
