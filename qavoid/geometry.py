@@ -447,7 +447,8 @@ class Scene:
             return np.full((N, R), self.max_range, dtype=_out_dtype(o.dtype, a.dtype, self._dtype))
         if N == 1:                 # the World's per-step call: a cached block, two products
             ((x, y),) = o.tolist()
-            ws, wc, seg_ids, q = self._ray_block(self._cell_of_point(x, y))
+            cell = self._cell_of_point(x, y)
+            ws, wc, seg_ids, q = self._ray_block(cell)
             v = self._v_rows.get(R)
             if v is None:
                 v = self._v_rows[R] = np.ones((3, R))   # rows cos, sin, 1 (reused)
@@ -455,6 +456,12 @@ class Scene:
             np.sin(a[0], out=v[1])
             qp = q @ np.array([1.0, x, y, x * x + y * y])          # Q P per column
             values = (qp.reshape(-1, 3) @ v)[:, None]
+            if wc:
+                # g = |c - p|^2 - r^2 does not depend on the ray, and the folded form
+                # (|p|^2 - 2 c.p + |c|^2 - r^2) cancels badly for an origin on a circle:
+                # compute it from c - p, as cast_rays_allpairs does
+                cx, cy, r = self.circles[self._ray_circ[cell, :wc]].T
+                values[4 * ws + wc:, 0, :] = ((cx - x) ** 2 + (cy - y) ** 2 - r * r)[:, None]
             best = self._nearest(values, seg_ids, ws, wc, o, a)
         else:
             o64 = o.astype(np.float64, copy=False)

@@ -631,3 +631,15 @@ def test_culling_drops_shapes_behind_a_fan_and_keeps_everything_for_a_wide_sprea
     got = scene.cast(origins, fan_angles([0.0, 0.0], FAN_DEG))
     np.testing.assert_allclose(got, cast_rays_allpairs(origins, fan_angles([0.0, 0.0], FAN_DEG),
                                                        segs, circs, 30.0), rtol=1e-12)
+
+
+def test_one_car_cast_reads_zero_from_a_point_on_a_circle_even_along_its_tangent():
+    # found by hypothesis: the origin sits exactly on the circle's top and the ray runs east,
+    # along the tangent; every implementation must read 0 (a ray starting on a circle)
+    circles = np.array([[4.444928681349161, 8.0, 8.0]])
+    origin = np.array([[4.444928681349161, 16.0]])
+    no_segments = np.zeros((0, 4))
+    for angle in (0.0, np.pi, np.pi / 2, -np.pi / 2, 0.3):
+        angles = np.array([[angle]])
+        assert cast_rays_allpairs(origin, angles, no_segments, circles, 25.0)[0, 0] == 0.0
+        assert Scene(no_segments, circles, 25.0).cast(origin, angles)[0, 0] == 0.0
