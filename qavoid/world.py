@@ -56,6 +56,9 @@ REWARD_CRASH = -500.0   # a crash into an obstacle or the road border; ends the 
 # collision codes in BatchWorld's info["collision"]
 NO_CRASH, CRASH_OBSTACLE, CRASH_BORDER = 0, 1, 2
 COLLISION_NAMES = {NO_CRASH: None, CRASH_OBSTACLE: "obstacle", CRASH_BORDER: "border"}
+# crash code by (shape kind + 1): index 0 is kind -1, nothing hit
+_CODE_OF_KIND = np.zeros(max(BORDER, OBSTACLE) + 2, dtype=np.int8)
+_CODE_OF_KIND[BORDER + 1], _CODE_OF_KIND[OBSTACLE + 1] = CRASH_BORDER, CRASH_OBSTACLE
 
 _SPAWN_POOL = 4096  # valid start poses drawn once per town; reset picks one at random
 
@@ -160,17 +163,31 @@ class _Town:
         # per-action forward speed (m/s) and yaw rate (rad/s)
         self._v = np.array([self.speed, -self.speed, self.speed, self.speed])
         self._w = np.array([0.0, 0.0, self.turn_rate, -self.turn_rate])
+        # Motion is exact for constant speed v and yaw rate w over one dt: an arc whose chord
+        # has length v*dt*sinc(w*dt/2) and points along heading + w*dt/2. Per action: the
+        # chord length, the half turn and the whole turn
+        self._chord = self._v * self.dt * np.sinc(self._w * self.dt / (2 * np.pi))
+        self._half_turn = self._w * self.dt / 2
+        self._turn = self._w * self.dt
+        self._reward_of_action = np.where(self._v < 0, self.reward_reverse, REWARD_STEP)
         self._spawn = self._spawn_pool()
+        # the noise-free readings at every start pose: a reset looks them up instead of casting
+        sp = self._spawn
+        self._spawn_distances = self._sense(sp[:, 0], sp[:, 1], sp[:, 2], noisy=False)
         self._rng = np.random.default_rng(seed)
         self._renderer = None
 
     # -- the car and its sensors --------------------------------------------------------
-    def _sense(self, x, y, heading):
+    def _sense(self, x, y, heading, noisy=True):
         """Sensor readings in metres, (N, n_sensors) float64, for cars at (x, y, heading) (N,)."""
         half = self.car_length / 2
         origins = np.stack([x + half * np.cos(heading), y + half * np.sin(heading)], axis=1)
         angles = heading[:, None] + self._ray_offsets[None, :]
         d = self.scene.cast(origins, angles)[:, self._ray_of].min(axis=2)  # nearest ray per cone
+        return self._add_noise(d) if noisy else d
+
+    def _add_noise(self, d):
+        """``d`` plus seeded Gaussian noise of ``noise_std`` metres, clipped to [0, max_range]."""
         if self.noise_std > 0:
             d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
         return d
@@ -179,18 +196,7 @@ class _Town:
         """0 no crash, 1 obstacle, 2 border, (N,) int8, for the car body at (x, y, heading)."""
         kind = self.scene.collide_boxes(np.stack([x, y], axis=1), heading,
                                         self.car_length, self.car_width)
-        code = np.zeros(len(x), dtype=np.int8)
-        code[kind == OBSTACLE] = CRASH_OBSTACLE
-        code[kind == BORDER] = CRASH_BORDER
-        return code
-
-    def _move(self, x, y, heading, v, w):
-        """Exact constant-speed, constant-yaw-rate motion over one dt (an arc, or a line if w=0)."""
-        dt = self.dt
-        # chord of the arc: length v*dt*sinc(w*dt/2), direction heading + w*dt/2
-        chord = v * dt * np.sinc(w * dt / (2 * np.pi))
-        mid = heading + w * dt / 2
-        return x + chord * np.cos(mid), y + chord * np.sin(mid), heading + w * dt
+        return _CODE_OF_KIND[kind + 1]
 
     def _spawn_pool(self):
         """Valid start poses (M, 3): on a road centre line, heading along it, clear ahead.
@@ -341,16 +347,18 @@ class World(_Town):
                 raise ValueError(f"reset options must be None or a dict with key 'pose', got {options!r}")
             pose = options.get("pose")
         if pose is None:
-            x, y, h = self._spawn[self._rng.integers(len(self._spawn))]
+            i = self._rng.integers(len(self._spawn))
+            x, y, h = self._spawn[i]
+            self._distances = self._add_noise(self._spawn_distances[i].copy())
         else:
             p = np.asarray(pose, dtype=np.float64)
             if p.shape != (3,) or not np.all(np.isfinite(p)):
                 raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
             x, y, h = p
+            self._distances = self._sense_one(float(x), float(y), float(h))
         self._pose = (float(x), float(y), float(h))
         self._steps = 0
         self._done = False
-        self._distances = self._sense_one(self._pose[0], self._pose[1], self._pose[2])
         return self._obs(), self._info(None)
 
     def step(self, action):
@@ -379,7 +387,7 @@ class World(_Town):
         if self._done:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
         x, y, h = self._pose
-        # the same arc as _move, in scalar maths (one car: math is faster than numpy here)
+        # the arc of the per-action constants in _Town, in scalar maths (faster for one car)
         chord = v * self.dt * (1.0 if w == 0 else math.sin(w * self.dt / 2) / (w * self.dt / 2))
         mid = h + w * self.dt / 2
         x, y, h = x + chord * math.cos(mid), y + chord * math.sin(mid), h + w * self.dt
@@ -494,10 +502,10 @@ class BatchWorld(_Town):
             raise ValueError(f"BatchWorld.reset takes no options, got {options!r}")
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        self._poses = self._spawn[self._rng.integers(len(self._spawn), size=self.n_cars)].copy()
+        start = self._rng.integers(len(self._spawn), size=self.n_cars)
+        self._poses = self._spawn[start]
         self._steps[:] = 0
-        p = self._poses
-        self._distances = self._sense(p[:, 0], p[:, 1], p[:, 2])
+        self._distances = self._add_noise(self._spawn_distances[start])
         return self._obs(self._distances), {"distances": self._distances.copy(),
                                             "poses": self._poses.copy()}
 
@@ -513,16 +521,19 @@ class BatchWorld(_Town):
             bad = a[(a < 0) | (a > 3)][0]
             raise ValueError(f"actions must be in 0..3 (FORWARD, REVERSE, LEFT, RIGHT), got {bad!r}")
         p = self._poses
-        x, y, h = self._move(p[:, 0], p[:, 1], p[:, 2], self._v[a], self._w[a])
-        h = (h + np.pi) % (2 * np.pi) - np.pi
+        # the exact arc of one dt (see _Town.__init__), its per-action constants looked up
+        mid = p[:, 2] + self._half_turn[a]
+        chord = self._chord[a]
+        x = p[:, 0] + chord * np.cos(mid)
+        y = p[:, 1] + chord * np.sin(mid)
+        h = (p[:, 2] + self._turn[a] + np.pi) % (2 * np.pi) - np.pi
         p[:, 0], p[:, 1], p[:, 2] = x, y, h
         code = self._crash_code(x, y, h)
         distances = self._sense(x, y, h)
         self._steps += 1
         terminated = code != NO_CRASH
         truncated = ~terminated & (self._steps >= self.max_steps)
-        rewards = np.where(terminated, REWARD_CRASH,
-                           np.where(self._v[a] < 0, self.reward_reverse, REWARD_STEP))
+        rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
         final_obs = self._obs(distances)
         info = {"final_obs": final_obs, "distances": distances, "collision": code,
                 "poses": p.copy(), "steps": self._steps.copy()}
@@ -530,9 +541,10 @@ class BatchWorld(_Town):
         done = terminated | truncated
         if done.any():
             idx = np.flatnonzero(done)
-            p[idx] = self._spawn[self._rng.integers(len(self._spawn), size=len(idx))]
+            start = self._rng.integers(len(self._spawn), size=len(idx))
+            p[idx] = self._spawn[start]
             self._steps[idx] = 0
-            d_new = self._sense(p[idx, 0], p[idx, 1], p[idx, 2])
+            d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
             obs[idx] = self._obs(d_new)
             distances = distances.copy()
             distances[idx] = d_new
@@ -540,7 +552,7 @@ class BatchWorld(_Town):
         return obs, rewards, terminated, truncated, info
 
     def _obs(self, distances):
-        return (distances / self.max_range).astype(np.float32)
+        return np.divide(distances, self.max_range, dtype=np.float32)
 
     @property
     def poses(self):
