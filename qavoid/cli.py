@@ -125,7 +125,7 @@ def cmd_train(args):
     return 0
 
 
-def cmd_eval(args):
+def cmd_evaluate(args):
     from qavoid.evaluation import evaluate
     from qavoid.figures import load_agent, model_sensors
     from qavoid.world import World
@@ -245,7 +245,7 @@ def build_parser():
     p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
     p.add_argument("--steps", type=_positive_int, default=17_492, help="steps to score (default: 17492, Table 2)")
     p.add_argument("--seed", type=int, default=1, help="seed of the test World (default: 1)")
-    p.set_defaults(func=cmd_eval)
+    p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="draw a policy driving: GIF, PNG frames or a window",
                        description="Drive a saved model (or a random policy) and write a GIF, PNG frames, "
