@@ -415,7 +415,7 @@ class World(_Town):
     def _crash_one(self, x, y, h):
         kind = int(self.scene.collide_boxes(np.array([[x, y]]), np.array([h]),
                                             self.car_length, self.car_width)[0])
-        return CRASH_OBSTACLE if kind == OBSTACLE else CRASH_BORDER if kind == BORDER else NO_CRASH
+        return int(_CODE_OF_KIND[kind + 1])
 
     def _check_action(self, action):
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
