@@ -30,7 +30,9 @@ Two implementations give the same answers (to rounding: ~1e-12 relative, tested 
   :func:`cast_rays` uses it (building a :class:`Scene` index only pays off when the
   same scene is queried many times).
 * :class:`Scene`, a static scene indexed once on a uniform grid, for the World's hot
-  path; see its docstring for the culling and the matmul trick that keeps it fast.
+  path; see its docstring for the culling, the matmul trick for one car and the aimed
+  rays for many. :meth:`Scene.cast_fan` takes each car's heading and one set of ray
+  offsets (the car's sensors) instead of every ray's angle.
 """
 
 import math
@@ -73,6 +75,18 @@ def _rays_arrays(origins, angles):
         raise ValueError(f"angles must have shape (N, R) = ({o.shape[0]}, R) to match "
                          f"origins, got shape {a.shape}")
     return o, a
+
+
+def _poses_arrays(name, points, headings):
+    """Check ``points`` (N, 2) (called ``name``) and ``headings`` (N,); return them as arrays."""
+    p = np.asarray(points)
+    h = np.asarray(headings)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (N, 2), got shape {p.shape}")
+    if h.shape != (p.shape[0],):
+        raise ValueError(f"headings must have shape (N,) = ({p.shape[0]},) to match "
+                         f"{name}, got shape {h.shape}")
+    return p, h
 
 
 def _out_dtype(*dtypes):
@@ -262,12 +276,13 @@ def _kinds_array(name, value, count):
     return arr.astype(np.int64)
 
 
-_SENTINEL_DIRECTION = (1.0, 0.7390851332151607)  # any direction; its NaN start makes it miss
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-car queries
-_GROUP_MIN = 16                                   # batched casts: groups of >= 16 cars
-_MIN_SPREAD_COS = 1e-3                            # cull behind only if all rays within ~89.9 deg
 _MAX_CELLS = 2_000_000                            # grid size limit (memory, build time)
-_CHUNK = 4_000_000                                # values per batched step (~32 MB float64)
+_CHUNK = 1_000_000                                # batched casts: (car, shape, ray) triples per block, at most
+_TWO_PI = 2 * math.pi
+_ANGLE_MARGIN = 1e-7                              # radians added to each side of a segment's angles
+_ROW_STRIDE = 20.0                                # > 6 pi: the cars' stretches of one angle table
+_FAN_BIN = 1e-3                                   # radians: the bins of a fan's lookup grid
 
 
 class Scene:
@@ -291,20 +306,24 @@ class Scene:
     ``max_range`` from anywhere in the cell can reach. A point outside the grid is
     clipped to the nearest cell; it is more than ``max_range`` from every shape, so the
     exact test finds nothing, as it should. All the rays of one origin share its
-    cell's list; batched queries pad the lists to one width with *sentinel* shapes
-    (NaN start points, so every comparison fails: they never hit).
+    cell's list.
 
-    Folding the maths into matrix products. Each quantity of the ray tests is
-    bilinear in ``V = (cos a, sin a, 1)`` (per ray) and, for a fixed shape, in
+    One origin (the World's one-car step): matrix products. Each quantity of the ray
+    tests is bilinear in ``V = (cos a, sin a, 1)`` (per ray) and, for a fixed shape, in
     ``P = (1, px, py, px^2 + py^2)`` (per origin); for example
     ``w x e = (Ax - px) ey - (Ay - py) ex = (A x e) - ey px + ex py``. So the scene
     stores, per shape, the 3x4 matrices ``Q`` with ``value = V^T Q P`` of
     ``d x e``, ``w x e``, ``w x d``, ``d x e - w x d`` (segments) and ``b``, ``g``
-    (circles). A one-origin query is then two matrix products, ``(Q_cell P) V``, over
-    the cell's cached block; a batched query computes ``Q P`` per origin from the
-    shapes' coordinates and does one batched product with ``V``. The ray hits
-    where ``t = (w x e) / (d x e) >= 0`` and ``(w x d) (d x e - w x d) >= 0``, which
-    says ``0 <= u <= 1`` without a division.
+    (circles), and a query is two matrix products, ``(Q_cell P) V``, over the cell's
+    cached block. The ray hits where ``t = (w x e) / (d x e) >= 0`` and
+    ``(w x d) (d x e - w x d) >= 0``, which says ``0 <= u <= 1`` without a division.
+
+    Many origins (:meth:`cast` with N > 1, :meth:`cast_fan`): aimed rays. Seen from
+    an origin, a segment covers an interval of angles, and only the rays inside it can
+    hit it. Two ``arctan2`` per (origin, listed segment) pair and a search of the sorted
+    ray angles find those rays (the interval widened by 1e-7 rad, so rounding never
+    drops a hit), and the exact test runs on those (origin, segment, ray) triples only:
+    about 30 per car in the World's town instead of 17 rays x ~16 listed segments.
 
     :meth:`collide_boxes` uses a second grid, built lazily per box size, of the
     shapes within ``box half-diagonal + cell half-diagonal`` of each cell centre.
@@ -355,19 +374,17 @@ class Scene:
         reach = (self.max_range + self._half_diag) * (1 + 1e-9) + 1e-9
         (self._ray_seg, self._ray_seg_n,
          self._ray_circ, self._ray_circ_n) = _near_lists(self._centres, segs, circs, reach)
-        # segment coordinates (A, B - A) for the batched path; the last row is the sentinel
-        ax, ay, bx, by = segs.T
-        self._seg_raw = np.vstack([np.stack([ax, ay, bx - ax, by - ay], axis=1),
-                                   [(np.nan, np.nan) + _SENTINEL_DIRECTION]])
         self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
         listed = np.arange(self._ray_seg.shape[1]) < self._ray_seg_n[:, None]
         self._ray_seg_flat = self._ray_seg[listed]           # the lists end to end
         self._ray_seg_first = np.cumsum(self._ray_seg_n) - self._ray_seg_n
         self._seg_x1, self._seg_y1, self._seg_x2, self._seg_y2 = (
             np.ascontiguousarray(col) for col in segs.T)
+        self._seg_ex, self._seg_ey = self._seg_x2 - self._seg_x1, self._seg_y2 - self._seg_y1
         self._extent = float(np.abs(corners).max(initial=0.0))
         self._ray_blocks = {}
         self._v_rows = {}
+        self._fan_tables = {}
         self._box_cache = {}
 
     @staticmethod
@@ -464,164 +481,230 @@ class Scene:
                 values[4 * ws + wc:, 0, :] = ((cx - x) ** 2 + (cy - y) ** 2 - r * r)[:, None]
             best = self._nearest(values, seg_ids, ws, wc, o, a)
         else:
-            o64 = o.astype(np.float64, copy=False)
             a64 = a.astype(np.float64, copy=False)
-            cells = self._cells(o64)
-            best = np.empty((N, R))
-            widest = int(self._ray_seg_n[cells].max()) + int(self._ray_circ_n[cells].max())
-            span = max(1, _CHUNK // (16 * widest + 1))     # origins per culling pass
-            for first in range(0, N, span):
-                block = slice(first, first + span)
-                self._cast_many(o64[block], a64[block], cells[block], best[block])
+            with np.errstate(invalid="ignore"):  # non-finite angles: NaN, they read max_range
+                cs, sn = np.cos(a64), np.sin(a64)
+            best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn, angles=a64)
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
         return best
 
+    def cast_fan(self, origins, headings, offsets):
+        """:meth:`cast` for fans of rays: car ``i``'s ray ``k`` points at ``headings[i] + offsets[k]``.
+
+        Args:
+            origins: (N, 2) ray start points (metres), one per car.
+            headings: (N,) the cars' headings (radians).
+            offsets: (R,) the rays' directions relative to the heading (radians), the
+                same for every car (a car's sensors).
+
+        Returns:
+            (N, R) distances, as :meth:`cast` returns for the angles
+            ``headings[:, None] + offsets[None, :]``. The ray directions come from the
+            angle-addition formula (``cos(h + f) = cos h cos f - sin h sin f``), so
+            they differ from ``cos(h + f)`` in the last bit or two, and with them the
+            readings, by about 1e-15 relative.
+
+        Faster than :meth:`cast` for many cars: the directions need no trig per ray,
+        and the offsets' sorted table and its lookup grid are built once per fan.
+        """
+        o, h = _poses_arrays("origins", origins, headings)
+        f = np.asarray(offsets)
+        if f.ndim != 1:
+            raise ValueError(f"offsets must have shape (R,), got shape {f.shape}")
+        out_dtype = _out_dtype(o.dtype, h.dtype, f.dtype, self._dtype)
+        for name, value in (("headings", h), ("offsets", f)):
+            if value.dtype.kind not in "iuf":
+                raise TypeError(f"{name} must hold real numbers, got dtype {value.dtype}")
+            if not np.isfinite(value).all():
+                raise ValueError(f"{name} must be finite, got non-finite values")
+        N, R = len(h), len(f)
+        if N == 0 or R == 0:
+            return np.full((N, R), self.max_range, dtype=out_dtype)
+        h = h.astype(np.float64, copy=False)
+        fan = self._fan_table(f.astype(np.float64, copy=False))
+        ch, sh = np.cos(h)[:, None], np.sin(h)[:, None]
+        cs, sn = ch * fan["cos"] - sh * fan["sin"], sh * fan["cos"] + ch * fan["sin"]
+        best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn,
+                                 heading=(h + math.pi) % _TWO_PI - math.pi, fan=fan)
+        return best if out_dtype == np.float64 else best.astype(out_dtype)
+
+    def _fan_table(self, f):
+        """The sorted table of a fan's offsets ``f`` (R,) and a lookup grid into it (cached).
+
+        The offsets, wrapped to [-pi, pi], appear five times (shifted by -4 pi ... 4 pi),
+        so any interval within [-5 pi, 5 pi] finds every ray it covers; ``ray_of`` is
+        each entry's ray. Instead of a binary search, an interval's ends are looked up
+        in a grid of ``_FAN_BIN`` wide bins over [-2 pi, 4 pi]: ``first[b]`` counts the
+        entries below bin ``b - 1``, ``last[b]`` those up to bin ``b + 2``. That takes in
+        a few entries just outside the interval (the exact test rejects them), never
+        drops one, and is immune to rounding in the bin number.
+        """
+        key = f.tobytes()
+        fan = self._fan_tables.get(key)
+        if fan is None:
+            wrapped = (f + math.pi) % _TWO_PI - math.pi
+            order = np.argsort(wrapped)
+            table = np.concatenate([wrapped[order] + j * _TWO_PI for j in (-2, -1, 0, 1, 2)])
+            base = -_TWO_PI - 16 * _FAN_BIN
+            bins = np.arange(int(3 * _TWO_PI / _FAN_BIN) + 32)
+            fan = {"cos": np.cos(f), "sin": np.sin(f), "ray_of": np.tile(order, 5),
+                   "base": base, "last_bin": len(bins) - 1,
+                   "first": np.searchsorted(table, base + (bins - 1) * _FAN_BIN, side="left"),
+                   "last": np.searchsorted(table, base + (bins + 2) * _FAN_BIN, side="right")}
+            if len(self._fan_tables) >= 8:
+                self._fan_tables.clear()
+            self._fan_tables[key] = fan
+        return fan
+
+    def _cast_blocks(self, o, cs, sn, angles=None, heading=None, fan=None):
+        """Nearest hits (N, R) float64 of N origins' rays ``cs, sn`` (N, R), in blocks of cars.
+
+        The rays are given twice: as directions ``cs, sn`` (for the exact tests) and as
+        angles, to find which rays point at a shape: either ``angles`` (N, R), or the
+        cars' ``heading`` (N,) in [-pi, pi] and the ``fan`` table of :meth:`_fan_table`.
+        """
+        N, R = cs.shape
+        cells = self._cells(o)
+        best = np.empty((N, R))
+        widest = int(self._ray_seg_n[cells].max()) + int(self._ray_circ_n[cells].max())
+        span = max(1, _CHUNK // (R * widest + 1))       # bounds the (car, shape, ray) triples
+        for first in range(0, N, span):
+            b = slice(first, first + span)
+            rays = self._angle_table(angles[b]) if fan is None else (heading[b], fan)
+            best[b] = self._cast_sparse(o[b], cells[b], cs[b], sn[b], *rays)
+        return best
+
     @staticmethod
-    def _groups(counts):
-        """Split queries into groups of similar candidate counts (a list of index arrays).
+    def _angle_table(a):
+        """Every car's ray angles sorted, in one sorted table: (None, {table, ray_of}).
 
-        Group edges sit where the sorted count passes 8, 16, 32, ... (x2 steps),
-        moved so that no group has fewer than ``_GROUP_MIN`` queries.
+        Car ``i``'s angles, wrapped to [-pi, pi], appear three times (minus 2 pi, as they
+        are, plus 2 pi), shifted by ``_ROW_STRIDE * i`` so that the cars' stretches do not
+        overlap; ``ray_of`` holds the flat index ``i * R + r`` of each entry. A non-finite
+        angle is filed at 0: its NaN direction never hits anything.
         """
-        order = np.argsort(counts, kind="stable")
-        steps = 8.0 * 2.0 ** np.arange(16)
-        edges, last = [], 0
-        for edge in np.searchsorted(counts[order], steps, side="right").tolist():
-            if edge - last >= _GROUP_MIN and len(order) - edge >= _GROUP_MIN:
-                edges.append(edge)
-                last = edge
-        return np.split(order, edges)
-
-    def _cast_many(self, o, a, cells, out):
-        """Write into ``out`` (N, R) the nearest hits of the rays from N origins (float64)."""
         N, R = a.shape
-        with np.errstate(invalid="ignore"):      # non-finite angles: NaN, they read max_range
-            cs, sn = np.cos(a), np.sin(a)
-        if N >= 2 * _GROUP_MIN:
-            seg_ids, seg_n, circ_car, circ_id = self._reachable(o, cs, sn, cells)
-        else:                     # a few cars: culling would cost more than it saves
-            seg_n = self._ray_seg_n[cells]
-            seg_ids = self._ray_seg[cells, :seg_n.max()]
-            circ_car, circ_id = self._pairs(self._ray_circ, self._ray_circ_n, cells)
-        # cars near many shapes need wide candidate rows, the others do not: sort by
-        # candidate count and pad each group only to its own widest row; split big
-        # groups so that the temporaries stay near _CHUNK values
-        parts = self._groups(seg_n) if N >= 2 * _GROUP_MIN else [np.arange(N)]
-        for part in parts:
-            step = max(1, _CHUNK // int(3 * seg_n[part].max() * R + 1))
-            for start in range(0, len(part), step):
-                rows = part[start:start + step]
-                out[rows] = self._cast_batched(o[rows], cs[rows], sn[rows],
-                                               seg_ids[rows, :seg_n[rows].max()])
-        if len(circ_id):          # few (origin, circle) pairs: the all-pairs formula on each
-            # circles of shape (1, K, 3): _circle_distances' circles.T gives cx of shape (K, 1)
-            near = _circle_distances(o[circ_car, :1], o[circ_car, 1:], cs[circ_car], sn[circ_car],
-                                     self.circles[circ_id][None])
-            np.minimum.at(out, circ_car, near)
+        with np.errstate(invalid="ignore"):
+            w = np.where(np.isfinite(a), (a + math.pi) % _TWO_PI - math.pi, 0.0)
+        order = np.argsort(w, axis=1)
+        s = np.take_along_axis(w, order, axis=1)
+        table = np.concatenate([s - _TWO_PI, s, s + _TWO_PI], axis=1)
+        table += _ROW_STRIDE * np.arange(N)[:, None]
+        ray_of = np.tile(order + R * np.arange(N)[:, None], 3)
+        return None, {"table": table.ravel(), "ray_of": ray_of.ravel()}
 
-    def _reachable(self, o, cs, sn, cells):
-        """Per origin, the candidates of its cell that its own rays can reach.
+    def _cast_sparse(self, o, cells, cs, sn, heading, rays):
+        """Nearest hits (N, R) float64, testing each segment only against the rays aimed at it.
 
-        Args: origins ``o`` (N, 2), ray directions ``cs, sn`` (N, R) = cos, sin of the
-        angles, grid ``cells`` (N,). Returns ``(seg_ids (N, Ws), seg_n (N,), circ_car
-        (K,), circ_id (K,))``: per origin its segments, listed first and padded with the
-        sentinel S, and the (origin, circle) pairs.
+        Args: origins ``o`` (N, 2), grid ``cells`` (N,), ray directions ``cs, sn`` (N, R);
+        ``heading`` and ``rays`` say where the rays point (see :meth:`_aimed`).
 
-        A cell's list holds every shape within ``max_range + half-diagonal`` of the cell
-        centre, all around it. With ``u`` the mean of the rays' unit vectors, when every
-        ray is within 90 degrees of ``u`` (``d . u > 0``), no point ``o + t d`` of a ray
-        has ``(q - o) . u < 0``; that open half-plane is convex, so a segment with both
-        ends in it, or a circle with ``(c - o) . u < -r``, is missed by every ray. The
-        test keeps a 1e-9 relative margin and culls nothing for an origin whose rays
-        spread over ~90 degrees or more (or are not finite). Circles farther than
-        ``max_range`` from the origin itself are dropped too.
+        The exact test of ``_nearest`` runs on the (origin, segment, ray) triples of
+        :meth:`_aimed` only: ``1 / t = (d x e) / (w x e)``, and ``0 <= u <= 1`` iff
+        ``w x d`` and ``d x e - w x d`` share a sign; the largest ``1 / t >= 0`` per ray
+        is the nearest hit. Pairs whose origin lies on the segment's line (``w x e`` ~ 0)
+        and zero-length segments take the all-pairs formula on all the car's rays;
+        circles, few, take it too.
         """
-        ux, uy = cs.sum(axis=1), sn.sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            norm = np.hypot(ux, uy)
-            ux, uy = ux / norm, uy / norm
-            spread = (cs * ux[:, None] + sn * uy[:, None]).min(axis=1)   # cos of widest angle
-        cull = spread > _MIN_SPREAD_COS                                   # False for NaN
-        ux, uy = np.where(cull, ux, 0.0), np.where(cull, uy, 0.0)      # u = 0: culls nothing
-        N = len(o)
+        N, R = cs.shape
+        best = np.full((N, R), self.max_range)
+        ox, oy = o[:, 0].copy(), o[:, 1].copy()
+        car, sid, ax, ay, on_line, pair, ray = self._aimed(ox, oy, cells, heading, rays, R)
+        if len(ray):
+            ex, ey = self._seg_ex[sid], self._seg_ey[sid]
+            inv = 1.0 / np.where(on_line, 1.0, ax * ey - ay * ex)      # 1 / (w x e)
+            dx, dy = cs.ravel()[ray], sn.ravel()[ray]
+            ex, ey, ax, ay = ex[pair], ey[pair], ax[pair], ay[pair]
+            d_x_e = dx * ey - dy * ex
+            w_x_d = ax * dy - ay * dx
+            hit = w_x_d * (d_x_e - w_x_d) >= 0
+            inv_t = np.where(hit, d_x_e * inv[pair], 0.0)
+            inv_max = np.zeros(N * R)
+            np.maximum.at(inv_max, ray, inv_t)
+            with np.errstate(divide="ignore"):
+                np.minimum(1.0 / inv_max.reshape(N, R), best, out=best)
+        if on_line.any():
+            j = np.flatnonzero(on_line)
+            c = car[j]
+            x1, y1, x2, y2 = (col[:, None] for col in self.segments[sid[j]].T)
+            np.minimum.at(best, c, _pair_segment_distances(o[c, :1], o[c, 1:], cs[c], sn[c],
+                                                           x1, y1, x2, y2))
+        car, cid = self._pairs(self._ray_circ, self._ray_circ_n, cells)
+        if len(cid):
+            cx, cy, r = self.circles[cid].T
+            far = np.hypot(cx - ox[car], cy - oy[car]) - r > self.max_range * (1 + 1e-9) + 1e-9
+            car, cid = car[~far], cid[~far]
+            # circles of shape (1, K, 3): _circle_distances' circles.T gives cx of shape (K, 1)
+            near = _circle_distances(o[car, :1], o[car, 1:], cs[car], sn[car],
+                                     self.circles[cid][None])
+            np.minimum.at(best, car, near)
+        return best
 
-        # flat (origin, segment) pairs from the cells' lists, stored end to end
+    def _aimed(self, ox, oy, cells, heading, rays, R):
+        """The (origin, segment) pairs of the origins' cells, and which rays aim at each.
+
+        Args: origins ``ox, oy`` (N,), grid ``cells`` (N,); for a fan, the cars'
+        ``heading`` (N,) in [-pi, pi] and the ``rays`` of :meth:`_fan_table`, shared by
+        all cars; otherwise ``heading`` None and the per-car ``rays`` of
+        :meth:`_angle_table`; R rays per car.
+
+        Returns ``(car, sid, ax, ay, on_line, pair, ray)``: per pair its origin, its
+        segment, ``A - p`` and whether ``p`` lies on the segment's line (``w x e`` ~ 0;
+        such pairs get no triples); per triple its pair and its flat ray ``car * R + r``.
+
+        Seen from ``p``, a segment covers the angles between those of ``A - p`` and
+        ``B - p`` (the shorter way round); only rays inside that interval can hit it.
+        Two ``arctan2`` and a search of the sorted ray angles give the rays inside the
+        interval widened by ``_ANGLE_MARGIN`` on each side, so rounding cannot drop a
+        hit. Pairs whose angles are ill-conditioned (``p`` within ~1e-9 relative of the
+        segment's line, or within 1e-7 of the scene's size from an end) take every ray.
+        In the World that is about 30 triples per car instead of 17 rays x ~16 segments.
+        """
+        N = len(ox)
         n = self._ray_seg_n[cells]
         car = np.repeat(np.arange(N), n)
         sid = self._ray_seg_flat[np.arange(len(car)) + np.repeat(self._ray_seg_first[cells]
                                                                  - (np.cumsum(n) - n), n)]
-        if len(sid):
-            # behind: max(A . u, B . u) < o . u by more than 1e-9 of the coordinates' size
-            slack = 1e-9 * (np.abs(o[:, 0]) + np.abs(o[:, 1]) + self._extent + 4 * self._pad)
-            limit = (o[:, 0] * ux + o[:, 1] * uy - slack)[car]
-            cux, cuy = ux[car], uy[car]
-            ends = np.maximum(self._seg_x1[sid] * cux + self._seg_y1[sid] * cuy,
-                              self._seg_x2[sid] * cux + self._seg_y2[sid] * cuy)
-            keep = ~(ends < limit)
-            car, sid = car[keep], sid[keep]
-        counts = np.bincount(car, minlength=N)
-        seg_ids = np.full((N, int(counts.max(initial=0))), len(self.segments), dtype=np.intp)
-        if len(sid):                  # each origin's survivors to the front of its row
-            seg_ids[car, np.arange(len(car)) - (np.cumsum(counts) - counts)[car]] = sid
-
-        car, cid = self._pairs(self._ray_circ, self._ray_circ_n, cells)
-        if len(cid):
-            cx, cy, r = self.circles[cid].T
-            fx, fy = cx - o[car, 0], cy - o[car, 1]              # c - o
-            behind = fx * ux[car] + fy * uy[car] < -r - 1e-9 * (np.abs(fx) + np.abs(fy) + r)
-            far = np.hypot(fx, fy) - r > self.max_range * (1 + 1e-9) + 1e-9
-            keep = ~(behind | far)
-            car, cid = car[keep], cid[keep]
-        return seg_ids, counts, car, cid
-
-    def _cast_batched(self, o, cs, sn, seg_ids):
-        """Nearest segment hits (N, R) of the rays from N origins (float64).
-
-        ``cs, sn`` (N, R) are cos and sin of the ray angles; ``seg_ids`` (N, Ws) lists
-        each origin's candidate segments, padded with the sentinel.
-
-        As in ``_nearest``, but dividing ``d x e`` by ``w x e`` (per origin and
-        segment, before the product) gives ``1 / t`` directly: the nearest hit ahead is
-        the largest ``1 / t >= 0``, with no division per ray and candidate. Pairs whose
-        origin lies on the segment's line (``w x e`` ~ 0: the reading is 0, or the
-        collinear case) and zero-length segments take the all-pairs formula instead.
-        """
-        N, R = cs.shape
-        ws = seg_ids.shape[1]
-        if ws == 0:
-            return np.full((N, R), self.max_range)
-        px, py = o[:, 0, None], o[:, 1, None]
-        ax, ay, ex, ey = self._seg_raw[seg_ids].transpose(2, 0, 1)
-        wx, wy = ax - px, ay - py                     # w = A - p, (N, Ws)
-        num_t = wx * ey - wy * ex                     # w x e
-        on_line = np.abs(num_t) <= 1e-150 * (np.abs(ex) + np.abs(ey))
-        inv = 1.0 / np.where(on_line, 1.0, num_t)
-        m = np.empty((N, 2, 3, ws))                   # Q P per origin: what (cos, sin) multiplies
-        m[:, 0, 0], m[:, 1, 0] = ey * inv, -ex * inv  # (d x e) / (w x e) = 1 / t
-        m[:, 0, 1], m[:, 1, 1] = -wy, wx              # w x d
-        m[:, 0, 2], m[:, 1, 2] = ey + wy, -ex - wx    # d x e - w x d
-        on_line_any = bool(on_line.any())
-        if on_line_any:
-            m[:, 0, 2][on_line] = np.nan              # NaN: never a hit here
-        v = np.empty((N, 2, R))
-        v[:, 0], v[:, 1] = cs, sn
-        # the products land in a (columns, N, R) array: every later step then runs over
-        # one long contiguous block instead of N short runs
-        values = np.empty((3 * ws, N, R))
-        np.matmul(m.reshape(N, 2, 3 * ws).transpose(0, 2, 1), v, out=values.transpose(1, 0, 2))
-        inv_t, num_u, rest = values.reshape(3, ws, N, R)
-        # 0 <= u <= 1 iff w x d and d x e - w x d share a sign (the sentinel's NaN fails)
-        np.multiply(num_u, rest, out=num_u)
-        inv_max = np.maximum.reduce(np.where(num_u >= 0, inv_t, 0.0), axis=0, initial=0.0)
-        with np.errstate(divide="ignore"):
-            best = np.minimum(1.0 / inv_max, self.max_range)
-        if on_line_any:
-            n, j = np.nonzero(on_line)
-            x1, y1, x2, y2 = (col[:, None] for col in self.segments[seg_ids[n, j]].T)
-            np.minimum.at(best, n, _pair_segment_distances(px[n], py[n], cs[n], sn[n],
-                                                           x1, y1, x2, y2))
-        return best
+        px, py = ox[car], oy[car]
+        ax, ay = self._seg_x1[sid] - px, self._seg_y1[sid] - py     # A - p
+        bx, by = self._seg_x2[sid] - px, self._seg_y2[sid] - py     # B - p
+        # the interval [lo, lo + arc] of angles (arc <= pi) the segment covers
+        angle_a, angle_b = np.arctan2(ay, ax), np.arctan2(by, bx)
+        cross = ax * by - ay * bx
+        ccw = cross >= 0
+        lo = np.where(ccw, angle_a, angle_b)
+        arc = np.where(ccw, angle_b, angle_a) - lo                  # in [-2 pi, 2 pi]
+        arc += np.where(arc < 0, _TWO_PI, 0.0)
+        np.minimum(arc, math.pi, out=arc)             # only the ill-conditioned exceed pi
+        if heading is not None:
+            lo -= heading[car]                        # in [-2 pi, 2 pi]
+        na2, nb2 = ax * ax + ay * ay, bx * bx + by * by
+        size = 1e-7 * (np.abs(ox) + np.abs(oy) + self._extent + 1.0)
+        size2 = (size * size)[car]
+        every = (cross * cross <= 1e-18 * na2 * nb2) | (na2 <= size2) | (nb2 <= size2)
+        margin = _ANGLE_MARGIN + 1e-15 * _ROW_STRIDE * N
+        first = np.where(every, -math.pi, lo) - margin
+        last = np.where(every, math.pi, lo + arc) + margin
+        if heading is None:                           # one table, each car's stretch apart
+            first += _ROW_STRIDE * car
+            last += _ROW_STRIDE * car
+            k0 = np.searchsorted(rays["table"], first, side="left")
+            count = np.searchsorted(rays["table"], last, side="right") - k0
+        else:                                         # the fan's lookup grid
+            b0 = ((first - rays["base"]) * (1.0 / _FAN_BIN)).astype(np.intp)
+            b1 = ((last - rays["base"]) * (1.0 / _FAN_BIN)).astype(np.intp)
+            k0 = rays["first"][b0]
+            count = rays["last"][np.minimum(b1, rays["last_bin"])] - k0
+        ex, ey = self._seg_ex[sid], self._seg_ey[sid]
+        on_line = np.abs(ax * ey - ay * ex) <= 1e-150 * (np.abs(ex) + np.abs(ey))
+        count[on_line] = 0
+        pair = np.repeat(np.arange(len(sid)), count)
+        ray = rays["ray_of"][np.arange(len(pair)) + np.repeat(k0 - (np.cumsum(count) - count),
+                                                              count)]
+        if heading is not None:
+            ray += R * car[pair]
+        return car, sid, ax, ay, on_line, pair, ray
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
         """Nearest hit per ray from the (4 Ws + 2 Wc, N, R) quantities: (N, R) float64.
@@ -699,13 +782,7 @@ class Scene:
         per-box basis ``(cos h, sin h, X . u, X x u, Xx, Xy, 1)`` (X the centre,
         u = (cos h, sin h)), so one matrix product gives them for all candidates.
         """
-        c = np.asarray(centers)
-        h = np.asarray(headings)
-        if c.ndim != 2 or c.shape[1] != 2:
-            raise ValueError(f"centers must have shape (N, 2), got shape {c.shape}")
-        if h.shape != (c.shape[0],):
-            raise ValueError(f"headings must have shape (N,) = ({c.shape[0]},) to match "
-                             f"centers, got shape {h.shape}")
+        c, h = _poses_arrays("centers", centers, headings)
         table = self._box_cache.get((length, width)) or self._box_table(length, width)
         if c.shape[0] == 0:
             return np.zeros(0, dtype=np.int64)

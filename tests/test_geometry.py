@@ -317,6 +317,9 @@ def test_float32_inputs_give_float32_output_close_to_float64():
                 scene32.cast(f32[0][:1], f32[1][:1])):
         assert got.dtype == np.float32
         np.testing.assert_allclose(got, want[:len(got)], rtol=1e-3, atol=1e-3)
+    fan32 = scene32.cast_fan(f32[0], f32[1][:, 0], np.float32([0.0]))   # each car's first ray
+    assert fan32.dtype == np.float32
+    np.testing.assert_allclose(fan32, want[:, :1], rtol=1e-3, atol=1e-3)
     assert Scene(segs, circs, 30.0).cast(origins, angles).dtype == np.float64
 
 
@@ -397,6 +400,25 @@ def test_scene_rejects_bad_kinds_cell_and_box_arguments():
             scene.collide_boxes(np.full((n, 2), np.inf), np.zeros(n), 4.0, 2.0)
         with pytest.raises(ValueError, match="origins"):
             scene.cast(np.full((n, 2), np.nan), np.zeros((n, 2)))
+
+
+def test_cast_fan_rejects_bad_arguments_naming_them_and_handles_empty_fans():
+    scene = Scene(np.array([[5.0, -1, 5, 1]]), EMPTY_CIRCS, 30.0)
+    ok = dict(origins=np.zeros((2, 2)), headings=np.zeros(2), offsets=np.zeros(3))
+    for bad, error, name in [(dict(origins=np.zeros(2)), ValueError, "origins"),
+                             (dict(headings=np.zeros(3)), ValueError, "headings"),
+                             (dict(headings=np.zeros((2, 1))), ValueError, "headings"),
+                             (dict(offsets=np.zeros((3, 1))), ValueError, "offsets"),
+                             (dict(headings=[0.0, np.nan]), ValueError, "headings"),
+                             (dict(offsets=[0.0, np.inf]), ValueError, "offsets"),
+                             (dict(offsets=np.array(["a", "b"])), TypeError, "offsets"),
+                             (dict(origins=[[0, 0], [np.inf, 0]]), ValueError, "origins")]:
+        with pytest.raises(error, match=name):
+            scene.cast_fan(**(ok | bad))
+    assert scene.cast_fan(np.zeros((0, 2)), np.zeros(0), np.zeros(3)).shape == (0, 3)
+    assert scene.cast_fan(np.zeros((2, 2)), np.zeros(2), np.zeros(0)).shape == (2, 0)
+    got = scene.cast_fan([[0.0, 0.0], [10.0, 0.0]], [0.0, np.pi], [0.0, np.pi / 2, np.pi])
+    np.testing.assert_allclose(got, [[5.0, 30.0, 30.0], [5.0, 30.0, 30.0]], atol=1e-12)
 
 
 def test_scene_exposes_read_only_shapes_and_kinds():
@@ -507,23 +529,32 @@ def test_default_grid_of_a_big_scene_stays_coarse_and_correct():
     assert (want < 30).any()
 
 
-def test_big_batches_split_into_groups_and_chunks_give_the_same_answers(monkeypatch):
+def test_big_batches_split_into_blocks_give_the_same_answers(monkeypatch):
     import qavoid.geometry as geometry
     rng = np.random.default_rng(31)
     segs, circs = random_scene(rng, 300, 10, extent=50)
     scene = Scene(segs, circs, 30.0, cell=4.0)
-    origins, angles = rng.uniform(-60, 60, (300, 2)), rng.uniform(-4, 4, (300, 5))
+    origins, headings = rng.uniform(-60, 60, (300, 2)), rng.uniform(-4, 4, 300)
+    offsets = rng.uniform(-4, 4, 5)
+    angles = fan_angles(headings, np.degrees(offsets))
     want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
-    whole = scene.cast(origins, angles)
-    monkeypatch.setattr(geometry, "_CHUNK", 2000)     # a few cars per step
+    whole, whole_fan = scene.cast(origins, angles), scene.cast_fan(origins, headings, offsets)
+    blocks = []
+    sparse = Scene._cast_sparse
+    monkeypatch.setattr(Scene, "_cast_sparse",
+                        lambda self, o, *rest: blocks.append(len(o)) or sparse(self, o, *rest))
+    monkeypatch.setattr(geometry, "_CHUNK", 2000)     # a few cars per block
     np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(scene.cast_fan(origins, headings, offsets), want,
+                               rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(whole, want, rtol=1e-9, atol=1e-9)
-    assert len(Scene._groups(scene._ray_seg_n[scene._cells(origins.copy())])) > 1
+    np.testing.assert_allclose(whole_fan, want, rtol=1e-9, atol=1e-9)
+    assert len(blocks) > 10 and sum(blocks) == 2 * len(origins)
 
 
 # ----------------------------------------------------------------------------------
-# batched casts of sensor fans (the World's rays span less than 180 degrees, so a batch
-# of >= 32 cars drops the candidates behind each car)
+# batched casts and sensor fans (Scene.cast for many cars, Scene.cast_fan): each segment
+# is tested only against the rays that point at it
 # ----------------------------------------------------------------------------------
 
 FAN_DEG = np.array([0, 45, -45, 60, -60, 75, -75])[:, None] + np.array([-7.5, 0.0, 7.5])
@@ -546,11 +577,15 @@ def test_batched_sensor_fans_match_allpairs_and_the_reference(offsets, seed):
     origins = rng.uniform(-90, 90, (60, 2))           # some outside the grid
     origins[:3] = circs[:3, :2]                       # at circle centres
     origins[3:6] = segs[:3, :2]                       # at zero-length segments
-    angles = fan_angles(rng.uniform(-7, 7, 60), offsets)
+    headings = rng.uniform(-7, 7, 60)
+    angles = fan_angles(headings, offsets)
     scene = Scene(segs, circs, 30.0, cell=float(rng.uniform(3, 12)))
     want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
     got = scene.cast(origins, angles)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+    fan = scene.cast_fan(origins, headings, np.radians(np.ravel(offsets)))
+    np.testing.assert_allclose(fan, want, rtol=1e-9, atol=1e-9)
+    assert_matches_ref(fan[:10], ref_cast(origins[:10], angles[:10], segs, circs, 30.0))
     one = np.concatenate([scene.cast(origins[i:i + 1], angles[i:i + 1]) for i in range(60)])
     np.testing.assert_allclose(one, want, rtol=1e-9, atol=1e-9)
     assert_matches_ref(got[:10], ref_cast(origins[:10], angles[:10], segs, circs, 30.0))
@@ -571,12 +606,14 @@ def test_batched_fans_match_the_scalar_reference_hypothesis(segs, circs, origins
                                                              offsets, cell):
     segs = np.array(segs, float).reshape(-1, 4)
     circs = np.array(circs, float).reshape(-1, 3)
-    origins = np.resize(np.array(origins, float), (40, 2))   # enough cars to cull
-    angles = fan_angles(heading + 0.37 * np.arange(40), offsets)
+    origins = np.resize(np.array(origins, float), (40, 2))
+    headings = heading + 0.37 * np.arange(40)
+    angles = fan_angles(headings, offsets)
     ref = ref_cast(origins, angles, segs, circs, 25.0)
     assume(any(d is not None for row in ref for d in row))
     scene = Scene(segs, circs, 25.0, cell=cell)
     assert_matches_ref(scene.cast(origins, angles), ref)
+    assert_matches_ref(scene.cast_fan(origins, headings, np.radians(offsets)), ref)
 
 
 def test_batched_fans_along_axis_aligned_walls_match_the_reference():
@@ -588,13 +625,14 @@ def test_batched_fans_along_axis_aligned_walls_match_the_reference():
     headings = np.array([0.0, 0.0, math.pi, 0.0, 0.0, math.pi / 2])
     angles = fan_angles(headings, np.unique(FAN_DEG))
     scene = Scene(segs, EMPTY_CIRCS, 30.0)
-    got = scene.cast(origins, angles)
-    assert_matches_ref(got, ref_cast(origins, angles, segs, EMPTY_CIRCS, 30.0))
-    np.testing.assert_allclose(got, cast_rays_allpairs(origins, angles, segs, EMPTY_CIRCS, 30.0),
-                               rtol=1e-9, atol=1e-9)
     zero = np.unique(FAN_DEG).tolist().index(0.0)
-    assert got[0, zero] == 11.0 and got[4, zero] == 7.0   # the point at 12, 3 ahead
-    assert got[1, zero] == 0.0                              # starts on the kerb it runs along
+    for got in (scene.cast(origins, angles),
+                scene.cast_fan(origins, headings, np.radians(np.unique(FAN_DEG)))):
+        assert_matches_ref(got, ref_cast(origins, angles, segs, EMPTY_CIRCS, 30.0))
+        np.testing.assert_allclose(got, cast_rays_allpairs(origins, angles, segs, EMPTY_CIRCS,
+                                                           30.0), rtol=1e-9, atol=1e-9)
+        assert got[0, zero] == 11.0 and got[4, zero] == 7.0   # the point at 12, 3 ahead
+        assert got[1, zero] == 0.0                              # starts on the kerb it runs along
 
 
 def test_batched_rows_with_non_finite_angles_read_max_range_and_cull_nothing():
@@ -611,26 +649,105 @@ def test_batched_rows_with_non_finite_angles_read_max_range_and_cull_nothing():
     np.testing.assert_allclose(got[finite], want[finite], rtol=1e-9, atol=1e-9)
 
 
-def test_culling_drops_shapes_behind_a_fan_and_keeps_everything_for_a_wide_spread():
-    # a car at the origin heading +x: a wall 5 m behind it and a circle 5 m behind it
-    # are dropped, a wall ahead and one crossing the car's line are kept
-    segs = np.array([[-5, -3, -5, 3], [5, -3, 5, 3], [-4, 2, 4, 2]], float)
-    circs = np.array([[-6, 0, 0.5], [6, 0, 0.5]], float)
-    scene = Scene(segs, circs, 30.0)
-    origins = np.zeros((2, 2))
+def aimed_triples(scene, origins, headings=None, offsets=None, angles=None):
+    """{(car, segment, ray)} that Scene's batched cast tests exactly, for a fan or angles,
+    and {(car, segment)} of the pairs left to the all-pairs formula (origin on the line)."""
+    o = np.asarray(origins, float)
+    cells = scene._cells(o.copy())
+    if angles is None:
+        wrapped = (np.asarray(headings, float) + np.pi) % (2 * np.pi) - np.pi
+        heading, rays = wrapped, scene._fan_table(np.asarray(offsets, float))
+        R = len(offsets)
+    else:
+        (heading, rays), R = scene._angle_table(np.asarray(angles, float)), angles.shape[1]
+    car, sid, _, _, on_line, pair, ray = scene._aimed(o[:, 0].copy(), o[:, 1].copy(), cells,
+                                                      heading, rays, R)
+    assert not (ray // R != car[pair]).any()          # a triple's ray is its own car's
+    return ({(int(car[p]), int(sid[p]), int(r % R)) for p, r in zip(pair, ray)},
+            set(zip(car[on_line].tolist(), sid[on_line].tolist())))
 
-    def reachable(offsets_deg):
-        a = fan_angles([0.0, 0.0], offsets_deg)
-        seg_ids, seg_n, circ_car, circ_id = scene._reachable(
-            origins, np.cos(a), np.sin(a), scene._cells(origins.copy()))
-        return ({frozenset(row[:n].tolist()) for row, n in zip(seg_ids, seg_n)},
-                sorted(circ_id[circ_car == 0].tolist()))
 
-    assert reachable(FAN_DEG) == ({frozenset({1, 2})}, [1])
-    assert reachable([-95.0, 0.0, 95.0]) == ({frozenset({0, 1, 2})}, [0, 1])
-    got = scene.cast(origins, fan_angles([0.0, 0.0], FAN_DEG))
-    np.testing.assert_allclose(got, cast_rays_allpairs(origins, fan_angles([0.0, 0.0], FAN_DEG),
-                                                       segs, circs, 30.0), rtol=1e-12)
+def test_a_segment_is_tested_only_against_the_rays_that_point_at_it():
+    # a car at the origin heading +x: a wall 5 m behind it, one 5 m ahead spanning
+    # +-31 degrees, one along its left side from 20 to 110 degrees
+    segs = np.array([[-5, -3, -5, 3], [5, -3, 5, 3], [8.2, 3, -1.1, 3]], float)
+    scene = Scene(segs, EMPTY_CIRCS, 30.0)
+    offsets = np.radians(np.unique(FAN_DEG))          # -82.5 ... 82.5 degrees, 17 rays
+    for heading in (0.0, 2 * np.pi, -4 * np.pi):      # the same fan, however wound
+        triples, _ = aimed_triples(scene, np.zeros((1, 2)), [heading], offsets)
+        ahead = {r for _, s, r in triples if s == 1}
+        left = {r for _, s, r in triples if s == 2}
+        assert {s for _, s, _ in triples} == {1, 2}   # nothing for the wall behind
+        assert sorted(np.degrees(offsets[sorted(ahead)]).round(1)) == [-7.5, 0.0, 7.5]
+        assert sorted(np.degrees(offsets[sorted(left)]).round(1)) == [
+            37.5, 45.0, 52.5, 60.0, 67.5, 75.0, 82.5]
+    # rays given as plain angles: the same triples
+    angles = fan_angles([0.0], np.unique(FAN_DEG))
+    assert aimed_triples(scene, np.zeros((1, 2)), angles=angles)[0] == triples
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_every_ray_that_hits_a_listed_segment_is_among_the_tested_triples(seed):
+    rng = np.random.default_rng(200 + seed)
+    segs, circs = random_scene(rng, 60, 0, extent=20)
+    segs[:3, 2:] = segs[:3, :2]                       # zero-length segments
+    origins = rng.uniform(-25, 25, (50, 2))
+    origins[:5] = segs[5:10, :2]                      # at segment ends
+    origins[5:10] = (segs[10:15, :2] + segs[10:15, 2:]) / 2     # on segments
+    origins[10:15] = 2 * segs[15:20, 2:] - segs[15:20, :2]     # on segments' lines
+    headings = rng.uniform(-9, 9, 50)
+    headings[:3] = np.arctan2(*(segs[5:8, 2:] - segs[5:8, :2]).T[::-1])   # along the segment
+    offsets = np.radians(np.concatenate([np.unique(FAN_DEG), [180.0, -120.0, 300.0]]))
+    scene = Scene(segs, EMPTY_CIRCS, 30.0, cell=float(rng.uniform(3, 12)))
+    angles = fan_angles(headings, np.degrees(offsets))
+    cells = scene._cells(origins.copy())
+    for triples, on_line in (aimed_triples(scene, origins, headings, offsets),
+                             aimed_triples(scene, origins, angles=angles)):
+        listed = hits = 0
+        for i, (px, py) in enumerate(origins):
+            for s in scene._ray_seg[cells[i], :scene._ray_seg_n[cells[i]]].tolist():
+                for r, ang in enumerate(angles[i]):
+                    listed += 1
+                    try:
+                        hit = ref_ray_segment(px, py, ang, *segs[s]) < INF
+                    except Ambiguous:
+                        continue
+                    hits += hit
+                    assert not hit or (i, s, r) in triples or (i, s) in on_line, (i, s, r)
+        assert hits > 100 and on_line                 # the scene tests something
+        assert len(triples) < 0.2 * listed            # most (segment, ray) pairs are skipped
+
+
+def test_origins_on_segments_read_what_allpairs_reads_whichever_way_the_rays_point():
+    # an origin computed to lie on a segment, or within 1e-13 m of an end, sits within
+    # rounding of its line: the sign of w x e decides which rays read ~0, and the batched
+    # casts must follow the same sign as the all-pairs formula, not their angle intervals
+    rng = np.random.default_rng(5)
+    segs, _ = random_scene(rng, 40, 0, extent=20)
+    on = np.repeat(np.arange(40), 50)                 # 50 points on each segment
+    u = rng.uniform(0.01, 0.99, (len(on), 1))
+    origins = segs[on, :2] + u * (segs[on, 2:] - segs[on, :2])
+    origins[::5] = segs[on[::5], 2:] + rng.normal(0, 1e-13, (len(on[::5]), 2))   # near B
+    origins[1::5] = segs[on[1::5], :2] + rng.normal(0, 1e-13, (len(on[1::5]), 2))  # near A
+    along = np.arctan2(segs[on, 3] - segs[on, 1], segs[on, 2] - segs[on, 0])
+    headings = along + rng.choice([np.pi / 2, -np.pi / 2], len(on)) + rng.normal(0, 1e-3, len(on))
+    offsets = np.radians(np.linspace(-175, 180, 72))
+    angles = fan_angles(headings, np.degrees(offsets))
+    scene = Scene(segs, EMPTY_CIRCS, 30.0)
+    want = cast_rays_allpairs(origins, angles, segs, EMPTY_CIRCS, 30.0)
+    assert (want < 1e-9).mean() > 0.4                 # about half the rays read ~0
+    np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
+    # cast_fan's directions differ from cos/sin(h + f) in the last bits. On a segment that
+    # decides only the rays grazing it (within rounding of parallel); near an end, whether
+    # a ray starts just inside or just outside it: the reference calls those ambiguous
+    fan = scene.cast_fan(origins, headings, offsets)
+    inner = np.arange(len(on)) % 5 >= 2
+    grazing = np.abs(np.sin(angles - along[:, None])) < 1e-6
+    assert grazing.sum() < 100
+    np.testing.assert_allclose(fan[inner & ~grazing.any(axis=1)], want[inner & ~grazing.any(axis=1)],
+                               rtol=1e-9, atol=1e-9)
+    ends = np.flatnonzero(~inner)[:40]
+    assert_matches_ref(fan[ends], ref_cast(origins[ends], angles[ends], segs, EMPTY_CIRCS, 30.0))
 
 
 def test_one_car_cast_reads_zero_from_a_point_on_a_circle_even_along_its_tangent():
