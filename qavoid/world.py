@@ -182,8 +182,7 @@ class _Town:
         """Sensor readings in metres, (N, n_sensors) float64, for cars at (x, y, heading) (N,)."""
         half = self.car_length / 2
         origins = np.stack([x + half * np.cos(heading), y + half * np.sin(heading)], axis=1)
-        angles = heading[:, None] + self._ray_offsets[None, :]
-        d = self.scene.cast(origins, angles)[:, self._ray_of].min(axis=2)  # nearest ray per cone
+        d = self.scene.cast_fan(origins, heading, self._ray_offsets)[:, self._ray_of].min(axis=2)
         return self._add_noise(d) if noisy else d
 
     def _add_noise(self, d):
