@@ -4,7 +4,7 @@ Run ``python benchmarks/bench_geometry.py`` (``--quick`` for fewer repeats). Com
 all-pairs formula with the grid-indexed :class:`qavoid.geometry.Scene`, checks that they
 agree, and times the World's per-step calls: one car with 21 rays (7 sensors x a 3-ray
 cone) and one car's collision test, then 256 cars at once (21 rays, and the 17 distinct
-ones).
+ones, given as angles to ``Scene.cast`` and as one fan to ``Scene.cast_fan``).
 """
 
 import argparse
@@ -118,9 +118,12 @@ def run(quick=False):
     ref21 = cast_rays_allpairs(centres, angles21, segs, circs, max_range)
     one = np.concatenate([scene.cast(centres[i:i + 1], angles21[i:i + 1]) for i in range(256)])
     ref17 = cast_rays_allpairs(centres, angles17, segs, circs, max_range)
+    offsets17 = np.radians(np.unique(SENSORS_DEG[:, None] + CONE_DEG))
+    fan17 = scene.cast_fan(centres, headings, offsets17)
     max_diff = float(max(np.abs(ref - got).max(), np.abs(ref21 - got21).max(),
                          np.abs(ref21 - one).max(),
-                         np.abs(ref17 - scene.cast(centres, angles17)).max()))
+                         np.abs(ref17 - scene.cast(centres, angles17)).max(),
+                         np.abs(ref17 - fan17).max()))
 
     t_all, _ = _time(lambda: cast_rays_allpairs(centres, angles7, segs, circs, max_range), reps, 2)
     t_scene, _ = _time(lambda: scene.cast(centres, angles7), reps, 10)
@@ -141,6 +144,7 @@ def run(quick=False):
     t_box1 = np.array(_time(collide_each, reps, n_small)) / len(cars)
     t_cast256 = np.array(_time(lambda: scene.cast(centres, angles21), reps, 20))
     t_cast256_17 = np.array(_time(lambda: scene.cast(centres, angles17), reps, 20))
+    t_fan256_17 = np.array(_time(lambda: scene.cast_fan(centres, headings, offsets17), reps, 20))
     t_box256 = np.array(_time(lambda: scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH),
                               reps, 50))
     crashed = scene.collide_boxes(centres, headings, CAR_LENGTH, CAR_WIDTH)
@@ -157,7 +161,7 @@ def run(quick=False):
         # (wall, cpu) microseconds per call
         "cast_1x21_us": tuple(t_cast1 * 1e6), "collide_1_us": tuple(t_box1 * 1e6),
         "cast_256x21_us": tuple(t_cast256 * 1e6), "collide_256_us": tuple(t_box256 * 1e6),
-        "cast_256x17_us": tuple(t_cast256_17 * 1e6),
+        "cast_256x17_us": tuple(t_cast256_17 * 1e6), "fan_256x17_us": tuple(t_fan256_17 * 1e6),
         "boxes_touching": int((crashed >= 0).sum()),
     }
 
@@ -184,7 +188,8 @@ def print_report(r):
         print(f"{label}: cast 21 rays {cw:.1f} us (cpu {cc:.1f}), collide_boxes {bw:.1f} us "
               f"(cpu {bc:.1f}), sum {cw + bw:.1f} us (cpu {cc + bc:.1f})")
     print(f"256 cars at once, 17 distinct rays (the overlapping cone rays once): cast "
-          f"{r['cast_256x17_us'][0]:.1f} us (cpu {r['cast_256x17_us'][1]:.1f})")
+          f"{r['cast_256x17_us'][0]:.1f} us (cpu {r['cast_256x17_us'][1]:.1f}), cast_fan "
+          f"{r['fan_256x17_us'][0]:.1f} us (cpu {r['fan_256x17_us'][1]:.1f})")
     print(f"({r['boxes_touching']} of the 256 random road poses touch something)")
 
 
