@@ -484,7 +484,7 @@ class Scene:
             a64 = a.astype(np.float64, copy=False)
             with np.errstate(invalid="ignore"):  # non-finite angles: NaN, they read max_range
                 cs, sn = np.cos(a64), np.sin(a64)
-            best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn, angles=a64)
+            best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn)
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
             return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
         return best
@@ -525,14 +525,16 @@ class Scene:
         fan = self._fan_table(f.astype(np.float64, copy=False))
         ch, sh = np.cos(h)[:, None], np.sin(h)[:, None]
         cs, sn = ch * fan["cos"] - sh * fan["sin"], sh * fan["cos"] + ch * fan["sin"]
+        # the headings in [-pi, pi], from the very cos and sin the rays' directions use
         best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn,
-                                 heading=(h + math.pi) % _TWO_PI - math.pi, fan=fan)
+                                 heading=np.arctan2(sh[:, 0], ch[:, 0]), fan=fan)
         return best if out_dtype == np.float64 else best.astype(out_dtype)
 
     def _fan_table(self, f):
         """The sorted table of a fan's offsets ``f`` (R,) and a lookup grid into it (cached).
 
-        The offsets, wrapped to [-pi, pi], appear five times (shifted by -4 pi ... 4 pi),
+        The offsets, wrapped to [-pi, pi] (by ``arctan2`` of their sine and cosine, so
+        that even huge values wrap exactly as their directions do), appear five times (shifted by -4 pi ... 4 pi),
         so any interval within [-5 pi, 5 pi] finds every ray it covers; ``ray_of`` is
         each entry's ray. Instead of a binary search, an interval's ends are looked up
         in a grid of ``_FAN_BIN`` wide bins over [-2 pi, 4 pi]: ``first[b]`` counts the
@@ -543,7 +545,7 @@ class Scene:
         key = f.tobytes()
         fan = self._fan_tables.get(key)
         if fan is None:
-            wrapped = (f + math.pi) % _TWO_PI - math.pi
+            wrapped = np.arctan2(np.sin(f), np.cos(f))
             order = np.argsort(wrapped)
             table = np.concatenate([wrapped[order] + j * _TWO_PI for j in (-2, -1, 0, 1, 2)])
             base = -_TWO_PI - 16 * _FAN_BIN
@@ -557,12 +559,12 @@ class Scene:
             self._fan_tables[key] = fan
         return fan
 
-    def _cast_blocks(self, o, cs, sn, angles=None, heading=None, fan=None):
+    def _cast_blocks(self, o, cs, sn, heading=None, fan=None):
         """Nearest hits (N, R) float64 of N origins' rays ``cs, sn`` (N, R), in blocks of cars.
 
-        The rays are given twice: as directions ``cs, sn`` (for the exact tests) and as
-        angles, to find which rays point at a shape: either ``angles`` (N, R), or the
-        cars' ``heading`` (N,) in [-pi, pi] and the ``fan`` table of :meth:`_fan_table`.
+        To find which rays point at a shape, the rays' angles are sorted: per car from
+        ``cs, sn``, or for a fan given as the cars' ``heading`` (N,) in [-pi, pi] and the
+        ``fan`` table of :meth:`_fan_table`.
         """
         N, R = cs.shape
         cells = self._cells(o)
@@ -571,22 +573,24 @@ class Scene:
         span = max(1, _CHUNK // (R * widest + 1))       # bounds the (car, shape, ray) triples
         for first in range(0, N, span):
             b = slice(first, first + span)
-            rays = self._angle_table(angles[b]) if fan is None else (heading[b], fan)
+            rays = self._angle_table(cs[b], sn[b]) if fan is None else (heading[b], fan)
             best[b] = self._cast_sparse(o[b], cells[b], cs[b], sn[b], *rays)
         return best
 
     @staticmethod
-    def _angle_table(a):
+    def _angle_table(cs, sn):
         """Every car's ray angles sorted, in one sorted table: (None, {table, ray_of}).
 
-        Car ``i``'s angles, wrapped to [-pi, pi], appear three times (minus 2 pi, as they
-        are, plus 2 pi), shifted by ``_ROW_STRIDE * i`` so that the cars' stretches do not
-        overlap; ``ray_of`` holds the flat index ``i * R + r`` of each entry. A non-finite
-        angle is filed at 0: its NaN direction never hits anything.
+        Car ``i``'s angles, ``arctan2`` of its rays' directions ``sn, cs`` (N, R) (so in
+        [-pi, pi], and exactly where those directions point, however large the angles
+        given), appear three times (minus 2 pi, as they are, plus 2 pi), shifted by
+        ``_ROW_STRIDE * i`` so that the cars' stretches do not overlap; ``ray_of`` holds
+        the flat index ``i * R + r`` of each entry. The ray of a non-finite angle is
+        filed at 0: its NaN direction never hits anything.
         """
-        N, R = a.shape
-        with np.errstate(invalid="ignore"):
-            w = np.where(np.isfinite(a), (a + math.pi) % _TWO_PI - math.pi, 0.0)
+        N, R = cs.shape
+        w = np.arctan2(sn, cs)
+        w[np.isnan(w)] = 0.0
         order = np.argsort(w, axis=1)
         s = np.take_along_axis(w, order, axis=1)
         table = np.concatenate([s - _TWO_PI, s, s + _TWO_PI], axis=1)

@@ -306,6 +306,27 @@ def test_angles_beyond_pi_give_the_wrapped_answer():
     assert got[0, 0] == pytest.approx(got[0, 1]) and got[0, 2] == pytest.approx(got[0, 1])
 
 
+def test_huge_angles_and_headings_read_where_their_cos_and_sin_point():
+    # 1e12 rad: 2 pi * k is far from 1e12 in floating point, so the batched casts must
+    # sort rays by the directions they test, not by the angles wrapped with a rounded 2 pi
+    rng = np.random.default_rng(9)
+    segs, circs = random_scene(rng, 60, 5, extent=20)
+    origins = rng.uniform(-20, 20, (40, 2))
+    angles = 1e12 + rng.uniform(-4, 4, (40, 9))
+    headings, offsets = 1e12 + rng.uniform(-4, 4, 40), 1e11 + rng.uniform(-4, 4, 9)
+    scene = Scene(segs, circs, 30.0)
+    want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
+    assert (want < 30).mean() > 0.3
+    np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
+    # the fan's directions, from angle addition: what cast gives for atan2 of them
+    fan_dirs = np.arctan2(np.sin(headings)[:, None] * np.cos(offsets) + np.cos(headings)[:, None]
+                          * np.sin(offsets), np.cos(headings)[:, None] * np.cos(offsets)
+                          - np.sin(headings)[:, None] * np.sin(offsets))
+    np.testing.assert_allclose(scene.cast_fan(origins, headings, offsets),
+                               cast_rays_allpairs(origins, fan_dirs, segs, circs, 30.0),
+                               rtol=1e-9, atol=1e-9)
+
+
 def test_float32_inputs_give_float32_output_close_to_float64():
     rng = np.random.default_rng(5)
     segs, circs = random_scene(rng, 40, 6, extent=20)
@@ -655,11 +676,12 @@ def aimed_triples(scene, origins, headings=None, offsets=None, angles=None):
     o = np.asarray(origins, float)
     cells = scene._cells(o.copy())
     if angles is None:
-        wrapped = (np.asarray(headings, float) + np.pi) % (2 * np.pi) - np.pi
-        heading, rays = wrapped, scene._fan_table(np.asarray(offsets, float))
+        h = np.asarray(headings, float)
+        heading, rays = np.arctan2(np.sin(h), np.cos(h)), scene._fan_table(np.asarray(offsets, float))
         R = len(offsets)
     else:
-        (heading, rays), R = scene._angle_table(np.asarray(angles, float)), angles.shape[1]
+        a = np.asarray(angles, float)
+        (heading, rays), R = scene._angle_table(np.cos(a), np.sin(a)), angles.shape[1]
     car, sid, _, _, on_line, pair, ray = scene._aimed(o[:, 0].copy(), o[:, 1].copy(), cells,
                                                       heading, rays, R)
     assert not (ray // R != car[pair]).any()          # a triple's ray is its own car's
