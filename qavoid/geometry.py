@@ -77,6 +77,20 @@ def _rays_arrays(origins, angles):
     return o, a
 
 
+def _minimum_rows_at(out, rows, values):
+    """``out[rows[k]] = min(out[rows[k]], values[k])`` for every k, repeated rows included.
+
+    ``np.minimum.at`` on whole rows of a 2-D array; as flat indices into ``out`` (C order)
+    it takes numpy's fast 1-D path, about 3x faster.
+    """
+    if not out.flags.c_contiguous:                # then reshape would copy: the slow path
+        np.minimum.at(out, rows, values)
+        return
+    R = out.shape[1]
+    np.minimum.at(out.reshape(-1), (rows[:, None] * R + np.arange(R)).reshape(-1),
+                  values.reshape(-1))
+
+
 def _poses_arrays(name, points, headings):
     """Check ``points`` (N, 2) (called ``name``) and ``headings`` (N,); return them as arrays."""
     p = np.asarray(points)
@@ -632,8 +646,8 @@ class Scene:
             j = np.flatnonzero(on_line)
             c = car[j]
             x1, y1, x2, y2 = (col[:, None] for col in self.segments[sid[j]].T)
-            np.minimum.at(best, c, _pair_segment_distances(o[c, :1], o[c, 1:], cs[c], sn[c],
-                                                           x1, y1, x2, y2))
+            _minimum_rows_at(best, c, _pair_segment_distances(o[c, :1], o[c, 1:], cs[c], sn[c],
+                                                              x1, y1, x2, y2))
         car, cid = self._pairs(self._ray_circ, self._ray_circ_n, cells)
         if len(cid):
             cx, cy, r = self.circles[cid].T
@@ -642,7 +656,7 @@ class Scene:
             # circles of shape (1, K, 3): _circle_distances' circles.T gives cx of shape (K, 1)
             near = _circle_distances(o[car, :1], o[car, 1:], cs[car], sn[car],
                                      self.circles[cid][None])
-            np.minimum.at(best, car, near)
+            _minimum_rows_at(best, car, near)
         return best
 
     def _aimed(self, ox, oy, cells, heading, rays, R):
