@@ -127,6 +127,9 @@ def run(quick=False):
 
     t_all, _ = _time(lambda: cast_rays_allpairs(centres, angles7, segs, circs, max_range), reps, 2)
     t_scene, _ = _time(lambda: scene.cast(centres, angles7), reps, 10)
+    offsets7 = np.radians(SENSORS_DEG).astype(float)
+    max_diff = max(max_diff, float(np.abs(ref - scene.cast_fan(centres, headings, offsets7)).max()))
+    t_fan, _ = _time(lambda: scene.cast_fan(centres, headings, offsets7), reps, 10)
     rays = angles7.size
     # one car per call, as World.step does: cycle through the 256 road poses
     cars = [(centres[i:i + 1], angles21[i:i + 1], headings[i:i + 1]) for i in range(256)]
@@ -158,6 +161,7 @@ def run(quick=False):
         "build_s": build_s,
         "allpairs_rays_per_s": rays / t_all, "scene_rays_per_s": rays / t_scene,
         "speedup": t_all / t_scene, "max_abs_diff": max_diff,
+        "fan_rays_per_s": rays / t_fan, "fan_speedup": t_all / t_fan,
         # (wall, cpu) microseconds per call
         "cast_1x21_us": tuple(t_cast1 * 1e6), "collide_1_us": tuple(t_box1 * 1e6),
         "cast_256x21_us": tuple(t_cast256 * 1e6), "collide_256_us": tuple(t_box256 * 1e6),
@@ -182,6 +186,8 @@ def print_report(r):
     print(f"256 cars x 7 rays: all-pairs {r['allpairs_rays_per_s']:,.0f} rays/s, "
           f"Scene.cast {r['scene_rays_per_s']:,.0f} rays/s, speed-up {r['speedup']:.1f}x, "
           f"max |difference| {r['max_abs_diff']:.2e} m")
+    print(f"the same 7-ray fans through Scene.cast_fan: {r['fan_rays_per_s']:,.0f} rays/s, "
+          f"speed-up {r['fan_speedup']:.1f}x")
     for label, cast, box in (("1 car (mean over 256 road poses)", "cast_1x21_us", "collide_1_us"),
                              ("256 cars at once", "cast_256x21_us", "collide_256_us")):
         (cw, cc), (bw, bc) = r[cast], r[box]
