@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from qavoid.geometry import Scene, cast_rays_allpairs
+from qavoid.geometry import cast_rays_allpairs
+from qavoid.scene import Scene
 
 SENSORS_DEG = np.array([0, 45, -45, 60, -60, 75, -75])
 CONE_DEG = np.array([-7.5, 0.0, 7.5])

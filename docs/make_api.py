@@ -31,7 +31,8 @@ API_MD = HERE / "api.md"
 # shows up here without editing this list.
 SECTIONS = [
     ("qavoid.world", "The World"),
-    ("qavoid.geometry", "Ray casting and collision tests"),
+    ("qavoid.geometry", "Ray casting and collision tests: the maths, all-pairs"),
+    ("qavoid.scene", "The grid-indexed Scene: fast repeated ray casts and box collisions"),
     ("qavoid.layouts", "The towns"),
     ("qavoid.qtable", "Tabular Q-learning (Algorithm 1)"),
     ("qavoid.mlp", "The multi-layer perceptron and its losses"),

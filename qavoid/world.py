@@ -3,8 +3,8 @@
 :class:`World` is one car with a Gymnasium-style interface; :class:`BatchWorld` steps many
 cars in one vectorised call (what fast training uses). Both share the town, the sensor
 model and the car model defined here; ray casting and collision tests are in
-:mod:`qavoid.geometry`, the towns in :mod:`qavoid.layouts`, the drawing in
-:mod:`qavoid.render`.
+:mod:`qavoid.scene` (the indexed town, on the formulas of :mod:`qavoid.geometry`), the towns
+in :mod:`qavoid.layouts`, the drawing in :mod:`qavoid.render`.
 """
 
 import math
@@ -12,8 +12,8 @@ from enum import IntEnum
 
 import numpy as np
 
-from qavoid.geometry import Scene
 from qavoid.layouts import BORDER, LAYOUT_NAMES, OBSTACLE, make_layout
+from qavoid.scene import Scene
 
 
 class Action(IntEnum):

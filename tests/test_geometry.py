@@ -11,7 +11,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from qavoid.geometry import Scene, cast_rays, cast_rays_allpairs
+from qavoid.geometry import cast_rays, cast_rays_allpairs
+from qavoid.scene import Scene
 
 INF = math.inf
 EMPTY_SEGS = np.zeros((0, 4))
@@ -551,7 +552,7 @@ def test_default_grid_of_a_big_scene_stays_coarse_and_correct():
 
 
 def test_big_batches_split_into_blocks_give_the_same_answers(monkeypatch):
-    import qavoid.geometry as geometry
+    import qavoid.scene as scene_module
     rng = np.random.default_rng(31)
     segs, circs = random_scene(rng, 300, 10, extent=50)
     scene = Scene(segs, circs, 30.0, cell=4.0)
@@ -564,7 +565,7 @@ def test_big_batches_split_into_blocks_give_the_same_answers(monkeypatch):
     sparse = Scene._cast_sparse
     monkeypatch.setattr(Scene, "_cast_sparse",
                         lambda self, o, *rest: blocks.append(len(o)) or sparse(self, o, *rest))
-    monkeypatch.setattr(geometry, "_CHUNK", 2000)     # a few cars per block
+    monkeypatch.setattr(scene_module, "_CHUNK", 2000)  # a few cars per block
     np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(scene.cast_fan(origins, headings, offsets), want,
                                rtol=1e-9, atol=1e-9)
