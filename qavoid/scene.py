@@ -11,9 +11,10 @@ import math
 import numpy as np
 
 from qavoid.boxes import _BoxCollisions
-from qavoid.geometry import (_CACHED_CELLS, _check_max_range, _circle_distances, _collinear_distance,
-                             _minimum_rows_at, _near_lists, _out_dtype, _pair_segment_distances,
-                             _pairs, _poses_arrays, _rays_arrays, _shapes_array)
+from qavoid.geometry import (_CACHED_CELLS, _check_max_range, _circle_distances,
+                             _collinear_distance, _minimum_rows_at, _near_lists, _out_dtype,
+                             _pair_segment_distances, _pairs, _poses_arrays, _rays_arrays,
+                             _shapes_array)
 
 __all__ = ["Scene"]
 
@@ -32,7 +33,7 @@ def _kinds_array(name, value, count):
     return arr.astype(np.int64)
 
 _MAX_CELLS = 2_000_000                            # grid size limit (memory, build time)
-_CHUNK = 1_000_000                                # batched casts: (car, shape, ray) triples per block, at most
+_CHUNK = 1_000_000                                # batched casts: at most this many triples a block
 _TWO_PI = 2 * math.pi
 _ANGLE_MARGIN = 1e-7                              # radians added to each side of a segment's angles
 _ROW_STRIDE = 20.0                                # > 6 pi: the cars' stretches of one angle table
@@ -243,7 +244,7 @@ class Scene(_BoxCollisions):
         return best
 
     def cast_fan(self, origins, headings, offsets):
-        """:meth:`cast` for fans of rays: car ``i``'s ray ``k`` points at ``headings[i] + offsets[k]``.
+        """:meth:`cast` for fans: car ``i``'s ray ``k`` points at ``headings[i] + offsets[k]``.
 
         Args:
             origins: (N, 2) ray start points (metres), one per car.
@@ -287,9 +288,9 @@ class Scene(_BoxCollisions):
         """The sorted table of a fan's offsets ``f`` (R,) and a lookup grid into it (cached).
 
         The offsets, wrapped to [-pi, pi] (by ``arctan2`` of their sine and cosine, so
-        that even huge values wrap exactly as their directions do), appear five times (shifted by -4 pi ... 4 pi),
-        so any interval within [-5 pi, 5 pi] finds every ray it covers; ``ray_of`` is
-        each entry's ray. Instead of a binary search, an interval's ends are looked up
+        that even huge values wrap exactly as their directions do), appear five times,
+        shifted by -4 pi ... 4 pi, so any interval within [-5 pi, 5 pi] finds every ray it
+        covers; ``ray_of`` is each entry's ray. Instead of a binary search, an interval's ends are looked up
         in a grid of ``_FAN_BIN`` wide bins over [-2 pi, 4 pi]: ``first[b]`` counts the
         entries below bin ``b - 1``, ``last[b]`` those up to bin ``b + 2``. That takes in
         a few entries just outside the interval (the exact test rejects them), never

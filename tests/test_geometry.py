@@ -678,7 +678,8 @@ def aimed_triples(scene, origins, headings=None, offsets=None, angles=None):
     cells = scene._cells(o.copy())
     if angles is None:
         h = np.asarray(headings, float)
-        heading, rays = np.arctan2(np.sin(h), np.cos(h)), scene._fan_table(np.asarray(offsets, float))
+        heading = np.arctan2(np.sin(h), np.cos(h))
+        rays = scene._fan_table(np.asarray(offsets, float))
         R = len(offsets)
     else:
         a = np.asarray(angles, float)
@@ -767,8 +768,8 @@ def test_origins_on_segments_read_what_allpairs_reads_whichever_way_the_rays_poi
     inner = np.arange(len(on)) % 5 >= 2
     grazing = np.abs(np.sin(angles - along[:, None])) < 1e-6
     assert grazing.sum() < 100
-    np.testing.assert_allclose(fan[inner & ~grazing.any(axis=1)], want[inner & ~grazing.any(axis=1)],
-                               rtol=1e-9, atol=1e-9)
+    clean = inner & ~grazing.any(axis=1)
+    np.testing.assert_allclose(fan[clean], want[clean], rtol=1e-9, atol=1e-9)
     ends = np.flatnonzero(~inner)[:40]
     assert_matches_ref(fan[ends], ref_cast(origins[ends], angles[ends], segs, EMPTY_CIRCS, 30.0))
 
