@@ -465,27 +465,21 @@ class Scene(_BoxCollisions):
         return car, sid, ax, ay, on_line, pair, ray
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
-        """Nearest hit per ray from the (4 Ws + 2 Wc, N, R) quantities: (N, R) float64.
+        """One origin's nearest hit per ray from the (4 Ws + 2 Wc, 1, R) quantities: (1, R).
 
         Candidate columns run along axis 0, so each quantity below is one contiguous
-        (Ws, N, R) block and every elementwise step is a single long loop.
+        (Ws, 1, R) block and every elementwise step is a single loop.
         """
         N, R = values.shape[1], values.shape[2]
         if ws:
             seg = values[:4 * ws].reshape(4, ws, N, R)
             denom, num_t, num_u, rest = seg
-            if N == 1:                                # cheap check on a small array
-                parallel = np.count_nonzero(denom) < denom.size
-                if parallel:
-                    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                        t = num_t / denom           # nan/inf where parallel: no hit below
-                else:
-                    t = num_t / denom
-            else:                                     # let the FPU flag a zero denominator
-                flags = []
-                with np.errstate(divide="call", invalid="call", over="ignore", call=lambda *_: flags.append(1)):
-                    t = num_t / denom
-                parallel = bool(flags)
+            parallel = np.count_nonzero(denom) < denom.size
+            if parallel:
+                with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                    t = num_t / denom                 # nan/inf where parallel: no hit below
+            else:
+                t = num_t / denom
             # 0 <= u <= 1 iff w x d and d x e - w x d share a sign (then d x e, their sum,
             # does too): one product instead of two divisions
             ok = np.minimum(num_u * rest, t) >= 0
