@@ -368,10 +368,10 @@ class Scene(_BoxCollisions):
         N, R = cs.shape
         best = np.full((N, R), self.max_range)
         ox, oy = o[:, 0].copy(), o[:, 1].copy()
-        car, sid, ax, ay, on_line, pair, ray = self._aimed(ox, oy, cells, heading, rays, R)
+        car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray = self._aimed(ox, oy, cells,
+                                                                          heading, rays, R)
         if len(ray):
-            ex, ey = self._seg_ex[sid], self._seg_ey[sid]
-            inv = 1.0 / np.where(on_line, 1.0, ax * ey - ay * ex)      # 1 / (w x e)
+            inv = 1.0 / np.where(on_line, 1.0, w_x_e)
             dx, dy = cs.ravel()[ray], sn.ravel()[ray]
             ex, ey, ax, ay = ex[pair], ey[pair], ax[pair], ay[pair]
             d_x_e = dx * ey - dy * ex
@@ -407,9 +407,10 @@ class Scene(_BoxCollisions):
         all cars; otherwise ``heading`` None and the per-car ``rays`` of
         :meth:`_angle_table`; R rays per car.
 
-        Returns ``(car, sid, ax, ay, on_line, pair, ray)``: per pair its origin, its
-        segment, ``A - p`` and whether ``p`` lies on the segment's line (``w x e`` ~ 0;
-        such pairs get no triples); per triple its pair and its flat ray ``car * R + r``.
+        Returns ``(car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray)``: per pair its
+        origin, its segment, ``w = A - p``, ``e = B - A``, ``w x e`` and whether ``p`` lies
+        on the segment's line (``w x e`` ~ 0; such pairs get no triples); per triple its
+        pair and its flat ray ``car * R + r``.
 
         Seen from ``p``, a segment covers the angles between those of ``A - p`` and
         ``B - p`` (the shorter way round); only rays inside that interval can hit it.
@@ -455,14 +456,15 @@ class Scene(_BoxCollisions):
             k0 = rays["first"][b0]
             count = rays["last"][np.minimum(b1, rays["last_bin"])] - k0
         ex, ey = self._seg_ex[sid], self._seg_ey[sid]
-        on_line = np.abs(ax * ey - ay * ex) <= 1e-150 * (np.abs(ex) + np.abs(ey))
+        w_x_e = ax * ey - ay * ex
+        on_line = np.abs(w_x_e) <= 1e-150 * (np.abs(ex) + np.abs(ey))
         count[on_line] = 0
         pair = np.repeat(np.arange(len(sid)), count)
         ray = rays["ray_of"][np.arange(len(pair)) + np.repeat(k0 - (np.cumsum(count) - count),
                                                               count)]
         if heading is not None:
             ray += R * car[pair]
-        return car, sid, ax, ay, on_line, pair, ray
+        return car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
         """One origin's nearest hit per ray from the (4 Ws + 2 Wc, 1, R) quantities: (1, R).

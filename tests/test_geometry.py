@@ -684,7 +684,7 @@ def aimed_triples(scene, origins, headings=None, offsets=None, angles=None):
     else:
         a = np.asarray(angles, float)
         (heading, rays), R = scene._angle_table(np.cos(a), np.sin(a)), angles.shape[1]
-    car, sid, _, _, on_line, pair, ray = scene._aimed(o[:, 0].copy(), o[:, 1].copy(), cells,
+    car, sid, *_, on_line, pair, ray = scene._aimed(o[:, 0].copy(), o[:, 1].copy(), cells,
                                                       heading, rays, R)
     assert not (ray // R != car[pair]).any()          # a triple's ray is its own car's
     return ({(int(car[p]), int(sid[p]), int(r % R)) for p, r in zip(pair, ray)},
