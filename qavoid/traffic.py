@@ -1,0 +1,298 @@
+"""Moving obstacles: other cars and pedestrians, one independent set per learning car.
+
+Every learning car's episode has its own movers: ``Movers`` holds (N, M) arrays, row ``i``
+the movers of car ``i`` (so a batch of N cars is N independent towns sharing one static
+index, and row ``i`` of a batch is exactly a one-car World with the same draws). A row is
+drawn anew, from the caller's seeded generator, whenever its car's episode starts.
+
+**Other cars** (4.2 m x 1.7 m boxes) drive the :class:`~qavoid.roads.RoadNetwork` (right-hand
+traffic, counter-clockwise round the roundabout) at their own speed, drawn uniformly in
+3-8 m/s, choosing among a junction's ways out with seeded draws. They do **not** yield to the
+learning car (avoiding them is its job). They keep a gap to the car ahead on their own path
+(the same piece or the next one): speed ``min(own, (gap - 2 m) / 1 s)``, with no limit on
+braking, so they never close below 2 m; and they stop 1.5 m before a crossing while a
+pedestrian is on it. Movers do not collide with each other: where paths merge or cross (in
+junctions, joining the ring) they may overlap for a moment.
+
+**Pedestrians** (circles of 0.3 m radius) walk across their road at its crossing, at their
+own speed drawn in 1.0-1.8 m/s, wait on the pavement a seeded 2-12 s (0-10 s before the
+first crossing) and cross back. While waiting they stand behind the kerb, where nothing on the
+road can see or touch them.
+
+Sensing and collisions are brute force over a row's few movers (the static town keeps its
+grid index in :mod:`qavoid.scene`): a ray is tested only against movers whose bounding
+circle lies within its angular reach, then exactly (slab test for a box, the quadratic for a
+circle); the car's box against boxes by separating axes, against circles by the nearest point.
+"""
+
+import numpy as np
+
+from qavoid.roads import CAR_LENGTH_M, CAR_WIDTH_M, KERB_M, build_network
+
+PEDESTRIAN_RADIUS_M = 0.3
+SPEED_RANGE_MPS = (3.0, 8.0)        # other cars
+WALK_RANGE_MPS = (1.0, 1.8)         # pedestrians
+MIN_GAP_M, HEADWAY_S = 2.0, 1.0     # car following: v <= (gap - MIN_GAP_M) / HEADWAY_S
+STOP_BEFORE_CROSSING_M = 1.5
+WAIT_RANGE_S = (2.0, 12.0)
+SLOT_M = 12.0                       # start positions: at most one car per 12 m of lane
+WALK_EDGE_M = KERB_M + PEDESTRIAN_RADIUS_M + 0.2   # where a pedestrian waits, off the road
+CHOICES = 16                        # seeded junction choices / waits per mover, used in turn
+
+_HALF = np.array([CAR_LENGTH_M / 2, CAR_WIDTH_M / 2])
+_CAR_RADIUS = float(np.hypot(*_HALF))
+
+
+class Movers:
+    """The moving obstacles of N learning cars: ``n_traffic`` cars and ``n_pedestrians`` each.
+
+    ``reset(rng, rows)`` draws rows anew, ``step(dt)`` moves every row, ``poses()`` gives
+    (N, M, 3) ``x, y, heading`` (cars first), ``cast`` and ``collide`` sense and hit them.
+    """
+
+    def __init__(self, layout, n_traffic, n_pedestrians, n_rows):
+        for name, v in (("traffic", n_traffic), ("pedestrians", n_pedestrians)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"option {name} must be an integer >= 0, got {v!r}")
+        self.net = net = build_network(layout)
+        # start slots: every SLOT_M metres of every lane, away from its ends
+        slots = [(p, s) for p in np.flatnonzero(net.is_lane)
+                 for s in np.arange(SLOT_M / 2, net.length[p] - CAR_LENGTH_M, SLOT_M)]
+        if n_traffic > len(slots):
+            raise ValueError(f"option traffic must be at most {len(slots)} on layout "
+                             f"{layout.name!r} (one car per {SLOT_M:g} m of lane), got {n_traffic}")
+        self._slot_piece = np.array([p for p, _ in slots], dtype=np.int64)
+        self._slot_s = np.array([s for _, s in slots])
+        self._key_span = float(net.length.max() + 1.0)   # sort key (row, piece) * span + s
+        self.nc, self.npd, self.n = int(n_traffic), int(n_pedestrians), int(n_rows)
+        nc, npd, n = self.nc, self.npd, self.n
+        self.piece = np.zeros((n, nc), dtype=np.int64)
+        self.s = np.zeros((n, nc))
+        self.speed = np.zeros((n, nc))
+        self.choice = np.zeros((n, nc, CHOICES))
+        self.turns = np.zeros((n, nc), dtype=np.int64)
+        self.crossing = np.zeros((n, npd), dtype=np.int64)
+        self.lateral = np.zeros((n, npd))      # metres along the crossing's normal
+        self.direction = np.ones((n, npd))     # +1 / -1 along the normal
+        self.wait = np.zeros((n, npd))         # seconds left on the pavement
+        self.walk = np.zeros((n, npd))
+        self.waits = np.zeros((n, npd, CHOICES))
+        self.walks = np.zeros((n, npd), dtype=np.int64)
+        self.radius = np.concatenate([np.full(nc, _CAR_RADIUS), np.full(npd, PEDESTRIAN_RADIUS_M)])
+        self._poses = np.zeros((n, nc + npd, 3))
+
+    @property
+    def m(self):
+        """Movers per row: cars, then pedestrians."""
+        return self.nc + self.npd
+
+    def reset(self, rng, rows):
+        """Draw the movers of ``rows`` ((k,) int) anew from ``rng``, always in the same order."""
+        rows = np.asarray(rows, dtype=np.int64)
+        k = len(rows)
+        if self.nc:
+            keys = rng.random((k, len(self._slot_piece)))
+            slot = np.argsort(keys, axis=1)[:, :self.nc]         # distinct slots per row
+            self.piece[rows] = self._slot_piece[slot]
+            self.s[rows] = self._slot_s[slot]
+            self.speed[rows] = rng.uniform(*SPEED_RANGE_MPS, (k, self.nc))
+            self.choice[rows] = rng.random((k, self.nc, CHOICES))
+            self.turns[rows] = 0
+        if self.npd:
+            self.crossing[rows] = rng.integers(len(self.net.crossings), size=(k, self.npd))
+            self.direction[rows] = np.where(rng.random((k, self.npd)) < 0.5, 1.0, -1.0)
+            self.lateral[rows] = -self.direction[rows] * WALK_EDGE_M
+            self.wait[rows] = rng.uniform(0.0, WAIT_RANGE_S[1] - WAIT_RANGE_S[0], (k, self.npd))
+            self.walk[rows] = rng.uniform(*WALK_RANGE_MPS, (k, self.npd))
+            self.waits[rows] = rng.uniform(*WAIT_RANGE_S, (k, self.npd, CHOICES))
+            self.walks[rows] = 0
+        self._update_poses(rows)
+
+    def step(self, dt):
+        """Move every row's movers by ``dt`` seconds."""
+        net, n = self.net, self.n
+        if self.npd:
+            walking = self.wait <= 0.0
+            self.wait -= dt
+            self.lateral += np.where(walking, self.direction * self.walk * dt, 0.0)
+            arrived = self.direction * self.lateral >= WALK_EDGE_M
+            if arrived.any():
+                r, j = np.nonzero(arrived)
+                self.lateral[r, j] = self.direction[r, j] * WALK_EDGE_M
+                self.direction[r, j] *= -1.0
+                self.wait[r, j] = self.waits[r, j, self.walks[r, j] % CHOICES]
+                self.walks[r, j] += 1
+        if self.nc:
+            self.s += self._speeds() * dt
+            over = self.s >= net.length[self.piece]
+            while over.any():            # a piece is longer than a step: at most a few passes
+                r, j = np.nonzero(over)
+                p = self.piece[r, j]
+                self.s[r, j] -= net.length[p]
+                self.piece[r, j] = self._next_piece(r, j)
+                self.turns[r, j] += 1
+                over = self.s >= net.length[self.piece]
+        self._update_poses(np.arange(n))
+
+    def _next_piece(self, r, j):
+        p = self.piece[r, j]
+        u = self.choice[r, j, self.turns[r, j] % CHOICES]
+        return self.net.successors[p, (u * self.net.n_successors[p]).astype(np.int64)]
+
+    def _speeds(self):
+        """(N, n_traffic) m/s: own speed, held back by the car ahead and occupied crossings."""
+        net, n, nc = self.net, self.n, self.nc
+        length = net.length[self.piece]
+        # The car ahead on the same piece or the next: sort all cars by (row, piece, s); the
+        # next one in that order is the car ahead if it is on the same piece, and the first
+        # of each (row, piece) group is the car a newcomer to that piece meets first.
+        n_pieces = len(net.length)
+        bucket = (np.arange(n)[:, None] * n_pieces + self.piece).ravel()
+        key = bucket * self._key_span + self.s.ravel()
+        order = np.argsort(key, kind="stable")
+        b_sorted, s_sorted = bucket[order], self.s.ravel()[order]
+        ahead = np.full(n * nc, np.inf)
+        same = b_sorted[1:] == b_sorted[:-1]
+        ahead[order[:-1][same]] = (s_sorted[1:] - s_sorted[:-1])[same]
+        first = np.full(n * n_pieces, np.inf)
+        starts = np.concatenate([[True], ~same])
+        first[b_sorted[starts]] = s_sorted[starts]
+        nxt = net.successors[self.piece, (self.choice[np.arange(n)[:, None], np.arange(nc),
+                                                      self.turns % CHOICES]
+                                          * net.n_successors[self.piece]).astype(np.int64)]
+        on_next = first[np.arange(n)[:, None] * n_pieces + nxt] + (length - self.s)
+        gap = np.minimum(ahead.reshape(n, nc), on_next)
+        v = np.minimum(self.speed, np.maximum((gap - CAR_LENGTH_M - MIN_GAP_M) / HEADWAY_S, 0.0))
+        if self.npd:
+            occupied = np.zeros((n, len(net.crossings) + 1), dtype=bool)   # last column: none
+            on_road = np.abs(self.lateral) < KERB_M + PEDESTRIAN_RADIUS_M
+            r, j = np.nonzero(on_road)
+            occupied[r, self.crossing[r, j]] = True
+            to_line = net.crossing_s[self.piece] - self.s - CAR_LENGTH_M / 2 - STOP_BEFORE_CROSSING_M
+            stop = occupied[np.arange(n)[:, None], net.crossing_of[self.piece]] & (to_line >= 0.0)
+            v = np.where(stop, np.minimum(v, to_line / HEADWAY_S), v)
+        return v
+
+    def _update_poses(self, rows):
+        nc = self.nc
+        if nc:
+            x, y, h = self.net.locate(self.piece[rows], self.s[rows])
+            self._poses[rows, :nc, 0], self._poses[rows, :nc, 1], self._poses[rows, :nc, 2] = x, y, h
+        if self.npd:
+            c = self.net.crossings[self.crossing[rows]]
+            lat = self.lateral[rows]
+            self._poses[rows, nc:, 0] = c[..., 0] + lat * c[..., 2]
+            self._poses[rows, nc:, 1] = c[..., 1] + lat * c[..., 3]
+            d = self.direction[rows]
+            self._poses[rows, nc:, 2] = np.arctan2(d * c[..., 3], d * c[..., 2])
+
+    def poses(self):
+        """(N, M, 3) float64 ``x, y, heading`` of every row's movers, cars first (a view)."""
+        return self._poses
+
+    # -- sensing and collisions ----------------------------------------------------------
+    def cast(self, origins, headings, offsets, max_range):
+        """Ray distances to the movers: origins (N, 2), headings (N,), offsets (U,) -> (N, U).
+
+        Rays leave row ``i``'s origin at ``headings[i] + offsets``; a ray that meets no mover
+        within ``max_range`` reads ``max_range``, one starting inside a body reads 0.
+        """
+        n, u_count = len(origins), len(offsets)
+        out = np.full(n * u_count, float(max_range))
+        if self.m == 0:
+            return out.reshape(n, u_count)
+        p = self._poses
+        fx, fy = p[..., 0] - origins[:, :1], p[..., 1] - origins[:, 1:]
+        dist = np.hypot(fx, fy)
+        rad = self.radius
+        r, j = np.nonzero(dist < max_range + rad)
+        if len(r) == 0:
+            return out.reshape(n, u_count)
+        # angular reach of each near mover's bounding circle, as a range of sorted ray offsets
+        order = np.argsort(offsets)
+        ext = np.concatenate([offsets[order] - 2 * np.pi, offsets[order], offsets[order] + 2 * np.pi])
+        bearing = np.arctan2(fy[r, j], fx[r, j]) - headings[r]
+        bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+        inside = dist[r, j] <= rad[j]
+        reach = np.where(inside, np.pi, np.arcsin(np.minimum(rad[j] / np.maximum(dist[r, j], 1e-300), 1.0)))
+        lo = np.searchsorted(ext, bearing - reach, side="left")
+        hi = np.searchsorted(ext, bearing + reach, side="right")
+        hi = np.where(inside, lo + u_count, hi)       # every ray, once, from inside the circle
+        count = hi - lo
+        pair = np.repeat(np.arange(len(r)), count)
+        if len(pair) == 0:
+            return out.reshape(n, u_count)
+        k = np.arange(len(pair)) - np.repeat(np.cumsum(count) - count, count) + lo[pair]
+        ray = order[k % u_count]
+        rr, jj = r[pair], j[pair]
+        angle = headings[rr] + offsets[ray]
+        t = self._ray_hits(origins[rr, 0], origins[rr, 1], angle, rr, jj)
+        np.minimum.at(out, rr * u_count + ray, np.minimum(t, max_range))
+        return out.reshape(n, u_count)
+
+    def _ray_hits(self, ox, oy, angle, rr, jj):
+        """Distance along each ray to mover ``jj`` of row ``rr`` (inf: missed), (K,)."""
+        px, py, ph = self._poses[rr, jj, 0], self._poses[rr, jj, 1], self._poses[rr, jj, 2]
+        dx, dy = np.cos(angle), np.sin(angle)
+        t = np.full(len(rr), np.inf)
+        car = jj < self.nc
+        if car.any():       # slab test in the box's frame
+            c, s = np.cos(ph[car]), np.sin(ph[car])
+            wx, wy = ox[car] - px[car], oy[car] - py[car]
+            lo_ = np.stack([wx * c + wy * s, -wx * s + wy * c])          # origin, box frame
+            d = np.stack([dx[car] * c + dy[car] * s, -dx[car] * s + dy[car] * c])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t1 = (-_HALF[:, None] - lo_) / d
+                t2 = (_HALF[:, None] - lo_) / d
+            near = np.max(np.minimum(t1, t2), axis=0)
+            far = np.min(np.maximum(t1, t2), axis=0)
+            t[car] = np.where((far >= near) & (far >= 0), np.maximum(near, 0.0), np.inf)
+        ped = ~car
+        if ped.any():       # the quadratic of geometry's ray-circle test
+            fx, fy = px[ped] - ox[ped], py[ped] - oy[ped]
+            b = fx * dx[ped] + fy * dy[ped]
+            g = fx * fx + fy * fy - PEDESTRIAN_RADIUS_M ** 2
+            disc = b * b - g
+            root = np.sqrt(np.maximum(disc, 0.0))
+            t[ped] = np.where((disc >= 0) & (b + root >= 0), np.maximum(b - root, 0.0), np.inf)
+        return t
+
+    def collide(self, x, y, heading, length, width):
+        """Which mover each row's car body touches: (N,) int8, 0 none, 1 a car, 2 a pedestrian.
+
+        The body is a ``length`` x ``width`` box centred at ``(x, y)`` with ``heading`` (N,);
+        a car counts before a pedestrian when it touches both.
+        """
+        out = np.zeros(len(x), dtype=np.int8)
+        if self.m == 0:
+            return out
+        p = self._poses
+        fx, fy = p[..., 0] - x[:, None], p[..., 1] - y[:, None]
+        reach = np.hypot(length, width) / 2 + self.radius
+        r, j = np.nonzero(fx * fx + fy * fy <= reach * reach)
+        if len(r) == 0:
+            return out
+        c, s = np.cos(heading[r]), np.sin(heading[r])
+        ax, ay = fx[r, j] * c + fy[r, j] * s, -fx[r, j] * s + fy[r, j] * c   # mover in car frame
+        a, b = length / 2, width / 2
+        car = j < self.nc
+        # cars: separating axes of the two boxes (our axes, then theirs)
+        rel = p[r, j, 2] - heading[r]
+        cr, sr = np.abs(np.cos(rel)), np.abs(np.sin(rel))
+        hl, hw = _HALF
+        apart = (np.abs(ax) > a + hl * cr + hw * sr) | (np.abs(ay) > b + hl * sr + hw * cr)
+        bx, by = ax * np.cos(rel) + ay * np.sin(rel), -ax * np.sin(rel) + ay * np.cos(rel)
+        apart |= (np.abs(bx) > hl + a * cr + b * sr) | (np.abs(by) > hw + a * sr + b * cr)
+        # pedestrians: the body's nearest point to the circle's centre
+        qx, qy = ax - np.clip(ax, -a, a), ay - np.clip(ay, -b, b)
+        touch = np.where(car, ~apart, qx * qx + qy * qy <= PEDESTRIAN_RADIUS_M ** 2)
+        out[r[touch & ~car]] = 2
+        out[r[touch & car]] = 1        # written last: a car counts before a pedestrian
+        return out
+
+    def clearance(self, rows, x, y):
+        """Distance (metres) from points (k, C) to the nearest car of their row ``rows`` (k,)."""
+        if self.nc == 0:
+            return np.full(np.shape(x), np.inf)
+        p = self._poses[rows, None, :self.nc]
+        return np.hypot(p[..., 0] - x[..., None], p[..., 1] - y[..., None]).min(axis=-1)
