@@ -43,7 +43,8 @@ DEFAULT_OPTIONS = {
     "cone_deg": 15.0,       # full opening angle of each ultrasonic sensor (HC-SR04: ~15 deg)
     "rays_per_sensor": 3,   # rays spread across the cone; the reading is their minimum (1 = one ray)
     "noise_std": 0.0,       # m, Gaussian noise added to each reading (seeded), then clipped
-    "reward_reverse": 5.0,  # reward of a crash-free step that drives backwards (paper: +5, as any step)
+    "reward": "paper",      # "paper": +5 a crash-free step; "progress": pays for distance gained (REWARDS)
+    "reward_reverse": 5.0,  # reward="paper" only: a crash-free step backwards (paper: +5, as any step)
     "car_length": 4.5,      # m
     "car_width": 1.8,       # m
     "layout_seed": None,    # seed of the town for layout="random"
@@ -52,6 +53,31 @@ DEFAULT_OPTIONS = {
 
 REWARD_STEP = 5.0       # every step without a crash (paper, section 3)
 REWARD_CRASH = -500.0   # a crash into an obstacle or the road border; ends the episode
+
+#: the reward functions of option ``reward``; both cost REWARD_CRASH for a crash
+REWARDS = ("paper", "progress")
+
+
+def step_reward(reward, v, w, dt, speed, turn_rate, reward_reverse=REWARD_STEP):
+    """The reward of a crash-free step at forward speed ``v`` (m/s) and yaw rate ``w`` (rad/s).
+
+    ``"paper"``: +5 whatever the car did (``reward_reverse`` when it drove backwards).
+
+    ``"progress"``: +5 per step's worth of *progress*, the distance driven forwards minus the
+    distance a turn of the same angle takes at the tightest turning radius ``speed / turn_rate``::
+
+        progress_m = v * dt - (speed / turn_rate) * |w| * dt
+        reward     = 5 * progress_m / (speed * dt)
+
+    FORWARD earns +5, REVERSE -5 (so rocking forward-back earns exactly 0), a full-lock LEFT
+    or RIGHT earns 0 (so circling in place earns 0), standing still earns 0. Only driving on
+    along the roads pays. Works on arrays (the batched step uses it once per action).
+    """
+    if reward == "paper":
+        return np.where(np.asarray(v) < 0, reward_reverse, REWARD_STEP)
+    # progress_m / (speed * dt), simplified so that a full-lock turn gives exactly 0.0
+    turned = np.abs(w) / turn_rate if turn_rate > 0 else 0.0   # with no turning, w is always 0
+    return REWARD_STEP * (np.asarray(v) / speed - turned)
 
 # collision codes in BatchWorld's info["collision"]
 NO_CRASH, CRASH_OBSTACLE, CRASH_BORDER = 0, 1, 2
@@ -98,6 +124,11 @@ def _check_options(options):
                 or not math.isfinite(v) or v <= 0:
             raise ValueError(f"option {name} must be a positive number, got {v!r}")
         opts[name] = float(v)
+    if not isinstance(opts["reward"], str) or opts["reward"] not in REWARDS:
+        raise ValueError(f"option reward must be one of {REWARDS}, got {opts['reward']!r}")
+    if opts["reward"] != "paper" and "reward_reverse" in options:
+        raise ValueError(f"option reward_reverse applies to reward='paper' only, "
+                         f"got reward={opts['reward']!r} with reward_reverse={options['reward_reverse']!r}")
     r = opts["reward_reverse"]
     if isinstance(r, bool) or not isinstance(r, (int, float, np.integer, np.floating)) or not math.isfinite(r):
         raise ValueError(f"option reward_reverse must be a finite number, got {r!r}")
@@ -147,6 +178,7 @@ class _Town:
         self.car_width = opts["car_width"]
         self.noise_std = opts["noise_std"]
         self.reward_reverse = opts["reward_reverse"]
+        self.reward = opts["reward"]
         k = opts["rays_per_sensor"]
         half_cone = math.radians(opts["cone_deg"]) / 2
         spread = np.linspace(-half_cone, half_cone, k) if k > 1 else np.zeros(1)
@@ -169,7 +201,8 @@ class _Town:
         self._chord = self._v * self.dt * np.sinc(self._w * self.dt / (2 * np.pi))
         self._half_turn = self._w * self.dt / 2
         self._turn = self._w * self.dt
-        self._reward_of_action = np.where(self._v < 0, self.reward_reverse, REWARD_STEP)
+        self._reward_of_action = step_reward(self.reward, self._v, self._w, self.dt, self.speed,
+                                             self.turn_rate, self.reward_reverse)
         self._spawn = self._spawn_pool()
         # the noise-free readings at every start pose: a reset looks them up instead of casting
         sp = self._spawn
@@ -286,11 +319,13 @@ class World(_Town):
     ``cone_deg`` (15 deg, as the HC-SR04) sampled by ``rays_per_sensor`` rays; its reading is
     the nearest hit, or 30 m when nothing is in range.
 
-    **Rewards.** +5 for every step without a crash, -500 for a crash into an obstacle or the
-    road border (paper, section 3). Option ``reward_reverse`` sets the reward of a crash-free
-    step backwards (default +5, the paper's): with the paper's reward, shuttling forwards and
-    backwards on the spot never crashes and earns as much as driving, and agents find that out
-    (see the reproduction chapter); ``reward_reverse=0`` makes driving pay more.
+    **Rewards.** Option ``reward`` (see :func:`step_reward`). ``"paper"`` (default): +5 for
+    every step without a crash, -500 for a crash into an obstacle or the road border (paper,
+    section 3); option ``reward_reverse`` sets the reward of a crash-free step backwards
+    (default +5, the paper's). With the paper's reward, shuttling forwards and backwards on the
+    spot never crashes and earns as much as driving, and agents find that out (chapter 05).
+    ``"progress"``: +5 for a step driven straight ahead, -5 for a step backwards, 0 for a
+    full-lock turn, -500 for a crash: only driving on pays (chapter 07).
 
     **Starting state.** A random valid spot on a road, within 1 m of its centre line,
     heading along it (either way) with 8 m clear ahead, drawn with the World's seeded
@@ -325,7 +360,9 @@ class World(_Town):
     def __init__(self, layout="train", sensors=7, seed=None, render_mode=None, **options):
         self._check_seed(seed)
         super().__init__(layout, sensors, seed, render_mode, options)
-        self._v_list, self._w_list = self._v.tolist(), self._w.tolist()  # python floats: scalar maths
+        # python floats: scalar maths
+        self._v_list, self._w_list = self._v.tolist(), self._w.tolist()
+        self._reward_list = self._reward_of_action.tolist()
         self._pose = None          # (x, y, heading) floats; None until reset
         self._distances = None
         self._steps = 0
@@ -363,7 +400,7 @@ class World(_Town):
     def step(self, action):
         """Apply one action for ``dt`` seconds. Returns ``(obs, reward, terminated, truncated, info)``."""
         a = action if type(action) is int and 0 <= action <= 3 else self._check_action(action)
-        return self._advance(self._v_list[a], self._w_list[a])
+        return self._advance(self._v_list[a], self._w_list[a], self._reward_list[a])
 
     def step_control(self, speed_fraction, turn_fraction):
         """Step with continuous commands, for hardware in the loop (the Pi's motors drive the car).
@@ -378,9 +415,12 @@ class World(_Town):
                 raise TypeError(f"{name} must be a finite number in [-1, 1], got {v!r}")
         s = min(1.0, max(-1.0, float(speed_fraction)))
         t = min(1.0, max(-1.0, float(turn_fraction)))
-        return self._advance(s * self.speed, t * self.turn_rate)
+        v, w = s * self.speed, t * self.turn_rate
+        return self._advance(v, w, float(step_reward(self.reward, v, w, self.dt, self.speed,
+                                                     self.turn_rate, self.reward_reverse)))
 
-    def _advance(self, v, w):
+    def _advance(self, v, w, reward):
+        """Move the car by speed ``v`` and yaw rate ``w`` for dt; ``reward`` if it does not crash."""
         if self._pose is None:
             raise RuntimeError("call reset() before step()")
         if self._done:
@@ -398,7 +438,8 @@ class World(_Town):
         terminated = code != NO_CRASH
         truncated = (not terminated) and self._steps >= self.max_steps
         self._done = terminated or truncated
-        reward = REWARD_CRASH if terminated else self.reward_reverse if v < 0 else REWARD_STEP
+        if terminated:
+            reward = REWARD_CRASH
         return self._obs(), reward, terminated, truncated, self._info(COLLISION_NAMES[code])
 
     # One car: the same sensing and crash test as _Town._sense / _crash_code, with the
