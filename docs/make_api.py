@@ -41,6 +41,7 @@ SECTIONS = [
     ("qavoid.mlpq", "Q-learning with an MLP (Algorithm 2)"),
     ("qavoid.training", "Training"),
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
+    ("qavoid.policies", "Baseline policies"),
     ("qavoid.reproduce", "Reproducing the experiment grid"),
     ("qavoid.report", "The reproduction report"),
     ("qavoid.render", "Rendering"),

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 REVERSE = 1  # Action.REVERSE (qavoid.world); a literal here keeps this module numpy-only
+CELL_M = 10.0  # side of the squares that cells_visited counts, metres (a road is 7 m wide)
 
 
 def _ratio(num, den):
@@ -47,6 +48,9 @@ class Report:
         distance_km: distance driven, the sum of ``|speed| * dt`` over the steps (float, km).
         reverse_steps: steps on which the policy chose REVERSE (int).
         truncations: episodes cut at the World's ``max_steps`` without a crash (int).
+        cells_visited: distinct ``CELL_M`` x ``CELL_M`` (10 m x 10 m) squares of the town
+            that the car was in after a step, over all its episodes (int). Rocking on the
+            spot visits a handful; touring the town visits a hundred or more.
 
     Properties: ``precision``, ``recall``, ``f1`` (0.0 where a denominator is 0),
     ``net_forward_km`` (forwards minus backwards),
@@ -62,9 +66,10 @@ class Report:
     distance_km: float
     reverse_steps: int = 0
     truncations: int = 0
+    cells_visited: int = 0
 
     def __post_init__(self):
-        for name in ("steps", "tp", "fp", "fn", "reverse_steps", "truncations"):
+        for name in ("steps", "tp", "fp", "fn", "reverse_steps", "truncations", "cells_visited"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ValueError(f"Report.{name} must be an integer >= 0, got {v!r}")
@@ -137,7 +142,7 @@ class Report:
                "mean_km_between_crashes": self.mean_km_between_crashes,
                "reverse_steps": self.reverse_steps, "reverse_share": self.reverse_share,
                "net_forward_km": self.net_forward_km,
-               "truncations": self.truncations}
+               "truncations": self.truncations, "cells_visited": self.cells_visited}
         return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in out.items()}
 
     def __str__(self):
@@ -151,8 +156,13 @@ class Report:
             f"{self.precision:>10.4f} {self.recall:>8.4f} {self.f1:>8.4f}",
             f"crashes {self.crashes} in {self.distance_km:.3f} km: {per_km} per km, "
             f"mean distance between crashes {between}, reversing {100 * self.reverse_share:.1f}% of steps "
-            f"(net forward {self.net_forward_km:.3f} km)",
+            f"(net forward {self.net_forward_km:.3f} km), {self.cells_visited} cells of 10 m visited",
         ])
+
+    def summary(self):
+        """One line: crashes, net forward km, reverse share and cells beside F1 (what training prints)."""
+        return (f"F1 {self.f1:.4f}, crashes {self.crashes}, net forward {self.net_forward_km:.2f} km, "
+                f"reversing {100 * self.reverse_share:.0f}%, {self.cells_visited} cells")
 
 
 def evaluate(agent, world, steps=17_492, seed=None):
@@ -190,21 +200,29 @@ def evaluate(agent, world, steps=17_492, seed=None):
     finally:
         if saved is not None:
             rng.bit_generator.state = saved
-    tp, fp, fn, reverse_steps, truncations = counts
+    tp, fp, fn, reverse_steps, truncations, cells = counts
     # every action moves the car at the World's fixed speed, forwards or backwards
     distance_km = steps * abs(float(world.speed)) * float(world.dt) / 1000.0
     return Report(steps=steps, tp=tp, fp=fp, fn=fn, distance_km=distance_km,
-                  reverse_steps=reverse_steps, truncations=truncations)
+                  reverse_steps=reverse_steps, truncations=truncations, cells_visited=cells)
+
+
+def count_cells(xy):
+    """Distinct ``CELL_M``-metre squares holding the points ``xy`` (P, 2) metres: an int."""
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return len(np.unique(np.floor(xy / CELL_M).astype(np.int64), axis=0))
 
 
 def _drive(agent, world, steps, seed):
     """One car: (tp, fp, fn, reverse_steps, truncations) over ``steps`` greedy steps."""
     tp = fp = fn = reverse_steps = truncations = 0
+    xy = np.empty((steps, 2))
     obs, _ = world.reset(seed=seed)
-    for _ in range(steps):
+    for t in range(steps):
         action = agent.act(obs, explore=False)
         reverse_steps += action == REVERSE
         obs, _, terminated, truncated, info = world.step(action)
+        xy[t] = info["pose"][:2]
         collision = info["collision"]
         if collision == "obstacle":
             fp += 1
@@ -215,7 +233,7 @@ def _drive(agent, world, steps, seed):
         if terminated or truncated:
             truncations += truncated and not terminated
             obs, _ = world.reset()
-    return tp, fp, fn, int(reverse_steps), int(truncations)
+    return tp, fp, fn, int(reverse_steps), int(truncations), count_cells(xy)
 
 
 def _drive_batch(agent, world, steps, seed):
@@ -223,6 +241,7 @@ def _drive_batch(agent, world, steps, seed):
     n = world.n_cars
     counted = np.zeros(3, dtype=np.int64)  # tp, fp, fn
     reverse_steps = truncations = 0
+    xy = []
     obs, _ = world.reset(seed=seed)
     done = 0
     while done < steps:
@@ -232,6 +251,7 @@ def _drive_batch(agent, world, steps, seed):
         counted += np.bincount(info["collision"][:take].astype(np.int64), minlength=3)[:3]
         reverse_steps += int(np.count_nonzero(actions[:take] == REVERSE))
         truncations += int(np.count_nonzero(truncated[:take] & ~terminated[:take]))
+        xy.append(info["poses"][:take, :2])
         done += take
     tp, fp, fn = (int(c) for c in counted)
-    return tp, fp, fn, reverse_steps, truncations
+    return tp, fp, fn, reverse_steps, truncations, count_cells(np.concatenate(xy))
