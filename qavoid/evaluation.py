@@ -8,7 +8,12 @@ FP      a step that ended in a crash into an obstacle (``info["collision"] == "o
 FN      a step that ended in a crash into the road border (``"border"``)
 ======  ============================================================================
 
-Every step is exactly one of the three, so ``tp + fp + fn == steps``. From them::
+With traffic (the World options ``traffic`` and ``pedestrians``) a step may also end in a
+crash into another car (``"vehicle"``) or a pedestrian (``"pedestrian"``). Those are counted in
+their own fields, ``vehicle_crashes`` and ``pedestrian_crashes``, and are none of TP, FP or FN,
+so that FP and FN keep the paper's meaning. Every step is exactly one of these, so
+``tp + fp + fn + vehicle_crashes + pedestrian_crashes == steps`` (``tp + fp + fn == steps``
+without traffic). From them::
 
     precision = tp / (tp + fp)        recall = tp / (tp + fn)
     f1        = 2 * precision * recall / (precision + recall)
@@ -41,7 +46,7 @@ class Report:
     """Counts and scores of one evaluation (section 3.3 of the paper) plus driving metrics.
 
     Fields (the counts; everything else is computed from them):
-        steps: steps driven (int). ``tp + fp + fn == steps``.
+        steps: steps driven (int). ``tp + fp + fn + vehicle_crashes + pedestrian_crashes == steps``.
         tp: steps without a crash (int).
         fp: crashes into an obstacle (int).
         fn: crashes into the road border (int).
@@ -51,10 +56,12 @@ class Report:
         cells_visited: distinct ``CELL_M`` x ``CELL_M`` (10 m x 10 m) squares of the town
             that the car was in after a step, over all its episodes (int). Rocking on the
             spot visits a handful; touring the town visits a hundred or more.
+        vehicle_crashes: crashes into another car (int; 0 without traffic).
+        pedestrian_crashes: crashes into a pedestrian (int).
 
     Properties: ``precision``, ``recall``, ``f1`` (0.0 where a denominator is 0),
     ``net_forward_km`` (forwards minus backwards),
-    ``crashes`` (``fp + fn``), ``crashes_per_km``, ``mean_km_between_crashes``
+    ``crashes`` (``fp + fn + vehicle_crashes + pedestrian_crashes``), ``crashes_per_km``, ``mean_km_between_crashes``
     (``math.inf`` when there was no crash; ``None`` in :meth:`to_dict`, since JSON has no
     infinity) and ``reverse_share`` (``reverse_steps / steps``).
     """
@@ -67,16 +74,22 @@ class Report:
     reverse_steps: int = 0
     truncations: int = 0
     cells_visited: int = 0
+    vehicle_crashes: int = 0
+    pedestrian_crashes: int = 0
 
     def __post_init__(self):
-        for name in ("steps", "tp", "fp", "fn", "reverse_steps", "truncations", "cells_visited"):
+        for name in ("steps", "tp", "fp", "fn", "reverse_steps", "truncations", "cells_visited",
+                     "vehicle_crashes", "pedestrian_crashes"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
                 raise ValueError(f"Report.{name} must be an integer >= 0, got {v!r}")
             setattr(self, name, int(v))
-        if self.tp + self.fp + self.fn != self.steps:
-            raise ValueError(f"Report counts must add up: tp + fp + fn = {self.tp} + {self.fp} + "
-                             f"{self.fn} = {self.tp + self.fp + self.fn}, but steps = {self.steps}")
+        total = self.tp + self.fp + self.fn + self.vehicle_crashes + self.pedestrian_crashes
+        if total != self.steps:
+            raise ValueError(f"Report counts must add up: tp + fp + fn + vehicle_crashes + "
+                             f"pedestrian_crashes = {self.tp} + {self.fp} + {self.fn} + "
+                             f"{self.vehicle_crashes} + {self.pedestrian_crashes} = {total}, "
+                             f"but steps = {self.steps}")
         if self.reverse_steps > self.steps:
             raise ValueError(f"Report.reverse_steps ({self.reverse_steps}) cannot exceed steps ({self.steps})")
         d = float(self.distance_km)
@@ -104,8 +117,8 @@ class Report:
     # ---- driving metrics ------------------------------------------------------------------
     @property
     def crashes(self):
-        """Crashes of any kind: fp + fn."""
-        return self.fp + self.fn
+        """Crashes of any kind: fp + fn + vehicle_crashes + pedestrian_crashes."""
+        return self.fp + self.fn + self.vehicle_crashes + self.pedestrian_crashes
 
     @property
     def crashes_per_km(self):
@@ -142,7 +155,9 @@ class Report:
                "mean_km_between_crashes": self.mean_km_between_crashes,
                "reverse_steps": self.reverse_steps, "reverse_share": self.reverse_share,
                "net_forward_km": self.net_forward_km,
-               "truncations": self.truncations, "cells_visited": self.cells_visited}
+               "truncations": self.truncations, "cells_visited": self.cells_visited,
+               "vehicle_crashes": self.vehicle_crashes,
+               "pedestrian_crashes": self.pedestrian_crashes}
         return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in out.items()}
 
     def __str__(self):
@@ -150,18 +165,22 @@ class Report:
         between = "no crash" if math.isinf(between) else f"{between:.3f} km"
         per_km = self.crashes_per_km
         per_km = "inf" if math.isinf(per_km) else f"{per_km:.3f}"
+        movers = (f" ({self.vehicle_crashes} into cars, {self.pedestrian_crashes} into pedestrians)"
+                  if self.vehicle_crashes or self.pedestrian_crashes else "")
         return "\n".join([
             f"{'steps':>7} {'TP':>7} {'FP':>6} {'FN':>6} {'precision':>10} {'recall':>8} {'F1':>8}",
             f"{self.steps:>7d} {self.tp:>7d} {self.fp:>6d} {self.fn:>6d} "
             f"{self.precision:>10.4f} {self.recall:>8.4f} {self.f1:>8.4f}",
-            f"crashes {self.crashes} in {self.distance_km:.3f} km: {per_km} per km, "
+            f"crashes {self.crashes}{movers} in {self.distance_km:.3f} km: {per_km} per km, "
             f"mean distance between crashes {between}, reversing {100 * self.reverse_share:.1f}% of steps "
             f"(net forward {self.net_forward_km:.3f} km), {self.cells_visited} cells of 10 m visited",
         ])
 
     def summary(self):
         """One line: crashes, net forward km, reverse share and cells beside F1 (what training prints)."""
-        return (f"F1 {self.f1:.4f}, crashes {self.crashes}, net forward {self.net_forward_km:.2f} km, "
+        movers = (f" ({self.vehicle_crashes} cars, {self.pedestrian_crashes} pedestrians)"
+                  if self.vehicle_crashes or self.pedestrian_crashes else "")
+        return (f"F1 {self.f1:.4f}, crashes {self.crashes}{movers}, net forward {self.net_forward_km:.2f} km, "
                 f"reversing {100 * self.reverse_share:.0f}%, {self.cells_visited} cells")
 
 
@@ -171,7 +190,8 @@ def evaluate(agent, world, steps=17_492, seed=None):
     The car starts with ``world.reset(seed=seed)``; after a crash or a time-limit truncation
     it is reset (continuing the World's own generator) and counting goes on, so exactly
     ``steps`` steps are scored. A step is TP if the car did not crash on it, FP if it hit an
-    obstacle, FN if it hit the road border.
+    obstacle, FN if it hit the road border; a crash into another car or a pedestrian (with
+    traffic) is counted in ``vehicle_crashes`` or ``pedestrian_crashes``.
 
     Args:
         agent: anything with ``act(obs, explore=False) -> int`` (``act_batch`` for a BatchWorld).
@@ -200,11 +220,12 @@ def evaluate(agent, world, steps=17_492, seed=None):
     finally:
         if saved is not None:
             rng.bit_generator.state = saved
-    tp, fp, fn, reverse_steps, truncations, cells = counts
+    tp, fp, fn, vehicle, pedestrian, reverse_steps, truncations, cells = counts
     # every action moves the car at the World's fixed speed, forwards or backwards
     distance_km = steps * abs(float(world.speed)) * float(world.dt) / 1000.0
     return Report(steps=steps, tp=tp, fp=fp, fn=fn, distance_km=distance_km,
-                  reverse_steps=reverse_steps, truncations=truncations, cells_visited=cells)
+                  reverse_steps=reverse_steps, truncations=truncations, cells_visited=cells,
+                  vehicle_crashes=vehicle, pedestrian_crashes=pedestrian)
 
 
 def count_cells(xy):
@@ -214,8 +235,8 @@ def count_cells(xy):
 
 
 def _drive(agent, world, steps, seed):
-    """One car: (tp, fp, fn, reverse_steps, truncations) over ``steps`` greedy steps."""
-    tp = fp = fn = reverse_steps = truncations = 0
+    """One car: (tp, fp, fn, vehicle, pedestrian, reverse_steps, truncations, cells)."""
+    tp = fp = fn = vehicle = pedestrian = reverse_steps = truncations = 0
     xy = np.empty((steps, 2))
     obs, _ = world.reset(seed=seed)
     for t in range(steps):
@@ -228,18 +249,22 @@ def _drive(agent, world, steps, seed):
             fp += 1
         elif collision == "border":
             fn += 1
+        elif collision == "vehicle":
+            vehicle += 1
+        elif collision == "pedestrian":
+            pedestrian += 1
         else:
             tp += 1
         if terminated or truncated:
             truncations += truncated and not terminated
             obs, _ = world.reset()
-    return tp, fp, fn, int(reverse_steps), int(truncations), count_cells(xy)
+    return tp, fp, fn, vehicle, pedestrian, int(reverse_steps), int(truncations), count_cells(xy)
 
 
 def _drive_batch(agent, world, steps, seed):
     """Many cars (a BatchWorld, which resets crashed cars itself): the same counts."""
     n = world.n_cars
-    counted = np.zeros(3, dtype=np.int64)  # tp, fp, fn
+    counted = np.zeros(5, dtype=np.int64)  # by collision code: tp, fp, fn, vehicle, pedestrian
     reverse_steps = truncations = 0
     xy = []
     obs, _ = world.reset(seed=seed)
@@ -248,10 +273,10 @@ def _drive_batch(agent, world, steps, seed):
         actions = np.asarray(agent.act_batch(obs, explore=False))
         obs, _, terminated, truncated, info = world.step(actions)
         take = min(n, steps - done)
-        counted += np.bincount(info["collision"][:take].astype(np.int64), minlength=3)[:3]
+        counted += np.bincount(info["collision"][:take].astype(np.int64), minlength=5)[:5]
         reverse_steps += int(np.count_nonzero(actions[:take] == REVERSE))
         truncations += int(np.count_nonzero(truncated[:take] & ~terminated[:take]))
         xy.append(info["poses"][:take, :2])
         done += take
-    tp, fp, fn = (int(c) for c in counted)
-    return tp, fp, fn, reverse_steps, truncations, count_cells(np.concatenate(xy))
+    tp, fp, fn, vehicle, pedestrian = (int(c) for c in counted)
+    return tp, fp, fn, vehicle, pedestrian, reverse_steps, truncations, count_cells(np.concatenate(xy))

@@ -17,6 +17,8 @@ OBSTACLE = (220, 30, 30)       # parked cars, bins
 ROUNDABOUT = (40, 170, 60)     # the island
 CAR = (30, 80, 230)            # the learning car
 RAY = (255, 150, 0)
+TRAFFIC = (150, 70, 200)       # other cars (purple), World option traffic
+PEDESTRIAN = (0, 160, 170)     # pedestrians (teal), World option pedestrians
 
 
 def _pygame():
@@ -94,14 +96,17 @@ class Renderer:
                                max(2, int(round(r * self.scale))))
         return surf
 
-    def draw(self, poses, sensor_angles, distances, car_length, car_width):
+    def draw(self, poses, sensor_angles, distances, car_length, car_width, movers=None, n_traffic=0,
+             mover_size=(4.2, 1.7, 0.3)):
         """Draw the town with N cars and their sensor rays; return the frame, or show it.
 
         ``poses`` (N, 3) float: ``x_m, y_m, heading_rad`` of each car's centre.
         ``sensor_angles`` (S,) float array: ray angles in radians relative to the heading.
         ``distances`` (N, S) float: length in metres of each ray, measured from the middle of the
         car's front bumper (where the rays are drawn from). ``car_length`` and ``car_width`` are
-        in metres.
+        in metres. ``movers`` (M, 3): poses of moving obstacles, the first ``n_traffic`` of
+        them cars (``mover_size[:2]`` long and wide, in purple), the rest pedestrians
+        (circles of radius ``mover_size[2]``, in teal).
 
         Returns an (H, W, 3) uint8 RGB array (``(W, H) == self.size``), or None when the renderer
         has a window: then the frame is shown and the call waits to keep to ``fps`` frames/s.
@@ -111,6 +116,16 @@ class Renderer:
         surf.blit(self.background, (0, 0))
         hl, hw = car_length / 2, car_width / 2
         local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
+        if movers is not None:
+            ml, mw, mr = mover_size
+            box = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [ml / 2, mw / 2]
+            for k, (x, y, h) in enumerate(movers):
+                if k < n_traffic:
+                    c, s = np.cos(h), np.sin(h)
+                    pg.draw.polygon(surf, TRAFFIC, [tuple(p) for p in
+                                                    self.px(box @ np.array([[c, s], [-s, c]]) + [x, y])])
+                else:
+                    pg.draw.circle(surf, PEDESTRIAN, tuple(self.px([x, y])), max(2, int(round(mr * self.scale))))
         for (x, y, h), dist in zip(poses, distances):
             c, s = np.cos(h), np.sin(h)
             corners = local @ np.array([[c, s], [-s, c]]) + np.array([x, y])

@@ -80,6 +80,7 @@ class Movers:
         self.walks = np.zeros((n, npd), dtype=np.int64)
         self.radius = np.concatenate([np.full(nc, _CAR_RADIUS), np.full(npd, PEDESTRIAN_RADIUS_M)])
         self._poses = np.zeros((n, nc + npd, 3))
+        self._margin = np.concatenate([np.full(nc, 10.0), np.full(npd, 4.0)])   # see clearance
 
     @property
     def m(self):
@@ -191,17 +192,18 @@ class Movers:
         return self._poses
 
     # -- sensing and collisions ----------------------------------------------------------
-    def cast(self, origins, headings, offsets, max_range):
-        """Ray distances to the movers: origins (N, 2), headings (N,), offsets (U,) -> (N, U).
+    def cast(self, origins, headings, offsets, max_range, rows=None):
+        """Ray distances to the movers: origins (k, 2), headings (k,), offsets (U,) -> (k, U).
 
-        Rays leave row ``i``'s origin at ``headings[i] + offsets``; a ray that meets no mover
-        within ``max_range`` reads ``max_range``, one starting inside a body reads 0.
+        Rays leave the origin of row ``rows[i]`` (default: row i of all N) at ``headings[i] +
+        offsets``; a ray that meets no mover within ``max_range`` reads ``max_range``, one
+        starting inside a body reads 0.
         """
         n, u_count = len(origins), len(offsets)
         out = np.full(n * u_count, float(max_range))
         if self.m == 0:
             return out.reshape(n, u_count)
-        p = self._poses
+        p = self._poses if rows is None else self._poses[rows]
         fx, fy = p[..., 0] - origins[:, :1], p[..., 1] - origins[:, 1:]
         dist = np.hypot(fx, fy)
         rad = self.radius
@@ -226,15 +228,15 @@ class Movers:
         ray = order[k % u_count]
         rr, jj = r[pair], j[pair]
         angle = headings[rr] + offsets[ray]
-        t = self._ray_hits(origins[rr, 0], origins[rr, 1], angle, rr, jj)
+        t = self._ray_hits(origins[rr, 0], origins[rr, 1], angle, p[rr, jj], jj)
         np.minimum.at(out, rr * u_count + ray, np.minimum(t, max_range))
         return out.reshape(n, u_count)
 
-    def _ray_hits(self, ox, oy, angle, rr, jj):
-        """Distance along each ray to mover ``jj`` of row ``rr`` (inf: missed), (K,)."""
-        px, py, ph = self._poses[rr, jj, 0], self._poses[rr, jj, 1], self._poses[rr, jj, 2]
+    def _ray_hits(self, ox, oy, angle, pose, jj):
+        """Distance along each ray to the mover ``jj`` at ``pose`` (K, 3) (inf: missed), (K,)."""
+        px, py, ph = pose[:, 0], pose[:, 1], pose[:, 2]
         dx, dy = np.cos(angle), np.sin(angle)
-        t = np.full(len(rr), np.inf)
+        t = np.full(len(jj), np.inf)
         car = jj < self.nc
         if car.any():       # slab test in the box's frame
             c, s = np.cos(ph[car]), np.sin(ph[car])
@@ -291,8 +293,11 @@ class Movers:
         return out
 
     def clearance(self, rows, x, y):
-        """Distance (metres) from points (k, C) to the nearest car of their row ``rows`` (k,)."""
-        if self.nc == 0:
-            return np.full(np.shape(x), np.inf)
-        p = self._poses[rows, None, :self.nc]
-        return np.hypot(p[..., 0] - x[..., None], p[..., 1] - y[..., None]).min(axis=-1)
+        """How clear points (k, C) are of the movers of rows ``rows`` (k,), metres (k, C).
+
+        The least over movers of distance minus a margin (10 m from a car, 4 m from a
+        pedestrian); >= 0 means clear.
+        """
+        p = self._poses[rows, None, :, :2]
+        d = np.hypot(p[..., 0] - x[..., None], p[..., 1] - y[..., None]) - self._margin
+        return d.min(axis=-1)

@@ -49,6 +49,9 @@ DEFAULT_OPTIONS = {
     "car_width": 1.8,       # m
     "layout_seed": None,    # seed of the town for layout="random"
     "px_per_m": 4.0,        # rendering scale
+    "traffic": 0,           # other cars driving the roads (qavoid.traffic), per learning car
+    "pedestrians": 0,       # pedestrians crossing the roads, per learning car
+    "obs_history": 1,       # the observation stacks the last k readings, newest first
 }
 
 REWARD_STEP = 5.0       # every step without a crash (paper, section 3)
@@ -80,8 +83,9 @@ def step_reward(reward, v, w, dt, speed, turn_rate, reward_reverse=REWARD_STEP):
     return REWARD_STEP * (np.asarray(v) / speed - turned)
 
 # collision codes in BatchWorld's info["collision"]
-NO_CRASH, CRASH_OBSTACLE, CRASH_BORDER = 0, 1, 2
-COLLISION_NAMES = {NO_CRASH: None, CRASH_OBSTACLE: "obstacle", CRASH_BORDER: "border"}
+NO_CRASH, CRASH_OBSTACLE, CRASH_BORDER, CRASH_VEHICLE, CRASH_PEDESTRIAN = 0, 1, 2, 3, 4
+COLLISION_NAMES = {NO_CRASH: None, CRASH_OBSTACLE: "obstacle", CRASH_BORDER: "border",
+                   CRASH_VEHICLE: "vehicle", CRASH_PEDESTRIAN: "pedestrian"}
 # crash code by (shape kind + 1): index 0 is kind -1, nothing hit
 _CODE_OF_KIND = np.zeros(max(BORDER, OBSTACLE) + 2, dtype=np.int8)
 _CODE_OF_KIND[BORDER + 1], _CODE_OF_KIND[OBSTACLE + 1] = CRASH_BORDER, CRASH_OBSTACLE
@@ -142,10 +146,11 @@ def _check_options(options):
     c = opts["cone_deg"]
     if not isinstance(c, (int, float, np.integer, np.floating)) or not 0 <= c < 180:
         raise ValueError(f"option cone_deg must be a number in [0, 180), got {c!r}")
-    for name in ("max_steps", "rays_per_sensor"):
+    for name, least in (("max_steps", 1), ("rays_per_sensor", 1), ("obs_history", 1),
+                        ("traffic", 0), ("pedestrians", 0)):
         v = opts[name]
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"option {name} must be an integer >= 1, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
+            raise ValueError(f"option {name} must be an integer >= {least}, got {v!r}")
         opts[name] = int(v)
     return opts
 
@@ -167,7 +172,8 @@ class _Town:
         self.layout = make_layout(layout, opts["layout_seed"])
         self.sensor_angles = _check_sensors(sensors)
         self.n_sensors = len(self.sensor_angles)
-        self.obs_dim = self.n_sensors
+        self.obs_history = opts["obs_history"]
+        self.obs_dim = self.n_sensors * self.obs_history
         self.n_actions = len(Action)
         self.dt = opts["dt"]
         self.speed = opts["speed"]
@@ -201,6 +207,7 @@ class _Town:
         self._chord = self._v * self.dt * np.sinc(self._w * self.dt / (2 * np.pi))
         self._half_turn = self._w * self.dt / 2
         self._turn = self._w * self.dt
+        self._movers = None     # made by _make_movers once the number of cars is known
         self._reward_of_action = step_reward(self.reward, self._v, self._w, self.dt, self.speed,
                                              self.turn_rate, self.reward_reverse)
         self._spawn = self._spawn_pool()
@@ -211,11 +218,17 @@ class _Town:
         self._renderer = None
 
     # -- the car and its sensors --------------------------------------------------------
-    def _sense(self, x, y, heading, noisy=True):
-        """Sensor readings in metres, (N, n_sensors) float64, for cars at (x, y, heading) (N,)."""
+    def _sense(self, x, y, heading, noisy=True, rows=None):
+        """Sensor readings in metres, (N, n_sensors) float64, for cars at (x, y, heading) (N,).
+
+        With traffic, the rays also meet the movers of cars ``rows`` (default: all, in order).
+        """
         half = self.car_length / 2
         origins = np.stack([x + half * np.cos(heading), y + half * np.sin(heading)], axis=1)
-        d = self.scene.cast_fan(origins, heading, self._ray_offsets)[:, self._ray_of].min(axis=2)
+        d = self.scene.cast_fan(origins, heading, self._ray_offsets)
+        if self._movers is not None:
+            d = np.minimum(d, self._movers.cast(origins, heading, self._ray_offsets, self.max_range, rows))
+        d = d[:, self._ray_of].min(axis=2)
         return self._add_noise(d) if noisy else d
 
     def _add_noise(self, d):
@@ -225,10 +238,49 @@ class _Town:
         return d
 
     def _crash_code(self, x, y, heading):
-        """0 no crash, 1 obstacle, 2 border, (N,) int8, for the car body at (x, y, heading)."""
+        """0 no crash, 1 obstacle, 2 border, 3 vehicle, 4 pedestrian, (N,) int8, for the car body
+        at (x, y, heading); the static town counts first."""
         kind = self.scene.collide_boxes(np.stack([x, y], axis=1), heading,
                                         self.car_length, self.car_width)
-        return _CODE_OF_KIND[kind + 1]
+        code = _CODE_OF_KIND[kind + 1]
+        if self._movers is not None:
+            hit = self._movers.collide(x, y, heading, self.car_length, self.car_width)
+            code = np.where((code == NO_CRASH) & (hit > 0), hit + CRASH_BORDER, code).astype(np.int8)
+        return code
+
+    # -- moving obstacles (qavoid.traffic): the one place where they join the World ---------
+    # Each car has its own movers (row i of Movers belongs to car i), drawn anew from the
+    # World's generator whenever the car's episode starts; they move before the car does in
+    # every step, and the car's rays and body meet them in _sense and _crash_code.
+    def _make_movers(self, n_cars):
+        if self.options["traffic"] or self.options["pedestrians"]:
+            from qavoid.traffic import Movers
+
+            self._movers = Movers(self.layout, self.options["traffic"], self.options["pedestrians"], n_cars)
+
+    def _start_with_movers(self, rows, pose=None):
+        """Draw the movers of cars ``rows`` (k,), then their start poses (k, 3) and readings.
+
+        The movers come first, so a given ``pose`` (one car) keeps their seeded start. A start
+        is drawn from the pool among 8 candidates: the first with no other car within 10 m and
+        no pedestrian within 4 m (or the clearest).
+        """
+        self._movers.reset(self._rng, rows)
+        if pose is not None:
+            poses = np.asarray(pose, dtype=np.float64).reshape(1, 3)
+        else:
+            cand = self._rng.integers(len(self._spawn), size=(len(rows), 8))
+            clear = self._movers.clearance(rows, self._spawn[cand, 0], self._spawn[cand, 1])
+            pick = np.where((clear >= 0).any(axis=1), np.argmax(clear >= 0, axis=1), np.argmax(clear, axis=1))
+            start = cand[np.arange(len(rows)), pick]
+            poses = self._spawn[start]
+            # the town's readings looked up, the movers' cast
+            half = self.car_length / 2
+            origins = poses[:, :2] + half * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+            moving = self._movers.cast(origins, poses[:, 2], self._ray_offsets, self.max_range, rows)
+            d = np.minimum(self._spawn_distances[start], moving[:, self._ray_of].min(axis=2))
+            return poses, self._add_noise(d)
+        return poses, self._sense(poses[:, 0], poses[:, 1], poses[:, 2], rows=rows)
 
     def _spawn_pool(self):
         """Valid start poses (M, 3): on a road centre line, heading along it, clear ahead.
@@ -275,8 +327,17 @@ class _Town:
             self._renderer = Renderer(self.layout, self.options["px_per_m"],
                                       window=self.render_mode == "human",
                                       fps=self.metadata["render_fps"])
-        return self._renderer.draw(poses, self.sensor_angles, distances,
-                                   self.car_length, self.car_width)
+        if self._movers is None:
+            return self._renderer.draw(poses, self.sensor_angles, distances,
+                                       self.car_length, self.car_width)
+        from qavoid.roads import CAR_LENGTH_M, CAR_WIDTH_M
+        from qavoid.traffic import PEDESTRIAN_RADIUS_M
+
+        # the movers of the first car (each car has its own)
+        return self._renderer.draw(poses, self.sensor_angles, distances, self.car_length,
+                                   self.car_width, movers=self._movers.poses()[0],
+                                   n_traffic=self._movers.nc,
+                                   mover_size=(CAR_LENGTH_M, CAR_WIDTH_M, PEDESTRIAN_RADIUS_M))
 
     def close(self):
         """Release the renderer (and close its window in "human" mode)."""
@@ -365,8 +426,10 @@ class World(_Town):
         self._reward_list = self._reward_of_action.tolist()
         self._pose = None          # (x, y, heading) floats; None until reset
         self._distances = None
+        self._history = None       # (obs_history, n_sensors) readings, newest first (obs_history > 1)
         self._steps = 0
         self._done = False
+        self._make_movers(1)
 
     def reset(self, seed=None, options=None):
         """Start a new episode. Returns ``(obs, info)``.
@@ -382,16 +445,22 @@ class World(_Town):
             if not isinstance(options, dict) or set(options) - {"pose"}:
                 raise ValueError(f"reset options must be None or a dict with key 'pose', got {options!r}")
             pose = options.get("pose")
-        if pose is None:
+        if pose is not None:
+            p = np.asarray(pose, dtype=np.float64)
+            if p.shape != (3,) or not np.all(np.isfinite(p)):
+                raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
+        if self._movers is not None:
+            poses, d = self._start_with_movers(np.zeros(1, dtype=np.int64), pose)
+            (x, y, h), self._distances = poses[0], d[0]
+        elif pose is None:
             i = self._rng.integers(len(self._spawn))
             x, y, h = self._spawn[i]
             self._distances = self._add_noise(self._spawn_distances[i].copy())
         else:
-            p = np.asarray(pose, dtype=np.float64)
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
-                raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
             x, y, h = p
             self._distances = self._sense_one(float(x), float(y), float(h))
+        if self.obs_history > 1:
+            self._history = np.repeat(self._distances[None, :], self.obs_history, axis=0)
         self._pose = (float(x), float(y), float(h))
         self._steps = 0
         self._done = False
@@ -425,6 +494,8 @@ class World(_Town):
             raise RuntimeError("call reset() before step()")
         if self._done:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
+        if self._movers is not None:
+            self._movers.step(self.dt)
         x, y, h = self._pose
         # the arc of the per-action constants in _Town, in scalar maths (faster for one car)
         chord = v * self.dt * (1.0 if w == 0 else math.sin(w * self.dt / 2) / (w * self.dt / 2))
@@ -434,6 +505,8 @@ class World(_Town):
         self._pose = (x, y, h)
         code = self._crash_one(x, y, h)
         self._distances = self._sense_one(x, y, h)
+        if self.obs_history > 1:
+            self._history = np.concatenate([self._distances[None, :], self._history[:-1]])
         self._steps += 1
         terminated = code != NO_CRASH
         truncated = (not terminated) and self._steps >= self.max_steps
@@ -447,7 +520,10 @@ class World(_Town):
     def _sense_one(self, x, y, h):
         half = self.car_length / 2
         origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
-        d = self.scene.cast(origin, h + self._ray_offsets[None, :])[0][self._ray_of].min(axis=1)
+        d = self.scene.cast(origin, h + self._ray_offsets[None, :])
+        if self._movers is not None:
+            d = np.minimum(d, self._movers.cast(origin, np.array([h]), self._ray_offsets, self.max_range))
+        d = d[0][self._ray_of].min(axis=1)
         if self.noise_std > 0:
             d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
         return d
@@ -455,7 +531,12 @@ class World(_Town):
     def _crash_one(self, x, y, h):
         kind = int(self.scene.collide_boxes(np.array([[x, y]]), np.array([h]),
                                             self.car_length, self.car_width)[0])
-        return int(_CODE_OF_KIND[kind + 1])
+        code = int(_CODE_OF_KIND[kind + 1])
+        if code == NO_CRASH and self._movers is not None:
+            hit = int(self._movers.collide(np.array([x]), np.array([y]), np.array([h]),
+                                           self.car_length, self.car_width)[0])
+            code = hit + CRASH_BORDER if hit else NO_CRASH
+        return code
 
     def _check_action(self, action):
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
@@ -471,12 +552,16 @@ class World(_Town):
         return int(action)
 
     def _obs(self):
-        return np.divide(self._distances, self.max_range, dtype=np.float32)
+        d = self._distances if self._history is None else self._history.ravel()
+        return np.divide(d, self.max_range, dtype=np.float32)
 
     def _info(self, collision):
         # _distances is a fresh array every step, so handing it out needs no copy
-        return {"distances": self._distances, "collision": collision,
+        info = {"distances": self._distances, "collision": collision,
                 "pose": self._pose, "steps": self._steps}
+        if self._movers is not None:
+            info["movers"] = self._movers.poses()[0].copy()
+        return info
 
     @property
     def pose(self):
@@ -493,8 +578,11 @@ class World(_Town):
         x, y, h = self._pose
         half = self.car_length / 2
         origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
-        cone = h + np.radians([[-7.5, 0.0, 7.5]])
-        return float(self.scene.cast(origin, cone).min())
+        cone = np.radians([-7.5, 0.0, 7.5])
+        d = self.scene.cast(origin, h + cone[None, :]).min()
+        if self._movers is not None:
+            d = min(d, self._movers.cast(origin, np.array([h]), cone, self.max_range).min())
+        return float(d)
 
     def render(self):
         """Draw the town, the car and its sensor rays.
@@ -533,7 +621,9 @@ class BatchWorld(_Town):
         self.n_cars = int(n_cars)
         self._poses = None
         self._distances = None
+        self._history = None    # (N, obs_history, n_sensors) readings, newest first (obs_history > 1)
         self._steps = np.zeros(self.n_cars, dtype=np.int64)
+        self._make_movers(self.n_cars)
 
     def reset(self, seed=None, options=None):
         """Start every car anew. Returns ``(obs (N, obs_dim) float32, info)``."""
@@ -542,12 +632,19 @@ class BatchWorld(_Town):
             raise ValueError(f"BatchWorld.reset takes no options, got {options!r}")
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        start = self._rng.integers(len(self._spawn), size=self.n_cars)
-        self._poses = self._spawn[start]
+        if self._movers is not None:
+            self._poses, self._distances = self._start_with_movers(np.arange(self.n_cars))
+        else:
+            start = self._rng.integers(len(self._spawn), size=self.n_cars)
+            self._poses = self._spawn[start]
+            self._distances = self._add_noise(self._spawn_distances[start])
         self._steps[:] = 0
-        self._distances = self._add_noise(self._spawn_distances[start])
-        return self._obs(self._distances), {"distances": self._distances.copy(),
-                                            "poses": self._poses.copy()}
+        if self.obs_history > 1:
+            self._history = np.repeat(self._distances[:, None, :], self.obs_history, axis=1)
+        info = {"distances": self._distances.copy(), "poses": self._poses.copy()}
+        if self._movers is not None:
+            info["movers"] = self._movers.poses().copy()
+        return self._obs(self._distances), info
 
     def step(self, actions):
         """Step every car by its action. See the class docstring for what is returned."""
@@ -560,6 +657,8 @@ class BatchWorld(_Town):
         if a.size and (a.min() < 0 or a.max() > 3):
             bad = a[(a < 0) | (a > 3)][0]
             raise ValueError(f"actions must be in 0..3 (FORWARD, REVERSE, LEFT, RIGHT), got {bad!r}")
+        if self._movers is not None:
+            self._movers.step(self.dt)
         p = self._poses
         # the exact arc of one dt (see _Town.__init__), its per-action constants looked up
         mid = p[:, 2] + self._half_turn[a]
@@ -574,24 +673,38 @@ class BatchWorld(_Town):
         terminated = code != NO_CRASH
         truncated = ~terminated & (self._steps >= self.max_steps)
         rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
+        if self.obs_history > 1:
+            self._history = np.concatenate([distances[:, None, :], self._history[:, :-1]], axis=1)
         final_obs = self._obs(distances)
         info = {"final_obs": final_obs, "distances": distances, "collision": code,
                 "poses": p.copy(), "steps": self._steps.copy()}
+        if self._movers is not None:
+            info["movers"] = self._movers.poses().copy()
         obs = final_obs.copy()
         done = terminated | truncated
         if done.any():
             idx = np.flatnonzero(done)
-            start = self._rng.integers(len(self._spawn), size=len(idx))
-            p[idx] = self._spawn[start]
+            if self._movers is not None:
+                p[idx], d_new = self._start_with_movers(idx)
+            else:
+                start = self._rng.integers(len(self._spawn), size=len(idx))
+                p[idx] = self._spawn[start]
+                d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
             self._steps[idx] = 0
-            d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
-            obs[idx] = self._obs(d_new)
             distances = distances.copy()
             distances[idx] = d_new
+            if self.obs_history > 1:
+                self._history[idx] = d_new[:, None, :]
+            obs[idx] = self._obs(d_new, idx)
         self._distances = distances
         return obs, rewards, terminated, truncated, info
 
-    def _obs(self, distances):
+    def _obs(self, distances, rows=None):
+        """Observations (k, obs_dim) float32 of the readings ``distances`` (k, n_sensors) of cars
+        ``rows`` (default all): with obs_history > 1, of their stacked history (newest first)."""
+        if self._history is not None:
+            h = self._history if rows is None else self._history[rows]
+            distances = h.reshape(len(h), -1)
         return np.divide(distances, self.max_range, dtype=np.float32)
 
     @property
