@@ -1,0 +1,176 @@
+"""The World with moving obstacles (options traffic, pedestrians) and stacked readings (obs_history)."""
+
+import numpy as np
+import pytest
+
+from qavoid import BatchWorld, World
+from qavoid.evaluation import evaluate
+from qavoid.roads import CAR_LENGTH_M
+from qavoid.traffic import WALK_EDGE_M
+
+
+def _run_world(world, actions):
+    out = []
+    obs, info = world.reset()
+    out.append((obs, info))
+    for a in actions:
+        obs, r, te, tr, info = world.step(int(a))
+        out.append((obs, r, te, tr, info))
+        if te or tr:
+            out.append(world.reset())
+    return out
+
+
+def _same(a, b):
+    """Bit-identical nested results (arrays, numbers, dicts, tuples)."""
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and np.array_equal(a, b)
+    return type(a) is type(b) and a == b
+
+
+@pytest.mark.parametrize("layout", ["train", "test"])
+def test_no_traffic_and_one_reading_is_exactly_the_static_world(layout):
+    actions = np.random.default_rng(0).integers(0, 4, 300)
+    plain = _run_world(World(layout=layout, seed=4, noise_std=0.1), actions)
+    zero = _run_world(World(layout=layout, seed=4, noise_std=0.1, traffic=0, pedestrians=0,
+                            obs_history=1), actions)
+    assert _same(plain, zero)
+    assert all("movers" not in step[-1] for step in zero)
+    batch_actions = np.random.default_rng(1).integers(0, 4, (60, 8))
+    runs = []
+    for options in ({}, {"traffic": 0, "pedestrians": 0, "obs_history": 1}):
+        world = BatchWorld(layout=layout, n_cars=8, seed=4, noise_std=0.1, **options)
+        runs.append([world.reset()] + [world.step(a) for a in batch_actions])
+    assert _same(runs[0], runs[1])
+
+
+def _lane_mover(world, seed):
+    """A seeded start whose car 0 drives a straight stretch of lane with room ahead."""
+    for s in range(seed, seed + 200):
+        _, info = world.reset(seed=s)
+        movers = world._movers
+        net = movers.net
+        for j in range(movers.nc):
+            p, along = movers.piece[0, j], movers.s[0, j]
+            x, y, h = info["movers"][j]
+            straight = min(abs(np.sin(h)), abs(np.cos(h))) < 1e-9
+            if net.is_lane[p] and straight and along > 12.0 and net.length[p] - along > 12.0:
+                return s, j
+    raise AssertionError("no car on a straight lane")
+
+
+def test_a_car_placed_behind_a_slower_car_reads_it_ahead_and_crashes_into_it():
+    world = World(layout="train", sensors=7, seed=0, traffic=5)
+    seed, j = _lane_mover(world, 0)
+    _, info = world.reset(seed=seed)
+    x, y, h = info["movers"][j]
+    behind = (x - 6.0 * np.cos(h), y - 6.0 * np.sin(h), h)        # 6 m behind, same lane
+    obs, info2 = world.reset(seed=seed, options={"pose": behind})
+    np.testing.assert_array_equal(info2["movers"], info["movers"])  # movers keep their start
+    front = list(world.sensor_angles).index(0.0)
+    gap = 6.0 - (4.5 + CAR_LENGTH_M) / 2                           # bumper to bumper
+    assert info2["distances"][front] == pytest.approx(gap, abs=1e-9)
+    for step in range(10):
+        obs, reward, terminated, truncated, info = world.step(0)   # FORWARD
+        if terminated:
+            break
+        assert info["distances"][front] < 6.0
+    assert terminated and info["collision"] == "vehicle" and reward == -500.0
+    assert step < 10
+
+
+def test_pedestrians_crossing_into_a_rocking_car_are_hit_as_pedestrian():
+    world = World(layout="train", sensors=7, seed=0, pedestrians=1)
+    _, info = world.reset(seed=2)
+    movers = world._movers
+    cx, cy, nx, ny = movers.net.crossings[movers.crossing[0, 0]]
+    heading = np.arctan2(nx, -ny)                      # along the road, across the crossing
+    world.reset(seed=2, options={"pose": (cx, cy, heading)})
+    for step in range(400):                            # rock FORWARD / REVERSE on the crossing
+        obs, reward, terminated, truncated, info = world.step(step % 2)
+        if terminated:
+            break
+    assert terminated and info["collision"] == "pedestrian" and reward == -500.0
+    # the pedestrian was walking on the road when it happened
+    ped = info["movers"][0]
+    lateral = (ped[0] - cx) * nx + (ped[1] - cy) * ny
+    assert abs(lateral) < WALK_EDGE_M
+
+
+def test_same_seed_and_actions_give_the_same_movers_readings_and_rewards():
+    actions = np.random.default_rng(5).integers(0, 4, 300)
+    runs = [_run_world(World(layout="test", seed=9, traffic=8, pedestrians=6), actions)
+            for _ in range(2)]
+    assert _same(runs[0], runs[1])
+    other = _run_world(World(layout="test", seed=10, traffic=8, pedestrians=6), actions)
+    assert not np.array_equal(runs[0][0][1]["movers"], other[0][1]["movers"])
+
+
+def test_batch_of_one_matches_the_world_with_traffic():
+    actions = np.random.default_rng(6).integers(0, 4, 200)
+    world = World(layout="train", seed=3, traffic=10, pedestrians=10)
+    batch = BatchWorld(layout="train", n_cars=1, seed=3, traffic=10, pedestrians=10)
+    obs, info = world.reset()
+    bobs, binfo = batch.reset()
+    np.testing.assert_allclose(bobs[0], obs, atol=1e-6)
+    np.testing.assert_array_equal(binfo["movers"][0], info["movers"])
+    for a in actions:
+        obs, r, te, tr, info = world.step(int(a))
+        bobs, br, bte, btr, binfo = batch.step(np.array([a]))
+        np.testing.assert_allclose(binfo["final_obs"][0], obs, atol=1e-6)
+        np.testing.assert_array_equal(binfo["movers"][0], info["movers"])
+        assert (br[0], bool(bte[0]), bool(btr[0])) == (r, te, tr)
+        if te or tr:
+            obs, info = world.reset()
+            np.testing.assert_allclose(bobs[0], obs, atol=1e-6)
+
+
+def test_batched_crashes_with_traffic_carry_their_codes_and_evaluate_counts_them():
+    world = BatchWorld(layout="train", n_cars=32, seed=0, traffic=20, pedestrians=10)
+    world.reset()
+    codes = np.zeros(5, dtype=np.int64)
+    for a in np.random.default_rng(0).integers(0, 4, (150, 32)):
+        obs, r, te, tr, info = world.step(a)
+        codes += np.bincount(info["collision"], minlength=5)
+        assert info["movers"].shape == (32, 30, 3)
+        assert np.array_equal(te, info["collision"] > 0)
+        assert (r[info["collision"] >= 3] == -500.0).all()
+    assert codes[3] > 0                                 # random drivers do hit other cars
+
+    class Forward:
+        def act(self, obs, explore=False):
+            return 0
+
+    report = evaluate(Forward(), World(layout="train", seed=1, traffic=20), steps=600)
+    assert report.vehicle_crashes > 0
+    assert report.tp + report.fp + report.fn + report.vehicle_crashes + report.pedestrian_crashes == 600
+    assert "into cars" in str(report)
+
+
+def test_obs_history_stacks_the_last_readings_newest_first():
+    world = World(layout="train", sensors=5, seed=1, obs_history=3)
+    assert world.obs_dim == 15
+    obs, info = world.reset()
+    np.testing.assert_array_equal(obs.reshape(3, 5), np.tile(obs[:5], (3, 1)))
+    readings = [info["distances"]] * 3
+    for a in (0, 0, 2, 0):
+        obs, _, te, _, info = world.step(a)
+        readings.insert(0, info["distances"])
+        np.testing.assert_array_equal(obs, np.divide(np.concatenate(readings[:3]), world.max_range,
+                                                     dtype=np.float32))
+    batch = BatchWorld(layout="train", sensors=5, n_cars=4, seed=1, obs_history=2)
+    obs, _ = batch.reset()
+    assert obs.shape == (4, 10)
+    prev = obs[:, :5]
+    obs, _, te, tr, info = batch.step(np.zeros(4, dtype=np.int64))
+    np.testing.assert_array_equal(info["final_obs"][:, 5:], prev)
+
+
+def test_bad_traffic_options_are_refused_with_the_accepted_values():
+    for name, value in (("traffic", -1), ("pedestrians", 1.5), ("obs_history", 0)):
+        with pytest.raises(ValueError, match=f"option {name} must be an integer"):
+            World(**{name: value})
