@@ -3,7 +3,9 @@
 Run ``python benchmarks/bench_world.py`` (``--quick`` for fewer repeats). Targets on the
 2-core reference machine (issue "The urban World"): one car >= 20,000 steps/s, batched
 >= 300,000 car-steps/s at N=256, and the grid-indexed ray cast >= 5x the all-pairs formula
-on a ~700-segment town (that part is ``bench_geometry.py``, run from here too).
+on a ~700-segment town (that part is ``bench_geometry.py``, run from here too). With moving
+obstacles (``traffic=10, pedestrians=10`` per car), the batched step should keep at least 50%
+of the static batched step's car-steps/s; both are measured in the same run, alternately.
 
 Actions are uniformly random, so cars crash often and the reset path is included.
 """
@@ -37,8 +39,8 @@ def single_car_steps_per_s(steps, layout="train", sensors=7, repeats=3):
     return best
 
 
-def batched_car_steps_per_s(calls, n_cars=256, layout="train", sensors=7, repeats=3):
-    world = BatchWorld(layout=layout, sensors=sensors, n_cars=n_cars, seed=0)
+def batched_car_steps_per_s(calls, n_cars=256, layout="train", sensors=7, repeats=3, **options):
+    world = BatchWorld(layout=layout, sensors=sensors, n_cars=n_cars, seed=0, **options)
     actions = np.random.default_rng(0).integers(0, 4, (calls, n_cars))
     best = 0.0
     for _ in range(repeats):
@@ -62,6 +64,14 @@ def main():
         b = batched_car_steps_per_s(calls, 256, layout)
         print(f"{layout:5s}: World.step one car {s:10,.0f} steps/s (target 20,000)   "
               f"BatchWorld N=256 {b:10,.0f} car-steps/s (target 300,000)")
+    # static and traffic steps alternately, so the shared machine's load hits both alike
+    static, moving = [], []
+    for _ in range(3):
+        static.append(batched_car_steps_per_s(calls, 256, "train", repeats=1))
+        moving.append(batched_car_steps_per_s(calls, 256, "train", repeats=1, traffic=10, pedestrians=10))
+    print(f"train: BatchWorld N=256 static {max(static):10,.0f} car-steps/s, with traffic=10, "
+          f"pedestrians=10 {max(moving):10,.0f} car-steps/s: {100 * max(moving) / max(static):.0f}% "
+          f"(target 50%)")
     print("ray casting (bench_geometry):")
     bench_geometry.print_report(bench_geometry.run(quick=args.quick))
 

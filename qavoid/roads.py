@@ -49,7 +49,8 @@ class RoadNetwork:
     Attributes
     ----------
     points : (T, 2) float64, every piece's samples, piece ``p`` at ``base[p] .. base[p] + nseg[p]``
-    heading : (T,) float64, heading (rad) of the step from each sample to the next
+    step : (T, 2) float64, from each sample to the next (metres)
+    heading : (T,) float64, heading (rad) of that step
     base, nseg : (P,) int64; spacing, length : (P,) float64 metres
     successors : (P, 3) int64, padded with -1; n_successors : (P,) int64
     is_lane : (P,) bool
@@ -60,6 +61,7 @@ class RoadNetwork:
     """
 
     points: np.ndarray
+    step: np.ndarray
     heading: np.ndarray
     base: np.ndarray
     nseg: np.ndarray
@@ -73,13 +75,13 @@ class RoadNetwork:
     crossings: np.ndarray
 
     def locate(self, piece, s):
-        """Poses at ``s`` metres along ``piece`` (same-shape int and float arrays): x, y, heading."""
-        i = np.minimum((s / self.spacing[piece]).astype(np.int64), self.nseg[piece] - 1)
-        frac = s / self.spacing[piece] - i
+        """Poses at ``s`` metres along ``piece`` (same-shape int and float arrays):
+        ``xy`` (..., 2) and heading (...)."""
+        f = s / self.spacing[piece]
+        i = np.minimum(f.astype(np.int64), self.nseg[piece] - 1)
+        frac = f - i
         i += self.base[piece]
-        p0, p1 = self.points[i], self.points[i + 1]
-        xy = p0 + frac[..., None] * (p1 - p0)
-        return xy[..., 0], xy[..., 1], self.heading[i]
+        return self.points[i] + frac[..., None] * self.step[i], self.heading[i]
 
 
 def _bezier(p0, u0, p3, u3):
@@ -248,7 +250,7 @@ def _pack(paths, kinds, succ, crossing_of, crossing_s, crossings):
         successors[p, :len(s)] = s
     nseg = np.array(nseg, dtype=np.int64)
     spacing = np.array(spacing)
-    return RoadNetwork(points=points, heading=heading, base=np.array(base, dtype=np.int64),
+    return RoadNetwork(points=points, step=d, heading=heading, base=np.array(base, dtype=np.int64),
                        nseg=nseg, spacing=spacing, length=nseg * spacing, successors=successors,
                        n_successors=np.array([len(s) for s in succ], dtype=np.int64),
                        is_lane=np.array([k == "lane" for k in kinds]),

@@ -71,6 +71,13 @@ class Movers:
         self.speed = np.zeros((n, nc))
         self.choice = np.zeros((n, nc, CHOICES))
         self.turns = np.zeros((n, nc), dtype=np.int64)
+        # of the piece each car is on (see _enter): the next piece, length, crossing
+        self.nxt = np.zeros((n, nc), dtype=np.int64)
+        self.plen = np.zeros((n, nc))
+        self.cross_id = np.zeros((n, nc), dtype=np.int64)
+        self.cross_s = np.zeros((n, nc))
+        self._rows = np.arange(n)[:, None]
+        self._row_base = self._rows * len(net.length)     # (row, piece) -> row * P + piece
         self.crossing = np.zeros((n, npd), dtype=np.int64)
         self.lateral = np.zeros((n, npd))      # metres along the crossing's normal
         self.direction = np.ones((n, npd))     # +1 / -1 along the normal
@@ -80,6 +87,9 @@ class Movers:
         self.walks = np.zeros((n, npd), dtype=np.int64)
         self.radius = np.concatenate([np.full(nc, _CAR_RADIUS), np.full(npd, PEDESTRIAN_RADIUS_M)])
         self._poses = np.zeros((n, nc + npd, 3))
+        # the heading of a pedestrian on crossing c walking -normal (column 0) or +normal (1)
+        ang = np.arctan2(net.crossings[:, 3], net.crossings[:, 2])
+        self._walk_heading = np.stack([(ang + 2 * np.pi) % (2 * np.pi) - np.pi, ang], axis=1)
         self._margin = np.concatenate([np.full(nc, 10.0), np.full(npd, 4.0)])   # see clearance
 
     @property
@@ -90,24 +100,37 @@ class Movers:
     def reset(self, rng, rows):
         """Draw the movers of ``rows`` ((k,) int) anew from ``rng``, always in the same order."""
         rows = np.asarray(rows, dtype=np.int64)
-        k = len(rows)
-        if self.nc:
-            keys = rng.random((k, len(self._slot_piece)))
-            slot = np.argsort(keys, axis=1)[:, :self.nc]         # distinct slots per row
+        k, nc, npd, n_slots = len(rows), self.nc, self.npd, len(self._slot_piece)
+        # one draw of uniforms per row, cut into the pieces below (one call: resets are frequent)
+        u = rng.random((k, n_slots + nc * (1 + CHOICES) + npd * (4 + CHOICES))) if nc or npd else None
+        if nc:
+            slot = np.argsort(u[:, :n_slots], axis=1)[:, :nc]     # distinct slots per row
             self.piece[rows] = self._slot_piece[slot]
             self.s[rows] = self._slot_s[slot]
-            self.speed[rows] = rng.uniform(*SPEED_RANGE_MPS, (k, self.nc))
-            self.choice[rows] = rng.random((k, self.nc, CHOICES))
+            lo, hi = SPEED_RANGE_MPS
+            self.speed[rows] = lo + (hi - lo) * u[:, n_slots:n_slots + nc]
+            self.choice[rows] = u[:, n_slots + nc:n_slots + nc * (1 + CHOICES)].reshape(k, nc, CHOICES)
             self.turns[rows] = 0
-        if self.npd:
-            self.crossing[rows] = rng.integers(len(self.net.crossings), size=(k, self.npd))
-            self.direction[rows] = np.where(rng.random((k, self.npd)) < 0.5, 1.0, -1.0)
+            self._enter(rows[:, None], np.arange(nc)[None, :])
+        if npd:
+            v = u[:, n_slots + nc * (1 + CHOICES):].reshape(k, npd, 4 + CHOICES)
+            self.crossing[rows] = (v[..., 0] * len(self.net.crossings)).astype(np.int64)
+            self.direction[rows] = np.where(v[..., 1] < 0.5, 1.0, -1.0)
             self.lateral[rows] = -self.direction[rows] * WALK_EDGE_M
-            self.wait[rows] = rng.uniform(0.0, WAIT_RANGE_S[1] - WAIT_RANGE_S[0], (k, self.npd))
-            self.walk[rows] = rng.uniform(*WALK_RANGE_MPS, (k, self.npd))
-            self.waits[rows] = rng.uniform(*WAIT_RANGE_S, (k, self.npd, CHOICES))
+            self.wait[rows] = (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 2]
+            self.walk[rows] = WALK_RANGE_MPS[0] + (WALK_RANGE_MPS[1] - WALK_RANGE_MPS[0]) * v[..., 3]
+            self.waits[rows] = WAIT_RANGE_S[0] + (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 4:]
             self.walks[rows] = 0
         self._update_poses(rows)
+
+    def _enter(self, r, j):
+        """Cache what cars (r, j) need of the piece they are on and the one they take next."""
+        p = self.piece[r, j]
+        u = self.choice[r, j, self.turns[r, j] % CHOICES]
+        self.nxt[r, j] = self.net.successors[p, (u * self.net.n_successors[p]).astype(np.int64)]
+        self.plen[r, j] = self.net.length[p]
+        self.cross_id[r, j] = self.net.crossing_of[p]
+        self.cross_s[r, j] = self.net.crossing_s[p]
 
     def step(self, dt):
         """Move every row's movers by ``dt`` seconds."""
@@ -125,30 +148,24 @@ class Movers:
                 self.walks[r, j] += 1
         if self.nc:
             self.s += self._speeds() * dt
-            over = self.s >= net.length[self.piece]
+            over = self.s >= self.plen
             while over.any():            # a piece is longer than a step: at most a few passes
                 r, j = np.nonzero(over)
-                p = self.piece[r, j]
-                self.s[r, j] -= net.length[p]
-                self.piece[r, j] = self._next_piece(r, j)
+                self.s[r, j] -= self.plen[r, j]
+                self.piece[r, j] = self.nxt[r, j]
                 self.turns[r, j] += 1
-                over = self.s >= net.length[self.piece]
-        self._update_poses(np.arange(n))
-
-    def _next_piece(self, r, j):
-        p = self.piece[r, j]
-        u = self.choice[r, j, self.turns[r, j] % CHOICES]
-        return self.net.successors[p, (u * self.net.n_successors[p]).astype(np.int64)]
+                self._enter(r, j)
+                over = self.s >= self.plen
+        self._update_poses(slice(None))
 
     def _speeds(self):
         """(N, n_traffic) m/s: own speed, held back by the car ahead and occupied crossings."""
         net, n, nc = self.net, self.n, self.nc
-        length = net.length[self.piece]
         # The car ahead on the same piece or the next: sort all cars by (row, piece, s); the
         # next one in that order is the car ahead if it is on the same piece, and the first
         # of each (row, piece) group is the car a newcomer to that piece meets first.
         n_pieces = len(net.length)
-        bucket = (np.arange(n)[:, None] * n_pieces + self.piece).ravel()
+        bucket = (self._row_base + self.piece).ravel()
         key = bucket * self._key_span + self.s.ravel()
         order = np.argsort(key, kind="stable")
         b_sorted, s_sorted = bucket[order], self.s.ravel()[order]
@@ -158,10 +175,7 @@ class Movers:
         first = np.full(n * n_pieces, np.inf)
         starts = np.concatenate([[True], ~same])
         first[b_sorted[starts]] = s_sorted[starts]
-        nxt = net.successors[self.piece, (self.choice[np.arange(n)[:, None], np.arange(nc),
-                                                      self.turns % CHOICES]
-                                          * net.n_successors[self.piece]).astype(np.int64)]
-        on_next = first[np.arange(n)[:, None] * n_pieces + nxt] + (length - self.s)
+        on_next = first[self._row_base + self.nxt] + (self.plen - self.s)
         gap = np.minimum(ahead.reshape(n, nc), on_next)
         v = np.minimum(self.speed, np.maximum((gap - CAR_LENGTH_M - MIN_GAP_M) / HEADWAY_S, 0.0))
         if self.npd:
@@ -169,23 +183,23 @@ class Movers:
             on_road = np.abs(self.lateral) < KERB_M + PEDESTRIAN_RADIUS_M
             r, j = np.nonzero(on_road)
             occupied[r, self.crossing[r, j]] = True
-            to_line = net.crossing_s[self.piece] - self.s - CAR_LENGTH_M / 2 - STOP_BEFORE_CROSSING_M
-            stop = occupied[np.arange(n)[:, None], net.crossing_of[self.piece]] & (to_line >= 0.0)
+            to_line = self.cross_s - self.s - CAR_LENGTH_M / 2 - STOP_BEFORE_CROSSING_M
+            stop = occupied[self._rows, self.cross_id] & (to_line >= 0.0)
             v = np.where(stop, np.minimum(v, to_line / HEADWAY_S), v)
         return v
 
     def _update_poses(self, rows):
+        """Recompute ``_poses`` of ``rows`` (an index array, or slice(None) for all)."""
         nc = self.nc
         if nc:
-            x, y, h = self.net.locate(self.piece[rows], self.s[rows])
-            self._poses[rows, :nc, 0], self._poses[rows, :nc, 1], self._poses[rows, :nc, 2] = x, y, h
+            xy, h = self.net.locate(self.piece[rows], self.s[rows])
+            self._poses[rows, :nc, :2] = xy
+            self._poses[rows, :nc, 2] = h
         if self.npd:
-            c = self.net.crossings[self.crossing[rows]]
-            lat = self.lateral[rows]
-            self._poses[rows, nc:, 0] = c[..., 0] + lat * c[..., 2]
-            self._poses[rows, nc:, 1] = c[..., 1] + lat * c[..., 3]
-            d = self.direction[rows]
-            self._poses[rows, nc:, 2] = np.arctan2(d * c[..., 3], d * c[..., 2])
+            cross = self.crossing[rows]
+            c = self.net.crossings[cross]
+            self._poses[rows, nc:, :2] = c[..., :2] + self.lateral[rows][..., None] * c[..., 2:]
+            self._poses[rows, nc:, 2] = self._walk_heading[cross, (self.direction[rows] > 0).astype(np.int64)]
 
     def poses(self):
         """(N, M, 3) float64 ``x, y, heading`` of every row's movers, cars first (a view)."""

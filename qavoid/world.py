@@ -364,14 +364,16 @@ class World(_Town):
     3    RIGHT     forward at ``speed`` while turning right at ``turn_rate``
     ===  ========  =====================================================
 
-    **Observation space.** ``Box(0, 1, (n_sensors,), float32)``: one value per sensor,
-    ``distance / max_range``, ordered as ``sensor_angles`` (right to left):
+    **Observation space.** ``Box(0, 1, (n_sensors * obs_history,), float32)``: one value per
+    sensor, ``distance / max_range``, ordered as ``sensor_angles`` (right to left); with option
+    ``obs_history=k`` (default 1) the last k readings, newest first (at the start of an
+    episode the older ones repeat the first reading):
 
-    ===  ==========================================  ===  ===
-    num  observation                                 min  max
-    ===  ==========================================  ===  ===
-    i    reading of sensor i, metres / 30 m          0    1
-    ===  ==========================================  ===  ===
+    ==================  ===================================================  ===  ===
+    num                 observation                                          min  max
+    ==================  ===================================================  ===  ===
+    j * n_sensors + i   reading of sensor i, j steps ago, metres / 30 m      0    1
+    ==================  ===================================================  ===  ===
 
     Sensors sit at the middle of the front bumper. ``sensors=3`` looks at 0 and +-45 deg,
     ``sensors=5`` at 0, +-45 and +-75 deg (the paper does not say which 5 it used; we take
@@ -390,11 +392,22 @@ class World(_Town):
 
     **Starting state.** A random valid spot on a road, within 1 m of its centre line,
     heading along it (either way) with 8 m clear ahead, drawn with the World's seeded
-    generator from a pool of 4096 positions fixed per town.
+    generator from a pool of 4096 positions fixed per town. With traffic, the movers are drawn
+    first (so ``reset(options={"pose": ...})`` keeps their seeded start) and the start is the
+    first of 8 drawn from the pool with no other car within 10 m and no pedestrian within 4 m.
+
+    **Traffic.** Options ``traffic`` (other cars, default 0) and ``pedestrians`` (default 0):
+    each episode has its own movers (see :mod:`qavoid.traffic`). Other cars (4.2 m x 1.7 m)
+    drive the roads on the right at their own 3-8 m/s, turn at junctions, go
+    counter-clockwise round the roundabout and keep a gap to the car ahead of them, but do not
+    yield to ours; pedestrians (0.3 m circles) cross the roads at 1.0-1.8 m/s. The sensors see
+    both, and touching one ends the episode. With both 0 the World is exactly the static one.
 
     **Episode end.** *Termination*: the car's body (a ``car_length`` x ``car_width``
     rectangle centred on its position) touches a kerb, the outer wall, the roundabout island
-    (``info["collision"] == "border"``) or an obstacle (``"obstacle"``). *Truncation*: after
+    (``info["collision"] == "border"``), an obstacle (``"obstacle"``), another car
+    (``"vehicle"``) or a pedestrian (``"pedestrian"``; the town counts first when the body
+    touches both). Every crash costs -500. *Truncation*: after
     ``max_steps`` steps (default 1000, i.e. 1 km).
 
     **Arguments.** ``layout``: ``"train"`` (the paper's Fig. 3), ``"test"`` (Fig. 5: more
@@ -405,8 +418,10 @@ class World(_Town):
     ``max_steps``, ``max_range=30`` m, ``cone_deg``, ``rays_per_sensor``, ``noise_std``, ...).
 
     **Info.** ``info["distances"]``: (n_sensors,) float64 readings in metres;
-    ``info["collision"]``: None, ``"obstacle"`` or ``"border"``; ``info["pose"]``:
-    ``(x, y, heading)`` in metres and radians; ``info["steps"]``: steps in this episode.
+    ``info["collision"]``: None, ``"obstacle"``, ``"border"``, ``"vehicle"`` or
+    ``"pedestrian"``; ``info["pose"]``: ``(x, y, heading)`` in metres and radians;
+    ``info["steps"]``: steps in this episode; with traffic, ``info["movers"]``: (M, 3) float64
+    ``x, y, heading`` of the movers, cars first, then pedestrians.
 
     Example
     -------
@@ -610,7 +625,9 @@ class BatchWorld(_Town):
     Returns of ``step``: ``obs`` (N, obs_dim) float32, ``rewards`` (N,) float64,
     ``terminated`` and ``truncated`` (N,) bool, ``info`` with ``final_obs`` (N, obs_dim)
     float32, ``distances`` (N, n_sensors) float64 metres (before any reset), ``collision``
-    (N,) int8 (0 none, 1 obstacle, 2 border), ``poses`` (N, 3) and ``steps`` (N,) int.
+    (N,) int8 (0 none, 1 obstacle, 2 border, 3 vehicle, 4 pedestrian), ``poses`` (N, 3),
+    ``steps`` (N,) int and, with traffic, ``movers`` (N, M, 3) (car i's movers in row i,
+    before any reset). ``render`` draws the movers of car 0.
     """
 
     def __init__(self, layout="train", sensors=7, n_cars=16, seed=None, render_mode=None, **options):

@@ -106,6 +106,7 @@ def test_a_car_waits_before_a_crossing_while_a_pedestrian_is_on_it():
     net = movers.net
     lane = int(np.flatnonzero(net.is_lane)[0])
     movers.piece[0, 0], movers.s[0, 0], movers.speed[0, 0] = lane, 0.0, 8.0
+    movers._enter(np.array([0]), np.array([0]))      # what the car knows of its new piece
     movers.crossing[0, 0] = net.crossing_of[lane]
     movers.lateral[0, 0], movers.direction[0, 0], movers.wait[0, 0] = -WALK_EDGE_M, 1.0, 0.0
     movers.walk[0, 0] = 1.0                           # 8 s to cross the 8 m
@@ -129,7 +130,7 @@ def test_ray_readings_match_the_all_pairs_cast_of_the_movers_bodies():
         movers.step(0.1)
     p = movers.poses()
     # origins near the movers, so that many rays hit
-    origins = p[:, 0, :2] + rng.uniform(-12, 12, (40, 2))
+    origins = p[:, 0, :2] + rng.uniform(-8, 8, (40, 2))
     headings = rng.uniform(-np.pi, np.pi, 40)
     offsets = np.radians(np.linspace(-82.5, 82.5, 17))
     d = movers.cast(origins, headings, offsets, 30.0)
