@@ -74,14 +74,19 @@ class RoadNetwork:
     crossing_s: np.ndarray
     crossings: np.ndarray
 
+    def __post_init__(self):
+        # 1-D columns: numpy gathers from 1-D tables far faster than rows of a 2-D one
+        self.px, self.py = self.points[:, 0].copy(), self.points[:, 1].copy()
+        self.sx, self.sy = self.step[:, 0].copy(), self.step[:, 1].copy()
+        self.cx, self.cy, self.nx, self.ny = (self.crossings[:, k].copy() for k in range(4))
+
     def locate(self, piece, s):
-        """Poses at ``s`` metres along ``piece`` (same-shape int and float arrays):
-        ``xy`` (..., 2) and heading (...)."""
+        """Poses at ``s`` metres along ``piece`` (same-shape int and float arrays): x, y, heading."""
         f = s / self.spacing[piece]
         i = np.minimum(f.astype(np.int64), self.nseg[piece] - 1)
         frac = f - i
         i += self.base[piece]
-        return self.points[i] + frac[..., None] * self.step[i], self.heading[i]
+        return self.px[i] + frac * self.sx[i], self.py[i] + frac * self.sy[i], self.heading[i]
 
 
 def _bezier(p0, u0, p3, u3):

@@ -77,6 +77,7 @@ class Movers:
         self.cross_id = np.zeros((n, nc), dtype=np.int64)
         self.cross_s = np.zeros((n, nc))
         self._rows = np.arange(n)[:, None]
+        self._fans = {}            # cast's sorted table per set of ray offsets
         self._row_base = self._rows * len(net.length)     # (row, piece) -> row * P + piece
         self.crossing = np.zeros((n, npd), dtype=np.int64)
         self.lateral = np.zeros((n, npd))      # metres along the crossing's normal
@@ -86,10 +87,11 @@ class Movers:
         self.waits = np.zeros((n, npd, CHOICES))
         self.walks = np.zeros((n, npd), dtype=np.int64)
         self.radius = np.concatenate([np.full(nc, _CAR_RADIUS), np.full(npd, PEDESTRIAN_RADIUS_M)])
-        self._poses = np.zeros((n, nc + npd, 3))
-        # the heading of a pedestrian on crossing c walking -normal (column 0) or +normal (1)
-        ang = np.arctan2(net.crossings[:, 3], net.crossings[:, 2])
-        self._walk_heading = np.stack([(ang + 2 * np.pi) % (2 * np.pi) - np.pi, ang], axis=1)
+        # poses as three (N, M) arrays, cars then pedestrians (1-D gathers from them are fast)
+        self.x, self.y, self.h = (np.zeros((n, nc + npd)) for _ in range(3))
+        # the heading of a pedestrian on crossing c walking -normal (c) or +normal (C + c)
+        ang = np.arctan2(net.ny, net.nx)
+        self._walk_heading = np.concatenate([(ang + 2 * np.pi) % (2 * np.pi) - np.pi, ang])
         self._margin = np.concatenate([np.full(nc, 10.0), np.full(npd, 4.0)])   # see clearance
 
     @property
@@ -111,16 +113,17 @@ class Movers:
             self.speed[rows] = lo + (hi - lo) * u[:, n_slots:n_slots + nc]
             self.choice[rows] = u[:, n_slots + nc:n_slots + nc * (1 + CHOICES)].reshape(k, nc, CHOICES)
             self.turns[rows] = 0
-            self._enter(rows[:, None], np.arange(nc)[None, :])
+            self._enter((rows[:, None] * nc + np.arange(nc)).ravel())
         if npd:
             v = u[:, n_slots + nc * (1 + CHOICES):].reshape(k, npd, 4 + CHOICES)
-            self.crossing[rows] = (v[..., 0] * len(self.net.crossings)).astype(np.int64)
+            self.crossing[rows] = (v[..., 0] * len(self.net.cx)).astype(np.int64)
             self.direction[rows] = np.where(v[..., 1] < 0.5, 1.0, -1.0)
             self.lateral[rows] = -self.direction[rows] * WALK_EDGE_M
             self.wait[rows] = (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 2]
             self.walk[rows] = WALK_RANGE_MPS[0] + (WALK_RANGE_MPS[1] - WALK_RANGE_MPS[0]) * v[..., 3]
             self.waits[rows] = WAIT_RANGE_S[0] + (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 4:]
             self.walks[rows] = 0
+            self._face((rows[:, None] * npd + np.arange(npd)).ravel())
         self._update_poses(rows)
 
     def _enter(self, r, j):
@@ -134,29 +137,45 @@ class Movers:
 
     def step(self, dt):
         """Move every row's movers by ``dt`` seconds."""
-        net, n = self.net, self.n
         if self.npd:
             walking = self.wait <= 0.0
             self.wait -= dt
             self.lateral += np.where(walking, self.direction * self.walk * dt, 0.0)
-            arrived = self.direction * self.lateral >= WALK_EDGE_M
-            if arrived.any():
-                r, j = np.nonzero(arrived)
-                self.lateral[r, j] = self.direction[r, j] * WALK_EDGE_M
-                self.direction[r, j] *= -1.0
-                self.wait[r, j] = self.waits[r, j, self.walks[r, j] % CHOICES]
-                self.walks[r, j] += 1
+            f = np.flatnonzero(self.direction * self.lateral >= WALK_EDGE_M)   # arrived
+            if len(f):
+                direction, lateral, wait = self.direction.ravel(), self.lateral.ravel(), self.wait.ravel()
+                walks = self.walks.ravel()
+                lateral[f] = direction[f] * WALK_EDGE_M
+                direction[f] *= -1.0
+                wait[f] = self.waits.reshape(-1, CHOICES)[f, walks[f] % CHOICES]
+                walks[f] += 1
+                self._face(f)
         if self.nc:
             self.s += self._speeds() * dt
-            over = self.s >= self.plen
-            while over.any():            # a piece is longer than a step: at most a few passes
-                r, j = np.nonzero(over)
-                self.s[r, j] -= self.plen[r, j]
-                self.piece[r, j] = self.nxt[r, j]
-                self.turns[r, j] += 1
-                self._enter(r, j)
-                over = self.s >= self.plen
+            f = np.flatnonzero(self.s >= self.plen)
+            while len(f):               # a piece is longer than a step: at most a few passes
+                s, plen, piece = self.s.ravel(), self.plen.ravel(), self.piece.ravel()
+                s[f] -= plen[f]
+                piece[f] = self.nxt.ravel()[f]
+                self.turns.ravel()[f] += 1
+                self._enter(f)
+                f = f[s[f] >= plen[f]]
         self._update_poses(slice(None))
+
+    def _enter(self, f):
+        """Cache what cars ``f`` (flat indices into (N, n_traffic)) need of their piece and the next."""
+        p = self.piece.ravel()[f]
+        u = self.choice.reshape(-1, CHOICES)[f, self.turns.ravel()[f] % CHOICES]
+        self.nxt.ravel()[f] = self.net.successors.ravel()[self.net.successors.shape[1] * p + (u * self.net.n_successors[p]).astype(np.int64)]
+        self.plen.ravel()[f] = self.net.length[p]
+        self.cross_id.ravel()[f] = self.net.crossing_of[p]
+        self.cross_s.ravel()[f] = self.net.crossing_s[p]
+
+    def _face(self, f):
+        """Turn pedestrians ``f`` (flat indices into (N, n_pedestrians)) the way they walk next."""
+        r, j = np.divmod(f, self.npd)
+        c = self.crossing.ravel()[f]
+        self.h[r, self.nc + j] = self._walk_heading[c + len(self.net.cx) * (self.direction.ravel()[f] > 0)]
 
     def _speeds(self):
         """(N, n_traffic) m/s: own speed, held back by the car ahead and occupied crossings."""
@@ -166,9 +185,9 @@ class Movers:
         # of each (row, piece) group is the car a newcomer to that piece meets first.
         n_pieces = len(net.length)
         bucket = (self._row_base + self.piece).ravel()
-        key = bucket * self._key_span + self.s.ravel()
-        order = np.argsort(key, kind="stable")
-        b_sorted, s_sorted = bucket[order], self.s.ravel()[order]
+        s_flat = self.s.ravel()
+        order = np.argsort(bucket * self._key_span + s_flat, kind="stable")
+        b_sorted, s_sorted = bucket[order], s_flat[order]
         ahead = np.full(n * nc, np.inf)
         same = b_sorted[1:] == b_sorted[:-1]
         ahead[order[:-1][same]] = (s_sorted[1:] - s_sorted[:-1])[same]
@@ -179,31 +198,34 @@ class Movers:
         gap = np.minimum(ahead.reshape(n, nc), on_next)
         v = np.minimum(self.speed, np.maximum((gap - CAR_LENGTH_M - MIN_GAP_M) / HEADWAY_S, 0.0))
         if self.npd:
-            occupied = np.zeros((n, len(net.crossings) + 1), dtype=bool)   # last column: none
+            n_cross = len(net.cx) + 1                       # a last column: no crossing (-1)
+            occupied = np.zeros(n * n_cross, dtype=bool)
             on_road = np.abs(self.lateral) < KERB_M + PEDESTRIAN_RADIUS_M
-            r, j = np.nonzero(on_road)
-            occupied[r, self.crossing[r, j]] = True
+            occupied[(self._rows * n_cross + self.crossing)[on_road]] = True
             to_line = self.cross_s - self.s - CAR_LENGTH_M / 2 - STOP_BEFORE_CROSSING_M
-            stop = occupied[self._rows, self.cross_id] & (to_line >= 0.0)
+            stop = occupied[self._rows * n_cross + self.cross_id % n_cross] & (to_line >= 0.0)
             v = np.where(stop, np.minimum(v, to_line / HEADWAY_S), v)
         return v
 
     def _update_poses(self, rows):
-        """Recompute ``_poses`` of ``rows`` (an index array, or slice(None) for all)."""
+        """Recompute the positions (and cars' headings) of ``rows`` (index array, or slice(None))."""
         nc = self.nc
         if nc:
-            xy, h = self.net.locate(self.piece[rows], self.s[rows])
-            self._poses[rows, :nc, :2] = xy
-            self._poses[rows, :nc, 2] = h
+            x, y, h = self.net.locate(self.piece[rows], self.s[rows])
+            self.x[rows, :nc], self.y[rows, :nc], self.h[rows, :nc] = x, y, h
         if self.npd:
-            cross = self.crossing[rows]
-            c = self.net.crossings[cross]
-            self._poses[rows, nc:, :2] = c[..., :2] + self.lateral[rows][..., None] * c[..., 2:]
-            self._poses[rows, nc:, 2] = self._walk_heading[cross, (self.direction[rows] > 0).astype(np.int64)]
+            c, lat = self.crossing[rows], self.lateral[rows]
+            self.x[rows, nc:] = self.net.cx[c] + lat * self.net.nx[c]
+            self.y[rows, nc:] = self.net.cy[c] + lat * self.net.ny[c]
 
     def poses(self):
-        """(N, M, 3) float64 ``x, y, heading`` of every row's movers, cars first (a view)."""
-        return self._poses
+        """(N, M, 3) float64 ``x, y, heading`` of every row's movers, cars first (a new array)."""
+        return np.stack([self.x, self.y, self.h], axis=-1)
+
+    def place(self, poses):
+        """Put every row's movers at ``poses`` (N, M, 3) by hand (for tests and examples)."""
+        poses = np.broadcast_to(np.asarray(poses, dtype=np.float64), (self.n, self.m, 3))
+        self.x[:], self.y[:], self.h[:] = poses[..., 0], poses[..., 1], poses[..., 2]
 
     # -- sensing and collisions ----------------------------------------------------------
     def cast(self, origins, headings, offsets, max_range, rows=None):
@@ -217,20 +239,35 @@ class Movers:
         out = np.full(n * u_count, float(max_range))
         if self.m == 0:
             return out.reshape(n, u_count)
-        p = self._poses if rows is None else self._poses[rows]
-        fx, fy = p[..., 0] - origins[:, :1], p[..., 1] - origins[:, 1:]
-        dist = np.hypot(fx, fy)
-        rad = self.radius
-        r, j = np.nonzero(dist < max_range + rad)
-        if len(r) == 0:
+        m = self.m
+        if rows is None:
+            px, py, ph = self.x, self.y, self.h
+        else:
+            px, py, ph = self.x[rows], self.y[rows], self.h[rows]
+        fx, fy = (px - origins[:, :1]).ravel(), (py - origins[:, 1:]).ravel()
+        d2 = fx * fx + fy * fy
+        far = max_range + self.radius
+        f = np.flatnonzero(d2 < np.tile(far * far, n))            # near pairs, flat (row, mover)
+        if len(f) == 0:
             return out.reshape(n, u_count)
+        r, j = np.divmod(f, m)
+        fx, fy = fx[f], fy[f]
+        dist = np.sqrt(d2[f])
+        rad = self.radius[j]
         # angular reach of each near mover's bounding circle, as a range of sorted ray offsets
-        order = np.argsort(offsets)
-        ext = np.concatenate([offsets[order] - 2 * np.pi, offsets[order], offsets[order] + 2 * np.pi])
-        bearing = np.arctan2(fy[r, j], fx[r, j]) - headings[r]
+        # (the table repeats them 2 pi lower and higher, so that reaches across +-pi wrap)
+        key = offsets.tobytes()
+        if key not in self._fans:
+            order = np.argsort(offsets)
+            self._fans[key] = order, np.concatenate([offsets[order] - 2 * np.pi, offsets[order],
+                                                     offsets[order] + 2 * np.pi])
+        order, ext = self._fans[key]
+        bearing = np.arctan2(fy, fx) - headings[r]
         bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
-        inside = dist[r, j] <= rad[j]
-        reach = np.where(inside, np.pi, np.arcsin(np.minimum(rad[j] / np.maximum(dist[r, j], 1e-300), 1.0)))
+        inside = dist <= rad
+        # (inside, dist may be 0: its reach is pi whatever the arcsin gives)
+        with np.errstate(divide="ignore"):
+            reach = np.where(inside, np.pi, np.arcsin(np.minimum(rad / dist, 1.0)))
         lo = np.searchsorted(ext, bearing - reach, side="left")
         hi = np.searchsorted(ext, bearing + reach, side="right")
         hi = np.where(inside, lo + u_count, hi)       # every ray, once, from inside the circle
@@ -240,37 +277,38 @@ class Movers:
             return out.reshape(n, u_count)
         k = np.arange(len(pair)) - np.repeat(np.cumsum(count) - count, count) + lo[pair]
         ray = order[k % u_count]
-        rr, jj = r[pair], j[pair]
+        rr, fp = r[pair], f[pair]
         angle = headings[rr] + offsets[ray]
-        t = self._ray_hits(origins[rr, 0], origins[rr, 1], angle, p[rr, jj], jj)
+        t = self._ray_hits(origins[rr, 0], origins[rr, 1], angle, px.ravel()[fp], py.ravel()[fp],
+                           ph.ravel()[fp], j[pair])
         np.minimum.at(out, rr * u_count + ray, np.minimum(t, max_range))
         return out.reshape(n, u_count)
 
-    def _ray_hits(self, ox, oy, angle, pose, jj):
-        """Distance along each ray to the mover ``jj`` at ``pose`` (K, 3) (inf: missed), (K,)."""
-        px, py, ph = pose[:, 0], pose[:, 1], pose[:, 2]
-        dx, dy = np.cos(angle), np.sin(angle)
-        t = np.full(len(jj), np.inf)
-        car = jj < self.nc
-        if car.any():       # slab test in the box's frame
-            c, s = np.cos(ph[car]), np.sin(ph[car])
-            wx, wy = ox[car] - px[car], oy[car] - py[car]
-            lo_ = np.stack([wx * c + wy * s, -wx * s + wy * c])          # origin, box frame
-            d = np.stack([dx[car] * c + dy[car] * s, -dx[car] * s + dy[car] * c])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t1 = (-_HALF[:, None] - lo_) / d
-                t2 = (_HALF[:, None] - lo_) / d
+    def _ray_hits(self, ox, oy, angle, px, py, ph, jj):
+        """Distance along each ray to the mover ``jj`` at ``px, py, ph`` (K,) (inf: missed), (K,).
+
+        Both tests run on every candidate and the mover's kind picks one: on a few thousand
+        candidates, fewer numpy calls beat less arithmetic.
+        """
+        d = np.stack([np.cos(angle), np.sin(angle)])                     # (2, K) ray directions
+        w = np.stack([ox - px, oy - py])                                 # mover centre to origin
+        t = None
+        if self.nc:         # slab test in the box's frame (origin lo_, direction dl)
+            c, s = np.cos(ph), np.sin(ph)
+            lo_ = np.stack([w[0] * c + w[1] * s, w[1] * c - w[0] * s])
+            dl = np.stack([d[0] * c + d[1] * s, d[1] * c - d[0] * s])
+            with np.errstate(divide="ignore", invalid="ignore"):      # rays parallel to a side
+                t1 = (-_HALF[:, None] - lo_) / dl
+                t2 = (_HALF[:, None] - lo_) / dl
             near = np.max(np.minimum(t1, t2), axis=0)
             far = np.min(np.maximum(t1, t2), axis=0)
-            t[car] = np.where((far >= near) & (far >= 0), np.maximum(near, 0.0), np.inf)
-        ped = ~car
-        if ped.any():       # the quadratic of geometry's ray-circle test
-            fx, fy = px[ped] - ox[ped], py[ped] - oy[ped]
-            b = fx * dx[ped] + fy * dy[ped]
-            g = fx * fx + fy * fy - PEDESTRIAN_RADIUS_M ** 2
-            disc = b * b - g
+            t = np.where((far >= near) & (far >= 0), np.maximum(near, 0.0), np.inf)
+        if self.npd:        # the quadratic of geometry's ray-circle test
+            b = -(w * d).sum(axis=0)
+            disc = b * b - (w * w).sum(axis=0) + PEDESTRIAN_RADIUS_M ** 2
             root = np.sqrt(np.maximum(disc, 0.0))
-            t[ped] = np.where((disc >= 0) & (b + root >= 0), np.maximum(b - root, 0.0), np.inf)
+            tc = np.where((disc >= 0) & (b + root >= 0), np.maximum(b - root, 0.0), np.inf)
+            t = tc if t is None else np.where(jj < self.nc, t, tc)
         return t
 
     def collide(self, x, y, heading, length, width):
@@ -282,18 +320,18 @@ class Movers:
         out = np.zeros(len(x), dtype=np.int8)
         if self.m == 0:
             return out
-        p = self._poses
-        fx, fy = p[..., 0] - x[:, None], p[..., 1] - y[:, None]
+        fx, fy = (self.x - x[:, None]).ravel(), (self.y - y[:, None]).ravel()
         reach = np.hypot(length, width) / 2 + self.radius
-        r, j = np.nonzero(fx * fx + fy * fy <= reach * reach)
-        if len(r) == 0:
+        f = np.flatnonzero(fx * fx + fy * fy <= np.tile(reach * reach, len(x)))
+        if len(f) == 0:
             return out
+        r, j = np.divmod(f, self.m)
         c, s = np.cos(heading[r]), np.sin(heading[r])
-        ax, ay = fx[r, j] * c + fy[r, j] * s, -fx[r, j] * s + fy[r, j] * c   # mover in car frame
+        ax, ay = fx[f] * c + fy[f] * s, -fx[f] * s + fy[f] * c   # mover in car frame
         a, b = length / 2, width / 2
         car = j < self.nc
         # cars: separating axes of the two boxes (our axes, then theirs)
-        rel = p[r, j, 2] - heading[r]
+        rel = self.h.ravel()[f] - heading[r]
         cr, sr = np.abs(np.cos(rel)), np.abs(np.sin(rel))
         hl, hw = _HALF
         apart = (np.abs(ax) > a + hl * cr + hw * sr) | (np.abs(ay) > b + hl * sr + hw * cr)
@@ -312,6 +350,6 @@ class Movers:
         The least over movers of distance minus a margin (10 m from a car, 4 m from a
         pedestrian); >= 0 means clear.
         """
-        p = self._poses[rows, None, :, :2]
-        d = np.hypot(p[..., 0] - x[..., None], p[..., 1] - y[..., None]) - self._margin
+        px, py = self.x[rows][:, None, :], self.y[rows][:, None, :]
+        d = np.hypot(px - x[..., None], py - y[..., None]) - self._margin
         return d.min(axis=-1)

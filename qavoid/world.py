@@ -575,7 +575,7 @@ class World(_Town):
         info = {"distances": self._distances, "collision": collision,
                 "pose": self._pose, "steps": self._steps}
         if self._movers is not None:
-            info["movers"] = self._movers.poses()[0].copy()
+            info["movers"] = self._movers.poses()[0]
         return info
 
     @property
@@ -660,7 +660,7 @@ class BatchWorld(_Town):
             self._history = np.repeat(self._distances[:, None, :], self.obs_history, axis=1)
         info = {"distances": self._distances.copy(), "poses": self._poses.copy()}
         if self._movers is not None:
-            info["movers"] = self._movers.poses().copy()
+            info["movers"] = self._movers.poses()
         return self._obs(self._distances), info
 
     def step(self, actions):
@@ -696,7 +696,7 @@ class BatchWorld(_Town):
         info = {"final_obs": final_obs, "distances": distances, "collision": code,
                 "poses": p.copy(), "steps": self._steps.copy()}
         if self._movers is not None:
-            info["movers"] = self._movers.poses().copy()
+            info["movers"] = self._movers.poses()
         obs = final_obs.copy()
         done = terminated | truncated
         if done.any():

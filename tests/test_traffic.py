@@ -106,7 +106,7 @@ def test_a_car_waits_before_a_crossing_while_a_pedestrian_is_on_it():
     net = movers.net
     lane = int(np.flatnonzero(net.is_lane)[0])
     movers.piece[0, 0], movers.s[0, 0], movers.speed[0, 0] = lane, 0.0, 8.0
-    movers._enter(np.array([0]), np.array([0]))      # what the car knows of its new piece
+    movers._enter(np.array([0]))                      # what the car knows of its new piece
     movers.crossing[0, 0] = net.crossing_of[lane]
     movers.lateral[0, 0], movers.direction[0, 0], movers.wait[0, 0] = -WALK_EDGE_M, 1.0, 0.0
     movers.walk[0, 0] = 1.0                           # 8 s to cross the 8 m
@@ -154,7 +154,7 @@ def test_hand_computed_readings_and_crashes():
     movers = Movers(layout, 1, 1, n_rows=4)
     movers.reset(np.random.default_rng(0), np.arange(4))
     # place them by hand in every row: a car at (10, 0) heading north, a pedestrian at (0, 5)
-    movers.poses()[:] = [[10.0, 0.0, np.pi / 2], [0.0, 5.0, 0.0]]
+    movers.place([[10.0, 0.0, np.pi / 2], [0.0, 5.0, 0.0]])
     offsets = np.array([0.0, np.pi / 2, np.pi / 4])
     d = movers.cast(np.zeros((4, 2)), np.zeros(4), offsets, 30.0)[0]
     # east: the car's long side at x = 10 - 0.85; north: the pedestrian at 5 - 0.3; north-east: nothing
@@ -179,8 +179,8 @@ def test_box_collisions_agree_with_sampled_overlap_on_random_poses():
     movers = Movers(layout, 1, 0, n_rows=400)
     rng = np.random.default_rng(4)
     movers.reset(rng, np.arange(400))
-    movers.poses()[:, 0] = np.stack([rng.uniform(-6, 6, 400), rng.uniform(-6, 6, 400),
-                                     rng.uniform(-np.pi, np.pi, 400)], axis=1)
+    movers.place(np.stack([rng.uniform(-6, 6, 400), rng.uniform(-6, 6, 400),
+                           rng.uniform(-np.pi, np.pi, 400)], axis=1)[:, None, :])
     h = rng.uniform(-np.pi, np.pi, 400)
     code = movers.collide(np.zeros(400), np.zeros(400), h, 4.5, 1.8)
     # reference: a fine grid of points over the mover's body, tested against our box
