@@ -38,9 +38,19 @@ class Discretiser:
         edges_m: bin edges in metres, increasing, inside ``(0, max_range)``: one sequence
             shared by every sensor, or one sequence per sensor.
         max_range: the sensors' range in metres; observations hold ``distance / max_range``.
+        history: readings stacked in an observation (the World's ``obs_history``), newest
+            first. With ``history = k > 1`` the state gets one more binary digit per older
+            reading: 1 when some sensor's reading fell by more than ``closing_m`` from that
+            reading to the next newer one (something closing in faster than the car drives at
+            a wall), so ``n_states = prod(len(edges_i) + 1) * 2 ** (k - 1)``: 4^7 * 2 = 32,768
+            for 7 sensors, the default edges and k = 2. (Binning every old reading as the new
+            would give 4^14, about 2.7e8 states: too many for a table.)
+        closing_m: the fall in metres per step that sets a history digit (default 1.2 m: a
+            wall ahead of the car at 10 m/s closes by 1.0 m per 0.1 s step, an oncoming
+            car at 3-8 m/s by 1.3-1.8 m).
     """
 
-    def __init__(self, n_sensors, edges_m=DEFAULT_EDGES_M, max_range=30.0):
+    def __init__(self, n_sensors, edges_m=DEFAULT_EDGES_M, max_range=30.0, history=1, closing_m=1.2):
         if int(n_sensors) < 1:
             raise ValueError(f"n_sensors must be >= 1, got {n_sensors!r}")
         self.n_sensors = int(n_sensors)
@@ -55,8 +65,13 @@ class Discretiser:
             if len(edges) == 0 or np.any(np.diff(edges) <= 0) or edges[0] <= 0 or edges[-1] >= self.max_range:
                 raise ValueError(f"edges_m for sensor {i} must be increasing metres in (0, {self.max_range:g}), "
                                  f"got {edges}")
+        if isinstance(history, bool) or not isinstance(history, (int, np.integer)) or history < 1:
+            raise ValueError(f"history must be an integer >= 1, got {history!r}")
+        if not float(closing_m) > 0:
+            raise ValueError(f"closing_m must be a positive number of metres, got {closing_m!r}")
+        self.history, self.closing_m = int(history), float(closing_m)
         self.n_bins = np.array([len(e) + 1 for e in self.edges_m], dtype=np.int64)
-        self.n_states = int(np.prod(self.n_bins))
+        self.n_states = int(np.prod(self.n_bins)) * 2 ** (self.history - 1)
         # Compare in observation units (distance / max_range); pad with +inf (never reached)
         # so sensors with fewer edges share one (n_sensors, max_edges) table.
         width = max(len(e) for e in self.edges_m)
@@ -74,15 +89,23 @@ class Discretiser:
     def __call__(self, obs):
         """State index: obs ``(obs_dim,)`` -> int, or a batch ``(N, obs_dim)`` -> ``(N,)`` int64."""
         obs = np.asarray(obs)
-        if obs.ndim not in (1, 2) or obs.shape[-1] < self.n_sensors:
+        need = self.n_sensors * self.history
+        if obs.ndim not in (1, 2) or obs.shape[-1] < need:
             raise ValueError(f"obs must have shape (obs_dim,) or (N, obs_dim) with obs_dim >= "
-                             f"{self.n_sensors}, got shape {obs.shape}")
+                             f"{need}, got shape {obs.shape}")
         states = self.bins(obs) @ self._radix
+        if self.history > 1:
+            frames = obs[..., :need].reshape(obs.shape[:-1] + (self.history, self.n_sensors))
+            fell = (frames[..., 1:, :] - frames[..., :-1, :]) * self.max_range > self.closing_m
+            digits = fell.any(axis=-1).astype(np.int64)            # (..., history - 1)
+            states = states * 2 ** (self.history - 1) + digits @ (2 ** np.arange(self.history - 2, -1, -1))
         return int(states) if obs.ndim == 1 else states
 
     def describe(self, state):
-        """Human-readable bins of a state, e.g. ``"<2 | 2-5 | >=10"`` (one field per sensor)."""
-        digits = np.unravel_index(int(state), tuple(self.n_bins))
+        """Human-readable bins of a state, e.g. ``"<2 | 2-5 | >=10"`` (one field per sensor;
+        with history, then ``"closing"`` or ``"-"`` per older reading)."""
+        state, closing = divmod(int(state), 2 ** (self.history - 1))
+        digits = np.unravel_index(state, tuple(self.n_bins))
         fields = []
         for edges, b in zip(self.edges_m, digits):
             if b == 0:
@@ -91,6 +114,8 @@ class Discretiser:
                 fields.append(f">={edges[-1]:g}")
             else:
                 fields.append(f"{edges[b - 1]:g}-{edges[b]:g}")
+        for j in range(self.history - 2, -1, -1):
+            fields.append("closing" if closing >> j & 1 else "-")
         return " | ".join(fields)
 
 
@@ -144,10 +169,12 @@ class QTable:
         """A QTable over ``world``'s sensors, discretised by ``bins`` (edges in metres).
 
         ``bins`` is one increasing sequence of edges shared by all sensors, or one per sensor;
-        ``kwargs`` go to :class:`QTable`. Only the sensor readings of an observation are used.
+        ``kwargs`` go to :class:`QTable`. With the World's ``obs_history`` k > 1 the discretiser
+        adds a "closing in" digit per older reading (see :class:`Discretiser`).
         """
         n_sensors = len(world.sensor_angles)
-        discretiser = Discretiser(n_sensors, bins, max_range=world.max_range)
+        discretiser = Discretiser(n_sensors, bins, max_range=world.max_range,
+                                  history=getattr(world, "obs_history", 1))
         return cls(discretiser.n_states, world.n_actions, discretiser=discretiser, **kwargs)
 
     # ---- the learning rule -------------------------------------------------------------
@@ -253,7 +280,8 @@ class QTable:
             "epsilon": self.epsilon_start, "epsilon_end": self.epsilon_end,
             "epsilon_decay_steps": self.epsilon_decay_steps, "seed": self.seed, "steps": self.steps,
             "discretiser": None if d is None else {"n_sensors": d.n_sensors, "edges_m": d.edges_m,
-                                                   "max_range": d.max_range},
+                                                   "max_range": d.max_range, "history": d.history,
+                                                   "closing_m": d.closing_m},
             "rng_state": self.rng.bit_generator.state,
         }
 
@@ -267,7 +295,10 @@ class QTable:
         arrays, config = load_npz(path, cls.kind, cls.format_version)
         try:
             d = config["discretiser"]
-            discretiser = None if d is None else Discretiser(d["n_sensors"], d["edges_m"], d["max_range"])
+            # files saved before obs_history have no history: one reading
+            discretiser = None if d is None else Discretiser(d["n_sensors"], d["edges_m"], d["max_range"],
+                                                             history=d.get("history", 1),
+                                                             closing_m=d.get("closing_m", 1.2))
             agent = cls(config["n_states"], config["n_actions"], alpha=config["alpha"], gamma=config["gamma"],
                         epsilon=config["epsilon"], epsilon_end=config["epsilon_end"],
                         epsilon_decay_steps=config["epsilon_decay_steps"], seed=config["seed"],

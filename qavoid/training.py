@@ -29,8 +29,9 @@ import numpy as np
 
 from qavoid.io import load_npz, save_npz
 
-CRASH_OBSTACLE, CRASH_BORDER = 1, 2  # BatchWorld's info["collision"] codes
-_COLLISION_CODES = {None: 0, "obstacle": CRASH_OBSTACLE, "border": CRASH_BORDER}
+CRASH_OBSTACLE, CRASH_BORDER, CRASH_VEHICLE, CRASH_PEDESTRIAN = 1, 2, 3, 4  # info["collision"] codes
+_COLLISION_CODES = {None: 0, "obstacle": CRASH_OBSTACLE, "border": CRASH_BORDER, "vehicle": CRASH_VEHICLE,
+                    "pedestrian": CRASH_PEDESTRIAN}
 
 
 @dataclass
@@ -45,7 +46,9 @@ class History:
         episode_end: int64, the iteration at which it ended;  episode_crashed: bool.
     Per window of ``window`` iterations:
         crashes_obstacle, crashes_border: int64 crash counts;  epsilon: float64,
-        the exploration rate at the window's end.
+        the exploration rate at the window's end;  crashes_vehicle, crashes_pedestrian:
+        int64 counts of crashes into other cars and pedestrians (World options traffic,
+        pedestrians; zeros without them).
     """
 
     window: int
@@ -57,11 +60,18 @@ class History:
     crashes_obstacle: np.ndarray
     crashes_border: np.ndarray
     epsilon: np.ndarray
+    crashes_vehicle: np.ndarray = None
+    crashes_pedestrian: np.ndarray = None
+
+    def __post_init__(self):
+        for name in ("crashes_vehicle", "crashes_pedestrian"):   # histories saved before traffic
+            if getattr(self, name) is None:
+                setattr(self, name, np.zeros_like(self.crashes_border))
 
     @property
     def crashes(self):
-        """Crashes of either kind per window, int64 ``(n_windows,)``."""
-        return self.crashes_obstacle + self.crashes_border
+        """Crashes of any kind per window, int64 ``(n_windows,)``."""
+        return self.crashes_obstacle + self.crashes_border + self.crashes_vehicle + self.crashes_pedestrian
 
     def to_dict(self):
         """The fields as ``{name: array}`` (``window`` as a 0-d array)."""
@@ -79,7 +89,8 @@ class History:
 
     @classmethod
     def _from_arrays(cls, arrays, path):
-        names = [f.name for f in dataclasses.fields(cls)]
+        names = [f.name for f in dataclasses.fields(cls)
+                 if f.name in arrays or f.default is dataclasses.MISSING]
         missing = [n for n in names if n not in arrays]
         if missing:
             raise ValueError(f"file {os.fspath(path)!r} has no history array(s) {missing}")
@@ -152,7 +163,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
 
     # ---- state of the loop (all of it goes into a checkpoint) ---------------------------
     loss = np.full(iterations, np.nan)
-    crashes = np.zeros((n_windows, 3), dtype=np.int64)   # columns: no crash (unused), obstacle, border
+    crashes = np.zeros((n_windows, 5), dtype=np.int64)   # columns by collision code (0 unused)
     epsilon = np.full(n_windows, np.nan)
     episodes = []                                        # (return, length, end iteration, crashed)
     ep_return = np.zeros(n_cars)
@@ -220,7 +231,8 @@ def _history(log_every, loss, crashes, epsilon, episodes):
     return History(window=log_every, loss=loss, episode_return=ep[:, 0], episode_length=ep[:, 1].astype(np.int64),
                    episode_end=ep[:, 2].astype(np.int64), episode_crashed=ep[:, 3].astype(bool),
                    crashes_obstacle=crashes[:, CRASH_OBSTACLE].copy(), crashes_border=crashes[:, CRASH_BORDER].copy(),
-                   epsilon=epsilon)
+                   epsilon=epsilon, crashes_vehicle=crashes[:, CRASH_VEHICLE].copy(),
+                   crashes_pedestrian=crashes[:, CRASH_PEDESTRIAN].copy())
 
 
 def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_crashes):

@@ -174,3 +174,35 @@ def test_bad_traffic_options_are_refused_with_the_accepted_values():
     for name, value in (("traffic", -1), ("pedestrians", 1.5), ("obs_history", 0)):
         with pytest.raises(ValueError, match=f"option {name} must be an integer"):
             World(**{name: value})
+
+
+def test_qtable_discretiser_adds_a_closing_digit_per_older_reading(tmp_path):
+    from qavoid.qtable import Discretiser, QTable
+
+    world = World(layout="train", sensors=7, seed=0, obs_history=2, traffic=5)
+    agent = QTable.for_world(world, seed=0)
+    assert agent.n_states == 4 ** 7 * 2
+    d = Discretiser(2, (2.0, 5.0, 10.0), max_range=30.0, history=2)
+    now, before = np.array([4.0, 20.0]), np.array([5.5, 20.0])      # sensor 0 fell 1.5 m
+    obs = np.concatenate([now, before]) / 30.0
+    # bins (1, 3) -> 1 * 4 + 3 = 7, then the digit: 7 * 2 + 1
+    assert d(obs) == 15 and d.describe(15) == "2-5 | >=10 | closing"
+    slow = np.concatenate([now, [4.9, 20.0]]) / 30.0                 # fell 0.9 m: a wall at 10 m/s
+    assert d(slow) == 14 and d.describe(14) == "2-5 | >=10 | -"
+    agent.save(tmp_path / "q.npz")
+    loaded = QTable.load(tmp_path / "q.npz")
+    assert loaded.discretiser.history == 2 and loaded.n_states == agent.n_states
+
+
+def test_both_agents_train_on_stacked_readings_in_traffic():
+    from qavoid.mlpq import MLPQ
+    from qavoid.qtable import QTable
+    from qavoid.training import train
+
+    world = BatchWorld(layout="train", sensors=3, n_cars=8, seed=0, obs_history=2, traffic=5,
+                       pedestrians=5)
+    for agent in (QTable.for_world(world, seed=0),
+                  MLPQ(world.obs_dim, world.n_actions, hidden=(16,), batch_size=16, seed=0)):
+        history = train(agent, world, iterations=800, progress=False)
+        assert len(history.episode_return) > 0
+        assert agent.act(world.reset()[0][0], explore=False) in range(4)
