@@ -93,6 +93,20 @@ def _layouts():
     return list(LAYOUT_NAMES)
 
 
+def _world_options(args):
+    """The ``--world-option NAME=VALUE`` settings as World keywords (none given: {})."""
+    from qavoid.reproduce import parse_world_options
+
+    return dict(parse_world_options(args.world_options or ()))
+
+
+def _add_world_option(p):
+    p.add_argument("--world-option", dest="world_options", action="append", default=None,
+                   metavar="NAME=VALUE",
+                   help="a World option, e.g. traffic=10, pedestrians=10 or obs_history=2 (a model "
+                        "trained with obs_history=k needs the same k); repeat for several")
+
+
 # ---- commands -------------------------------------------------------------------------------
 
 def cmd_train(args):
@@ -100,7 +114,7 @@ def cmd_train(args):
     from qavoid.training import train
     from qavoid.world import World
 
-    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed)
+    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed, **_world_options(args))
     spec = RunSpec(agent=args.agent, sensors=args.sensors, seed=args.seed, iterations=args.iterations,
                    hidden=tuple(args.hidden), batch_size=args.batch_size, buffer_size=args.buffer_size)
     overrides = {name: getattr(args, name) for name in _mlpq_option_names() if getattr(args, name) is not None}
@@ -132,7 +146,7 @@ def cmd_evaluate(args):
 
     agent = load_agent(args.model)
     sensors = model_sensors(agent)
-    world = World(layout=args.layout, sensors=sensors, seed=args.seed)
+    world = World(layout=args.layout, sensors=sensors, seed=args.seed, **_world_options(args))
     report = evaluate(agent, world, steps=args.steps)
     print(f"{args.model}: {agent.kind}, {sensors} sensors, layout {args.layout}, seed {args.seed}")
     print(report)
@@ -154,7 +168,8 @@ def cmd_render(args):
     else:
         sensors = args.sensors
     if args.window:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human")
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human",
+                      **_world_options(args))
         if args.model is None:
             agent = _RandomPolicy(world.n_actions, seed=args.seed)
         try:
@@ -168,7 +183,8 @@ def cmd_render(args):
         finally:
             world.close()
     if args.gif or args.png_dir:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array")
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array",
+                      **_world_options(args))
         if args.model is None:
             agent = _RandomPolicy(world.n_actions, seed=args.seed)
         try:
@@ -236,6 +252,7 @@ def build_parser():
                            help=f"{f.metadata.get('help', '')} (default: {f.default})")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="do not print progress lines")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
+    _add_world_option(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="evaluate a saved model as the paper does (Table 2)",
@@ -245,6 +262,7 @@ def build_parser():
     p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
     p.add_argument("--steps", type=_positive_int, default=17_492, help="steps to score (default: 17492, Table 2)")
     p.add_argument("--seed", type=int, default=1, help="seed of the test World (default: 1)")
+    _add_world_option(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="draw a policy driving: GIF, PNG frames or a window",
@@ -260,6 +278,7 @@ def build_parser():
     p.add_argument("--fps", type=_positive_int, default=10, help="GIF frames per second (default: 10)")
     p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
     p.add_argument("--window", action="store_true", help="show a pygame window")
+    _add_world_option(p)
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",

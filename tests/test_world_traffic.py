@@ -206,3 +206,21 @@ def test_both_agents_train_on_stacked_readings_in_traffic():
         history = train(agent, world, iterations=800, progress=False)
         assert len(history.episode_return) > 0
         assert agent.act(world.reset()[0][0], explore=False) in range(4)
+
+
+def test_gymnasium_ids_and_the_cli_take_the_traffic_options(tmp_path, capsys):
+    gymnasium = pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    import qavoid.gym  # noqa: F401  (registers the ids)
+    from qavoid.cli import main
+
+    env = gymnasium.make("qavoid/Urban-v0", traffic=4, pedestrians=3, obs_history=2)
+    assert env.observation_space.shape == (14,)
+    check_env(env.unwrapped, skip_render_check=True)
+    model = tmp_path / "q.npz"
+    options = ["--world-option", "traffic=6", "--world-option", "obs_history=2"]
+    assert main(["train", "--agent", "qtable", "--sensors", "3", "--iterations", "500", "--no-progress",
+                 "--out", str(model)] + options) == 0
+    assert main(["eval", str(model), "--steps", "300", "--layout", "train"] + options) == 0
+    assert "crashes" in capsys.readouterr().out
