@@ -34,6 +34,8 @@ SECTIONS = [
     ("qavoid.geometry", "Ray casting and collision tests: the maths, all-pairs"),
     ("qavoid.scene", "The grid-indexed Scene: fast repeated ray casts and box collisions"),
     ("qavoid.layouts", "The towns"),
+    ("qavoid.roads", "The road network of the other cars"),
+    ("qavoid.traffic", "Moving obstacles: other cars and pedestrians"),
     ("qavoid.qtable", "Tabular Q-learning (Algorithm 1)"),
     ("qavoid.mlp", "The multi-layer perceptron and its losses"),
     ("qavoid.optim", "Optimisers"),
