@@ -30,6 +30,7 @@ import numpy as np
 from qavoid.io import load_npz, save_npz
 
 CRASH_OBSTACLE, CRASH_BORDER = 1, 2  # BatchWorld's info["collision"] codes
+_REVERSE = 1  # Action.REVERSE
 _COLLISION_CODES = {None: 0, "obstacle": CRASH_OBSTACLE, "border": CRASH_BORDER}
 
 
@@ -46,6 +47,12 @@ class History:
     Per window of ``window`` iterations:
         crashes_obstacle, crashes_border: int64 crash counts;  epsilon: float64,
         the exploration rate at the window's end.
+    Per greedy check (``train(..., curve_every=k)``: every k iterations the greedy policy
+    drives ``curve_steps`` steps on ``curve_world``; empty arrays when not asked for):
+        curve_iteration: int64, the iteration of the check;  curve_crashes_per_km,
+        curve_net_km_per_1000 (net forward km per 1,000 steps: 1.0 is driving straight on
+        all the time, 0.0 is rocking on the spot), curve_reverse_share,
+        curve_cells_visited: float64/int64, the :class:`~qavoid.evaluation.Report` metrics.
     """
 
     window: int
@@ -57,6 +64,11 @@ class History:
     crashes_obstacle: np.ndarray
     crashes_border: np.ndarray
     epsilon: np.ndarray
+    curve_iteration: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
+    curve_crashes_per_km: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    curve_net_km_per_1000: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    curve_reverse_share: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    curve_cells_visited: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def crashes(self):
@@ -79,7 +91,9 @@ class History:
 
     @classmethod
     def _from_arrays(cls, arrays, path):
-        names = [f.name for f in dataclasses.fields(cls)]
+        # the curve_* fields are optional: files written before they existed have none
+        names = [f.name for f in dataclasses.fields(cls)
+                 if not f.name.startswith("curve_") or f.name in arrays]
         missing = [n for n in names if n not in arrays]
         if missing:
             raise ValueError(f"file {os.fspath(path)!r} has no history array(s) {missing}")
@@ -114,7 +128,7 @@ class _OneCar:
 
 
 def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None, checkpoint_every=None,
-          checkpoint_path=None, resume=None):
+          checkpoint_path=None, resume=None, curve_every=None, curve_world=None, curve_steps=1_000):
     """Train ``agent`` on ``world`` for ``iterations`` car transitions; returns a :class:`History`.
 
     Args:
@@ -133,6 +147,12 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         resume: a checkpoint file: restore ``agent`` and ``world`` from it (in place) and
             continue up to ``iterations`` (the total, not the number still to run; ``seed``
             is then not used). The result equals the uninterrupted run's.
+        curve_every, curve_world, curve_steps: every ``curve_every`` iterations, drive the
+            greedy policy ``curve_steps`` steps on ``curve_world`` (a World, reseeded with
+            seed 0 at each check so that checks differ only by what the agent learned) and
+            record its crashes per km, net km per 1,000 steps, reverse share and cells in the
+            History's ``curve_*`` fields: the learning curve of *driving*, which the loss
+            curve is not. It does not change training (the agent's generator is restored).
     """
     for name, value in (("iterations", iterations), ("log_every", log_every)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
@@ -147,6 +167,15 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         raise ValueError(f"checkpoint_every must be a multiple of n_cars={n_cars}, got {checkpoint_every}")
     if progress is None:
         progress = iterations >= 20_000
+    if curve_every is not None:
+        if isinstance(curve_every, bool) or not isinstance(curve_every, (int, np.integer)) or curve_every < 1 \
+                or curve_every % n_cars:
+            raise ValueError(f"curve_every must be None or a positive multiple of n_cars={n_cars}, "
+                             f"got {curve_every!r}")
+        if curve_world is None or hasattr(curve_world, "n_cars") or not hasattr(curve_world, "step"):
+            raise ValueError(f"curve_every needs curve_world, a one-car World to drive the checks on, "
+                             f"got {curve_world!r}")
+    curve = []  # (iteration, crashes per km, net km per 1000 steps, reverse share, cells)
     n_windows = -(-iterations // log_every)
     learn_batch = getattr(agent, "observe_batch", None)
 
@@ -165,6 +194,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         obs, _ = env.reset(seed=seed)
 
     start_time, start_it = time.perf_counter(), it
+    reversed_since, printed_it = 0, it
     last_print = start_time
     while it < iterations:
         # 1. act: epsilon-greedy, one action per car
@@ -187,7 +217,8 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
                 if value is not None:
                     loss[it + i] = value
 
-        # 4. bookkeeping: episode returns, crashes per window
+        # 4. bookkeeping: episode returns, crashes per window, reverse steps for the progress line
+        reversed_since += int(np.count_nonzero(actions == _REVERSE))
         ep_return += rewards
         ep_length += 1
         window = (it + np.arange(n_cars)) // log_every
@@ -205,36 +236,57 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
             epsilon[w] = agent.epsilon  # windows that ended during this step
         if progress and (time.perf_counter() - last_print > 2.0 or it >= iterations):
             last_print = time.perf_counter()
-            _print_progress(it, iterations, start_it, start_time, agent, episodes, crashes[:, 1:].sum())
+            _print_progress(it, iterations, start_it, start_time, agent, episodes, crashes[:, 1:].sum(),
+                            reversed_since / max(it - printed_it, 1), curve[-1] if curve else None)
+            reversed_since, printed_it = 0, it
+        if curve_every and it % curve_every == 0:
+            curve.append(_greedy_check(agent, curve_world, curve_steps, it))
         if checkpoint_every and it % checkpoint_every == 0 and it < iterations:
             _write_checkpoint(checkpoint_path, it, agent, env, obs, ep_return, ep_length, episodes,
-                              loss, crashes, epsilon)
+                              loss, crashes, epsilon, curve)
 
     if n_windows and np.isnan(epsilon[-1]):
         epsilon[-1] = agent.epsilon  # a last, partial window
-    return _history(log_every, loss, crashes, epsilon, episodes)
+    return _history(log_every, loss, crashes, epsilon, episodes, curve)
 
 
-def _history(log_every, loss, crashes, epsilon, episodes):
+def _greedy_check(agent, world, steps, it):
+    """One point of the driving curve: the greedy policy's Report metrics after ``it`` iterations."""
+    from qavoid.evaluation import evaluate
+
+    report = evaluate(agent, world, steps=steps, seed=0)
+    return (it, report.crashes_per_km, 1000.0 * report.net_forward_km / steps, report.reverse_share,
+            report.cells_visited)
+
+
+def _history(log_every, loss, crashes, epsilon, episodes, curve=()):
     ep = np.array(episodes, dtype=np.float64).reshape(-1, 4)
+    c = np.array(curve, dtype=np.float64).reshape(-1, 5)
     return History(window=log_every, loss=loss, episode_return=ep[:, 0], episode_length=ep[:, 1].astype(np.int64),
                    episode_end=ep[:, 2].astype(np.int64), episode_crashed=ep[:, 3].astype(bool),
                    crashes_obstacle=crashes[:, CRASH_OBSTACLE].copy(), crashes_border=crashes[:, CRASH_BORDER].copy(),
-                   epsilon=epsilon)
+                   epsilon=epsilon, curve_iteration=c[:, 0].astype(np.int64), curve_crashes_per_km=c[:, 1],
+                   curve_net_km_per_1000=c[:, 2], curve_reverse_share=c[:, 3],
+                   curve_cells_visited=c[:, 4].astype(np.int64))
 
 
-def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_crashes):
+def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_crashes, reverse_share, check):
+    """One line: speed, exploration, return and crashes, and what the car does (reversing, driving)."""
     rate = (it - start_it) / max(time.perf_counter() - start_time, 1e-9)
     recent = np.mean([e[0] for e in episodes[-20:]]) if episodes else float("nan")
-    print(f"[train] {it:>9,}/{iterations:,} it  {rate:8.0f} it/s  epsilon {agent.epsilon:.3f}  "
-          f"return(last 20 ep) {recent:9.1f}  crashes {n_crashes:,}", file=sys.stderr, flush=True)
+    line = (f"[train] {it:>9,}/{iterations:,} it  {rate:8.0f} it/s  epsilon {agent.epsilon:.3f}  "
+            f"return(last 20 ep) {recent:9.1f}  crashes {n_crashes:,}  reversing {100 * reverse_share:3.0f}%")
+    if check is not None:  # the last greedy check (curve_every)
+        line += (f"  | greedy at {int(check[0]):,}: {check[1]:.2f} crashes/km, "
+                 f"net {check[2]:.2f} km/1000 steps, reversing {100 * check[3]:.0f}%, {int(check[4])} cells")
+    print(line, file=sys.stderr, flush=True)
 
 
 # ---- checkpoints ---------------------------------------------------------------------------
 # A checkpoint is one .npz: the agent's own file (with its replay buffer) embedded under
 # "agent.*", the World's state under "world.*", and the loop's arrays.
 
-def _write_checkpoint(path, it, agent, env, obs, ep_return, ep_length, episodes, loss, crashes, epsilon):
+def _write_checkpoint(path, it, agent, env, obs, ep_return, ep_length, episodes, loss, crashes, epsilon, curve):
     with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(path))) as tmp:
         agent_file = os.path.join(tmp, "agent.npz")
         if hasattr(agent, "replay"):
@@ -246,7 +298,8 @@ def _write_checkpoint(path, it, agent, env, obs, ep_return, ep_length, episodes,
     arrays = {f"agent.{k}": v for k, v in agent_arrays.items()}
     arrays.update({f"world.{k}": v for k, v in world_arrays.items()})
     arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss, crashes=crashes, epsilon=epsilon,
-                  episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4))
+                  episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4),
+                  curve=np.array(curve, dtype=np.float64).reshape(-1, 5))
     config = {"iteration": it, "agent_kind": agent.kind, "agent_config": agent_config, "world": world_meta}
     save_npz(path, "checkpoint", 1, arrays, config)
 
@@ -270,7 +323,8 @@ def _restore_checkpoint(path, agent, env, loss, crashes, epsilon):
     _set_world_state(env, {k[len("world."):]: v for k, v in arrays.items() if k.startswith("world.")},
                      config["world"])
     episodes = [(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
-    return int(config["iteration"]), arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes
+    curve = [tuple(row) for row in arrays.get("curve", np.zeros((0, 5))).tolist()]
+    return int(config["iteration"]), arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes, curve
 
 
 def _world_state(env):
