@@ -188,7 +188,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     ep_length = np.zeros(n_cars, dtype=np.int64)
     it = 0
     if resume is not None:
-        it, obs, ep_return, ep_length, episodes = _restore_checkpoint(
+        it, obs, ep_return, ep_length, episodes, curve = _restore_checkpoint(
             resume, agent, env, loss, crashes, epsilon)
     else:
         obs, _ = env.reset(seed=seed)
