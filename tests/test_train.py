@@ -241,3 +241,23 @@ def test_resume_on_the_world_equals_the_uninterrupted_run(batched, tmp_path):
         np.testing.assert_array_equal(value, resumed.to_dict()[name], err_msg=name)
     np.testing.assert_array_equal(agent.online.params[0], agent2.online.params[0])
     assert full.episode_return.size > 5  # episodes did cross the checkpoint
+
+
+def test_driving_curve_points_are_the_greedy_evaluation_at_that_iteration_and_leave_training_unchanged():
+    from qavoid import QTable, World, evaluate
+
+    def run(curve):
+        world = World(layout="train", sensors=3, seed=0, reward="progress")
+        agent = QTable.for_world(world, seed=0)
+        kwargs = dict(curve_every=1_500, curve_world=World(layout="test", sensors=3, seed=1), curve_steps=300) \
+            if curve else {}
+        return agent, train(agent, world, 3_000, seed=0, progress=False, **kwargs)
+
+    agent, history = run(curve=True)
+    plain_agent, plain = run(curve=False)
+    assert np.array_equal(agent.q, plain_agent.q) and np.array_equal(history.loss, plain.loss, equal_nan=True)
+    assert history.curve_iteration.tolist() == [1_500, 3_000] and len(plain.curve_iteration) == 0
+    report = evaluate(agent, World(layout="test", sensors=3, seed=1), steps=300, seed=0)
+    assert history.curve_reverse_share[-1] == report.reverse_share
+    assert history.curve_cells_visited[-1] == report.cells_visited
+    assert history.curve_net_km_per_1000[-1] == 1000 * report.net_forward_km / 300
