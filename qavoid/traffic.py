@@ -78,6 +78,7 @@ class Movers:
         self.cross_s = np.zeros((n, nc))
         self._rows = np.arange(n)[:, None]
         self._fans = {}            # cast's sorted table per set of ray offsets
+        self._tiles = {}           # see _tiled
         self._row_base = self._rows * len(net.length)     # (row, piece) -> row * P + piece
         self.crossing = np.zeros((n, npd), dtype=np.int64)
         self.lateral = np.zeros((n, npd))      # metres along the crossing's normal
@@ -125,15 +126,6 @@ class Movers:
             self.walks[rows] = 0
             self._face((rows[:, None] * npd + np.arange(npd)).ravel())
         self._update_poses(rows)
-
-    def _enter(self, r, j):
-        """Cache what cars (r, j) need of the piece they are on and the one they take next."""
-        p = self.piece[r, j]
-        u = self.choice[r, j, self.turns[r, j] % CHOICES]
-        self.nxt[r, j] = self.net.successors[p, (u * self.net.n_successors[p]).astype(np.int64)]
-        self.plen[r, j] = self.net.length[p]
-        self.cross_id[r, j] = self.net.crossing_of[p]
-        self.cross_s[r, j] = self.net.crossing_s[p]
 
     def step(self, dt):
         """Move every row's movers by ``dt`` seconds."""
@@ -246,8 +238,7 @@ class Movers:
             px, py, ph = self.x[rows], self.y[rows], self.h[rows]
         fx, fy = (px - origins[:, :1]).ravel(), (py - origins[:, 1:]).ravel()
         d2 = fx * fx + fy * fy
-        far = max_range + self.radius
-        f = np.flatnonzero(d2 < np.tile(far * far, n))            # near pairs, flat (row, mover)
+        f = np.flatnonzero(d2 < self._tiled("far2", (max_range + self.radius) ** 2, n))   # near pairs (row, mover)
         if len(f) == 0:
             return out.reshape(n, u_count)
         r, j = np.divmod(f, m)
@@ -290,26 +281,35 @@ class Movers:
         Both tests run on every candidate and the mover's kind picks one: on a few thousand
         candidates, fewer numpy calls beat less arithmetic.
         """
-        d = np.stack([np.cos(angle), np.sin(angle)])                     # (2, K) ray directions
-        w = np.stack([ox - px, oy - py])                                 # mover centre to origin
+        dx, dy = np.cos(angle), np.sin(angle)                           # ray directions
+        wx, wy = ox - px, oy - py                                       # mover centre to origin
         t = None
-        if self.nc:         # slab test in the box's frame (origin lo_, direction dl)
+        if self.nc:         # slab test in the box's frame (origin (lx, ly), direction (ex, ey))
             c, s = np.cos(ph), np.sin(ph)
-            lo_ = np.stack([w[0] * c + w[1] * s, w[1] * c - w[0] * s])
-            dl = np.stack([d[0] * c + d[1] * s, d[1] * c - d[0] * s])
+            lx, ly = wx * c + wy * s, wy * c - wx * s
+            ex, ey = dx * c + dy * s, dy * c - dx * s
+            hl, hw = _HALF
             with np.errstate(divide="ignore", invalid="ignore"):      # rays parallel to a side
-                t1 = (-_HALF[:, None] - lo_) / dl
-                t2 = (_HALF[:, None] - lo_) / dl
-            near = np.max(np.minimum(t1, t2), axis=0)
-            far = np.min(np.maximum(t1, t2), axis=0)
+                t1x, t2x = (-hl - lx) / ex, (hl - lx) / ex
+                t1y, t2y = (-hw - ly) / ey, (hw - ly) / ey
+            near = np.maximum(np.minimum(t1x, t2x), np.minimum(t1y, t2y))
+            far = np.minimum(np.maximum(t1x, t2x), np.maximum(t1y, t2y))
             t = np.where((far >= near) & (far >= 0), np.maximum(near, 0.0), np.inf)
         if self.npd:        # the quadratic of geometry's ray-circle test
-            b = -(w * d).sum(axis=0)
-            disc = b * b - (w * w).sum(axis=0) + PEDESTRIAN_RADIUS_M ** 2
+            b = -(wx * dx + wy * dy)
+            disc = b * b - (wx * wx + wy * wy) + PEDESTRIAN_RADIUS_M ** 2
             root = np.sqrt(np.maximum(disc, 0.0))
             tc = np.where((disc >= 0) & (b + root >= 0), np.maximum(b - root, 0.0), np.inf)
             t = tc if t is None else np.where(jj < self.nc, t, tc)
         return t
+
+    def _tiled(self, name, per_mover, k):
+        """``per_mover`` (M,) repeated for k rows, flat (k * M,); kept while name, k and values stay."""
+        key = (name, k)
+        hit = self._tiles.get(key)
+        if hit is None or not np.array_equal(hit[0], per_mover):
+            hit = self._tiles[key] = (per_mover, np.tile(per_mover, k))
+        return hit[1]
 
     def collide(self, x, y, heading, length, width):
         """Which mover each row's car body touches: (N,) int8, 0 none, 1 a car, 2 a pedestrian.
@@ -322,7 +322,7 @@ class Movers:
             return out
         fx, fy = (self.x - x[:, None]).ravel(), (self.y - y[:, None]).ravel()
         reach = np.hypot(length, width) / 2 + self.radius
-        f = np.flatnonzero(fx * fx + fy * fy <= np.tile(reach * reach, len(x)))
+        f = np.flatnonzero(fx * fx + fy * fy <= self._tiled("reach2", reach * reach, len(x)))
         if len(f) == 0:
             return out
         r, j = np.divmod(f, self.m)
