@@ -207,6 +207,8 @@ def cmd_reproduce(args):
 
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ReproduceConfig)
                  if getattr(args, f.name, None) is not None}
+    if args.traffic_study:
+        return _traffic_study(args, overrides)
     config = ReproduceConfig.quick(**overrides) if args.quick else ReproduceConfig(**overrides)
     result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr)
     stats = result["stats"]
@@ -214,6 +216,33 @@ def cmd_reproduce(args):
           f"{stats['trained']} trained, {len(stats['failed'])} failed")
     for text, ok in result["targets"]:
         print(f"{'PASS' if ok else 'FAIL'}: {text}")
+    print(f"report: {result['paths']['report']}")
+    return EXIT_ERROR if stats["failed"] else 0
+
+
+# the grid's options that mean the same in the traffic study, by the study's field name
+_STUDY_FROM_GRID = {"iterations": "iterations", "seeds": "seeds", "eval_steps": "eval_steps",
+                    "eval_seed": "eval_seed", "train_layout": "train_layout", "test_layout": "test_layout",
+                    "gif_steps": "gif_steps", "world_options": "world_options", "hidden": "hidden",
+                    "batch_size": "table2_batch_size", "buffer_size": "table2_buffer_size"}
+
+
+def _traffic_study(args, overrides):
+    from qavoid.reproduce import log_stderr
+    from qavoid.traffic_study import TrafficStudyConfig, traffic_study
+
+    study = {name: overrides[grid] for name, grid in _STUDY_FROM_GRID.items() if grid in overrides}
+    if "sensors" in overrides:
+        if len(overrides["sensors"]) != 1:
+            raise ValueError(f"--traffic-study takes one --sensors count, got {list(overrides['sensors'])}")
+        study["sensors"] = overrides["sensors"][0]
+    if args.traffic_cars is not None:
+        study["traffic"] = args.traffic_cars
+    config = TrafficStudyConfig.quick(**study) if args.quick else TrafficStudyConfig(**study)
+    result = traffic_study(config, args.out, jobs=args.jobs, log=log_stderr)
+    stats = result["stats"]
+    print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(args.out, 'runs')}), "
+          f"{stats['trained']} trained, {len(stats['failed'])} failed")
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
 
@@ -287,6 +316,13 @@ def build_parser():
     p.add_argument("--quick", action="store_true", help="a small grid that runs in under a minute")
     p.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--out", default="qavoid-results", help="output directory (default: ./qavoid-results)")
+    p.add_argument("--traffic-study", action="store_true",
+                   help="run the traffic study instead (qavoid.traffic_study: both agents, one sensor count, "
+                        "other cars 0/5/10/20 with as many pedestrians, obs_history 1 and 2, rewards "
+                        "progress and paper); --sensors takes one count, --table2-batch-size and "
+                        "--table2-buffer-size set the MLP's")
+    p.add_argument("--traffic-cars", type=_int_list, default=None,
+                   help="with --traffic-study: the numbers of other cars (default: 0,5,10,20)")
     for f in dataclasses.fields(ReproduceConfig):
         if f.name == "world_options":
             p.add_argument("--world-option", dest="world_options", action="append", default=None,

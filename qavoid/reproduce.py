@@ -123,10 +123,13 @@ class RunSpec:
     world_options: tuple = ()  # ((name, value), ...) for World(**options)
 
     def label(self):
-        """Short text naming the run, e.g. ``mlpq s7 b100 buf50000 seed0``."""
+        """Short text naming the run, e.g. ``mlpq s7 b100 buf50000 seed0`` (and any World options,
+        e.g. ``qtable s7 seed0 traffic=5``)."""
         if self.agent == "mlpq":
-            return f"mlpq   s{self.sensors} b{self.batch_size} buf{self.buffer_size} seed{self.seed}"
-        return f"qtable s{self.sensors} seed{self.seed}"
+            text = f"mlpq   s{self.sensors} b{self.batch_size} buf{self.buffer_size} seed{self.seed}"
+        else:
+            text = f"qtable s{self.sensors} seed{self.seed}"
+        return " ".join([text] + [f"{k}={v}" for k, v in self.world_options])
 
     def agent_settings(self):
         """The agent's full hyperparameters, the agent's own defaults filled in (JSON-able)."""

@@ -1,4 +1,4 @@
-"""Moving obstacles: the road network, the movers' motion, their sensing and collisions."""
+"""Moving obstacles: the road network, the movers' motion, their sensing and collisions; the traffic study."""
 
 import numpy as np
 import pytest
@@ -208,3 +208,86 @@ def test_bad_counts_are_refused_with_the_accepted_values():
         Movers(layout, 0, 2.5, 1)
     with pytest.raises(ValueError, match="traffic must be at most"):
         Movers(layout, 10_000, 0, 1)
+
+
+# ---- the traffic study (qavoid.traffic_study) -------------------------------------------------
+
+def _result(agent, seed, report, **options):
+    """A run's result dict as run_grid gives it, with only what the study reads."""
+    spec = {"agent": agent, "seed": seed}
+    if options:
+        spec["world_options"] = options
+    return {"key": f"{agent}{seed}{sorted(options.items())}", "spec": spec, "report": report}
+
+
+def _report(crashes_per_km, vehicle=0, pedestrian=0, net=1.0, reverse=0.0):
+    return {"crashes_per_km": crashes_per_km, "vehicle_crashes": vehicle, "pedestrian_crashes": pedestrian,
+            "crashes": 0, "distance_km": 1.0, "net_forward_km": net, "reverse_share": reverse}
+
+
+def test_the_study_grid_has_every_cell_and_leaves_default_options_out():
+    from qavoid.traffic_study import TrafficStudyConfig
+
+    config = TrafficStudyConfig()
+    runs = config.runs()
+    assert len(runs) == 2 * 2 * 2 * 4 * 3          # agents x rewards x obs_history x traffic x seeds
+    assert len({r.key() for r in runs}) == len(runs)
+    options = {dict(r.world_options).get("traffic", 0): dict(r.world_options) for r in runs
+               if r.agent == "qtable" and r.seed == 0 and dict(r.world_options).get("reward") == "progress"
+               and "obs_history" not in dict(r.world_options)}
+    assert options == {0: {"reward": "progress"}, 5: {"reward": "progress", "traffic": 5, "pedestrians": 5},
+                       10: {"reward": "progress", "traffic": 10, "pedestrians": 10},
+                       20: {"reward": "progress", "traffic": 20, "pedestrians": 20}}
+    # the static cell under the paper's reward is the reproduce grid's own run (same cache key)
+    from qavoid.reproduce import RunSpec
+
+    static = [r for r in runs if r.agent == "qtable" and r.seed == 1 and not r.world_options]
+    assert [r.key() for r in static] == [RunSpec(agent="qtable", sensors=7, seed=1, iterations=100_000).key()]
+    with pytest.raises(ValueError, match="world_options must not set"):
+        TrafficStudyConfig(world_options=("traffic=3",))
+    with pytest.raises(ValueError, match="rewards must be"):
+        TrafficStudyConfig(rewards=("fast",))
+    with pytest.raises(ValueError, match="traffic must be a non-empty"):
+        TrafficStudyConfig(traffic=(-1,))
+
+
+def test_study_summary_best_agent_and_table_from_hand_made_results():
+    from qavoid.traffic_study import best_in_traffic, study_table, summarise_study
+
+    results = [
+        _result("qtable", 0, _report(2.0)), _result("qtable", 1, _report(4.0)),
+        _result("qtable", 0, _report(6.0, vehicle=3, pedestrian=1), traffic=5, pedestrians=5),
+        _result("qtable", 1, _report(10.0, vehicle=5), traffic=5, pedestrians=5),
+        # fewest crashes in traffic, but it rocks: not the best agent
+        _result("mlpq", 0, _report(0.5, reverse=0.6, net=0.1), traffic=5, pedestrians=5),
+        _result("mlpq", 1, _report(None, net=0.0, reverse=0.0), traffic=5, pedestrians=5),
+    ]
+    rows = summarise_study(results)
+    assert [(r["agent"], r["traffic"], r["n"]) for r in rows] == [("qtable", 0, 2), ("qtable", 5, 2), ("mlpq", 5, 2)]
+    q5 = rows[1]
+    assert q5["crashes_per_km_mean"] == 8.0 and q5["crashes_per_km_std"] == pytest.approx(np.sqrt(8.0))
+    assert q5["vehicle_crashes_mean"] == 4.0 and q5["pedestrian_crashes_mean"] == 0.5
+    assert rows[2]["crashes_per_km_mean"] == np.inf       # a crash without moving counts as inf
+    best = best_in_traffic(results)
+    assert best["spec"] == {"agent": "qtable", "seed": 0, "world_options": {"traffic": 5, "pedestrians": 5}}
+    table = study_table(rows).splitlines()
+    assert len(table) == 2 + 3
+    assert "| Q-learning (table) | paper | 1 | 5 | 2 | 8.00 ± 2.83 | 4.0 | 0.5 |" in table[3]
+
+
+def test_the_cli_runs_a_tiny_traffic_study_and_writes_its_report(tmp_path, monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    from qavoid.cli import main
+    from qavoid.traffic_study import TrafficStudyConfig, traffic_study
+
+    out = tmp_path / "study"
+    config = TrafficStudyConfig(iterations=200, seeds=1, traffic=(0, 3), obs_history=(1,), rewards=("paper",),
+                                agents=("qtable",), eval_steps=100, gif_steps=6)
+    result = traffic_study(config, str(out), jobs=1, log=lambda line: None)
+    assert result["stats"]["trained"] == 2
+    for name in ("traffic_report.md", "traffic_crashes.png", "traffic_agent.gif", "traffic_results.json"):
+        assert (out / name).stat().st_size > 0
+    assert [r["traffic"] for r in result["rows"]] == [0, 3]
+    assert result["best"]["spec"]["world_options"] == {"traffic": 3, "pedestrians": 3}
+    # the CLI's flag takes one sensor count (and says so before training anything)
+    assert main(["reproduce", "--traffic-study", "--sensors", "3,5", "--out", str(out)]) == 1
