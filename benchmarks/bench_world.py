@@ -5,7 +5,9 @@ Run ``python benchmarks/bench_world.py`` (``--quick`` for fewer repeats). Target
 >= 300,000 car-steps/s at N=256, and the grid-indexed ray cast >= 5x the all-pairs formula
 on a ~700-segment town (that part is ``bench_geometry.py``, run from here too). With moving
 obstacles (``traffic=10, pedestrians=10`` per car), the batched step should keep at least 50%
-of the static batched step's car-steps/s; both are measured in the same run, alternately.
+of the static batched step's car-steps/s; both are measured in the same run, alternately, per
+second of wall time and per second of the process's CPU time (the fairer figure on a shared,
+loaded machine).
 
 Actions are uniformly random, so cars crash often and the reset path is included.
 """
@@ -39,16 +41,18 @@ def single_car_steps_per_s(steps, layout="train", sensors=7, repeats=3):
     return best
 
 
-def batched_car_steps_per_s(calls, n_cars=256, layout="train", sensors=7, repeats=3, **options):
+def batched_car_steps_per_s(calls, n_cars=256, layout="train", sensors=7, repeats=3, cpu=False, **options):
+    """Best car-steps per second of wall time (``cpu=True``: of this process's CPU time)."""
     world = BatchWorld(layout=layout, sensors=sensors, n_cars=n_cars, seed=0, **options)
     actions = np.random.default_rng(0).integers(0, 4, (calls, n_cars))
+    clock = time.process_time if cpu else time.perf_counter
     best = 0.0
     for _ in range(repeats):
         world.reset(seed=0)
-        t = time.perf_counter()
+        t = clock()
         for a in actions:
             world.step(a)
-        best = max(best, calls * n_cars / (time.perf_counter() - t))
+        best = max(best, calls * n_cars / (clock() - t))
     return best
 
 
@@ -64,14 +68,17 @@ def main():
         b = batched_car_steps_per_s(calls, 256, layout)
         print(f"{layout:5s}: World.step one car {s:10,.0f} steps/s (target 20,000)   "
               f"BatchWorld N=256 {b:10,.0f} car-steps/s (target 300,000)")
-    # static and traffic steps alternately, so the shared machine's load hits both alike
-    static, moving = [], []
-    for _ in range(3):
-        static.append(batched_car_steps_per_s(calls, 256, "train", repeats=1))
-        moving.append(batched_car_steps_per_s(calls, 256, "train", repeats=1, traffic=10, pedestrians=10))
-    print(f"train: BatchWorld N=256 static {max(static):10,.0f} car-steps/s, with traffic=10, "
-          f"pedestrians=10 {max(moving):10,.0f} car-steps/s: {100 * max(moving) / max(static):.0f}% "
-          f"(target 50%)")
+    # static and traffic steps alternately, so the shared machine's load hits both alike; CPU
+    # time as well as wall time, since on a loaded machine wall time also counts the waits
+    for clock, cpu in (("wall", False), ("CPU", True)):
+        static, moving = [], []
+        for _ in range(3):
+            static.append(batched_car_steps_per_s(calls, 256, "train", repeats=1, cpu=cpu))
+            moving.append(batched_car_steps_per_s(calls, 256, "train", repeats=1, cpu=cpu,
+                                                  traffic=10, pedestrians=10))
+        print(f"train: BatchWorld N=256 static {max(static):10,.0f} car-steps per {clock} s, with "
+              f"traffic=10, pedestrians=10 {max(moving):10,.0f}: {100 * max(moving) / max(static):.0f}% "
+              f"(target 50%)")
     print("ray casting (bench_geometry):")
     bench_geometry.print_report(bench_geometry.run(quick=args.quick))
 
