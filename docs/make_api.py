@@ -36,6 +36,7 @@ SECTIONS = [
     ("qavoid.layouts", "The towns"),
     ("qavoid.roads", "The road network of the other cars"),
     ("qavoid.traffic", "Moving obstacles: other cars and pedestrians"),
+    ("qavoid.traffic_study", "The traffic study"),
     ("qavoid.qtable", "Tabular Q-learning (Algorithm 1)"),
     ("qavoid.mlp", "The multi-layer perceptron and its losses"),
     ("qavoid.optim", "Optimisers"),
