@@ -165,11 +165,9 @@ def best_in_traffic(results):
 
 
 def study_table(rows):
-    """The study's Markdown table (one line per cell), mean +- standard deviation over seeds."""
+    """The study's Markdown table (one line per cell), mean ± standard deviation over seeds."""
     from qavoid.report import AGENT_NAMES
-
-    def pm(row, name, fmt):
-        return f"{row[name + '_mean']:{fmt}} ± {row[name + '_std']:{fmt}}"
+    from qavoid.report import _pm as pm    # "mean ± std", the mean alone for one seed
 
     lines = ["| agent | reward | obs_history | other cars | seeds | crashes / km | into cars | "
              "into pedestrians | net forward km | reversing |",
