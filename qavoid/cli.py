@@ -87,6 +87,12 @@ def _parse_like(default):
     return str
 
 
+def _rewards():
+    from qavoid.world import REWARDS
+
+    return list(REWARDS)
+
+
 def _layouts():
     from qavoid.layouts import LAYOUT_NAMES
 
@@ -100,7 +106,7 @@ def cmd_train(args):
     from qavoid.training import train
     from qavoid.world import World
 
-    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed)
+    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed, reward=args.reward)
     spec = RunSpec(agent=args.agent, sensors=args.sensors, seed=args.seed, iterations=args.iterations,
                    hidden=tuple(args.hidden), batch_size=args.batch_size, buffer_size=args.buffer_size)
     overrides = {name: getattr(args, name) for name in _mlpq_option_names() if getattr(args, name) is not None}
@@ -114,14 +120,22 @@ def cmd_train(args):
                      buffer_size=spec.buffer_size, seed=spec.seed, **overrides)
     else:
         agent = make_agent(spec, world)
-    history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False)
+    check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward)
+    every = max(args.iterations // 20, 1)
+    history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False,
+                    curve_every=every, curve_world=check, curve_steps=min(1_000, every))
     out_dir = os.path.dirname(os.path.abspath(args.out))
     os.makedirs(out_dir, exist_ok=True)
     agent.save(args.out)
     crashes = int(history.crashes.sum())
-    print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, seed {args.seed}) for "
-          f"{args.iterations:,} iterations: {len(history.episode_return)} episodes, {crashes} crashes; "
-          f"saved {args.out}")
+    print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, reward {args.reward}, "
+          f"seed {args.seed}) for {args.iterations:,} iterations: {len(history.episode_return)} episodes, "
+          f"{crashes} training crashes; saved {args.out}")
+    print(f"greedy check on the test town ({len(history.curve_iteration)} checks of "
+          f"{min(1_000, every)} steps, the last at {int(history.curve_iteration[-1]):,}): "
+          f"{history.curve_crashes_per_km[-1]:.2f} crashes/km, net {history.curve_net_km_per_1000[-1]:.2f} km "
+          f"per 1,000 steps, reversing {100 * history.curve_reverse_share[-1]:.0f}%, "
+          f"{int(history.curve_cells_visited[-1])} cells (score it in full with 'qavoid eval {args.out}')")
     return 0
 
 
@@ -132,7 +146,7 @@ def cmd_evaluate(args):
 
     agent = load_agent(args.model)
     sensors = model_sensors(agent)
-    world = World(layout=args.layout, sensors=sensors, seed=args.seed)
+    world = World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward)
     report = evaluate(agent, world, steps=args.steps)
     print(f"{args.model}: {agent.kind}, {sensors} sensors, layout {args.layout}, seed {args.seed}")
     print(report)
@@ -154,7 +168,7 @@ def cmd_render(args):
     else:
         sensors = args.sensors
     if args.window:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human")
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human", reward=args.reward)
         if args.model is None:
             agent = _RandomPolicy(world.n_actions, seed=args.seed)
         try:
@@ -168,7 +182,8 @@ def cmd_render(args):
         finally:
             world.close()
     if args.gif or args.png_dir:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array")
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array",
+                      reward=args.reward)
         if args.model is None:
             agent = _RandomPolicy(world.n_actions, seed=args.seed)
         try:
@@ -198,6 +213,8 @@ def cmd_reproduce(args):
           f"{stats['trained']} trained, {len(stats['failed'])} failed")
     for text, ok in result["targets"]:
         print(f"{'PASS' if ok else 'FAIL'}: {text}")
+    for text, ok in result["drive_checks"]:
+        print(f"{'PASS' if ok else 'FAIL'} (drive): {text}")
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
 
@@ -234,6 +251,9 @@ def build_parser():
         group.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=_parse_like(f.default), default=None,
                            metavar=type(f.default).__name__.upper(),
                            help=f"{f.metadata.get('help', '')} (default: {f.default})")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward: 'paper' (+5 a crash-free step) or 'progress' (pays for driving on; "
+                        "chapter 07) (default: paper)")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="do not print progress lines")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     p.set_defaults(func=cmd_train)
@@ -245,6 +265,8 @@ def build_parser():
     p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
     p.add_argument("--steps", type=_positive_int, default=17_492, help="steps to score (default: 17492, Table 2)")
     p.add_argument("--seed", type=int, default=1, help="seed of the test World (default: 1)")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward (does not change the scores, which count crashes and distance)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="draw a policy driving: GIF, PNG frames or a window",
@@ -260,6 +282,7 @@ def build_parser():
     p.add_argument("--fps", type=_positive_int, default=10, help="GIF frames per second (default: 10)")
     p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
     p.add_argument("--window", action="store_true", help="show a pygame window")
+    p.add_argument("--reward", choices=_rewards(), default="paper", help="the World's reward (default: paper)")
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",
@@ -273,7 +296,15 @@ def build_parser():
             p.add_argument("--world-option", dest="world_options", action="append", default=None,
                            metavar="NAME=VALUE", help=f"{f.metadata['help']}; repeat for several")
             continue
-        if isinstance(f.default, tuple):
+        if f.name == "reward":
+            p.add_argument("--reward", dest="reward", choices=_rewards(), default=None,
+                           help=f"{f.metadata['help']} (default: {f.default})")
+            continue
+        if isinstance(f.default, bool):
+            kind = _parse_bool
+        elif f.name == "curve_points":
+            kind = int
+        elif isinstance(f.default, tuple):
             kind = _int_list
         elif isinstance(f.default, int):
             kind = int if "seed" in f.name else _positive_int

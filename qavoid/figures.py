@@ -52,7 +52,7 @@ def loss_curves(results, config):
         chosen = {}
         for r in results:
             s = r["spec"]
-            if s["agent"] != agent:
+            if s["agent"] != agent or run_reward(r) != config.reward:
                 continue
             if table2_only and (s["batch_size"] != config.table2_batch_size
                                 or s["buffer_size"] != config.table2_buffer_size):
@@ -74,6 +74,58 @@ def loss_curves(results, config):
         bin_size = rs[0]["loss_bin"]
         curves[sensors] = ((np.arange(length) + 1) * bin_size, mean)
     return curves, agent
+
+
+def run_reward(result):
+    """The reward (``"paper"`` or ``"progress"``) a cached run was trained with."""
+    return dict(result["spec"].get("world_options", {})).get("reward", "paper")
+
+
+def drive_curves(results, config, path, sensors=7):
+    """Write the driving learning curves to ``path`` (PNG): greedy checks during training.
+
+    Three panels against training iterations: crashes per km, net forward km per 1,000 steps
+    and the reverse share of the greedy policy, mean over seeds, for Table 2's cells
+    (QTable; MLPQ at the Table 2 batch and buffer) with ``sensors`` sensors under each reward.
+    Runs without a ``drive_curve`` are left out; returns the path, or None if none had one.
+    """
+    groups = {}
+    for r in results:
+        s, curve = r["spec"], r.get("drive_curve") or {}
+        if s["sensors"] != sensors or not curve.get("iteration") or s["agent"] not in ("qtable", "mlpq"):
+            continue
+        if s["agent"] == "mlpq" and (s["batch_size"] != config.table2_batch_size
+                                     or s["buffer_size"] != config.table2_buffer_size):
+            continue
+        groups.setdefault((s["agent"], run_reward(r)), []).append(curve)
+    if not groups:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    panels = (("crashes_per_km", "crashes per km"), ("net_km_per_1000", "net forward km per 1,000 steps"),
+              ("reverse_share", "reverse share"))
+    for (agent, reward), curves in sorted(groups.items()):
+        n = min(len(c["iteration"]) for c in curves)
+        x = np.array(curves[0]["iteration"][:n])
+        style = dict(color="tab:blue" if agent == "mlpq" else "tab:orange",
+                     ls="-" if reward == "progress" else "--", lw=1.5,
+                     label=f"{'MLPQ' if agent == 'mlpq' else 'Q-table'}, {reward} reward")
+        for ax, (name, _) in zip(axes, panels):
+            y = np.mean([np.asarray(c[name][:n], dtype=float) for c in curves], axis=0)
+            ax.plot(x, y, **style)
+    for ax, (_, title) in zip(axes, panels):
+        ax.set_xlabel("training iteration")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].axhline(1.0, color="grey", lw=0.8, ls=":")
+    axes[2].axhline(0.5, color="grey", lw=0.8, ls=":")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Does it drive? Greedy checks during training, {sensors} sensors, mean over seeds "
+                 "(1.0 km per 1,000 steps = always forward; reverse share 0.5 = rocking)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def fig4(results, config, path, window_bins=20):

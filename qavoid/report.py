@@ -31,27 +31,33 @@ AGENT_NAMES = {"qtable": "Q-learning (table)", "mlpq": "Q-learning with MLP"}
 # ---- summaries --------------------------------------------------------------------------------
 
 SCORES = ("tp", "fp", "fn", "precision", "recall", "f1", "crashes", "crashes_per_km", "reverse_share",
-          "net_forward_km")
+          "net_forward_km", "cells_visited")
+BASELINE_NAMES = {"reflex": "Reflex (examples/drive.py)", "lane-keeper": "Lane keeper (hand-written)",
+                  "rocking": "Rocking on the spot"}
 
 
 def summarise(results, config):
     """Group results by grid cell; mean, standard deviation and n over seeds of every score.
 
-    Returns a list of dicts with ``agent, sensors, hidden, batch_size, buffer_size, n,
-    seeds`` and, per score in :data:`SCORES` plus ``train_s``, ``<score>_mean`` and
+    Returns a list of dicts with ``agent, sensors, hidden, batch_size, buffer_size, reward,
+    n, seeds`` and, per score in :data:`SCORES` plus ``train_s``, ``<score>_mean`` and
     ``<score>_std`` (sample standard deviation, ddof=1; 0.0 with a single seed).
     """
     cells = {}
     for r in results:
         s = r["spec"]
-        cell = (s["agent"], s["sensors"], tuple(s["hidden"] or ()), s["batch_size"], s["buffer_size"])
+        reward = dict(s.get("world_options", {})).get("reward", "paper")
+        cell = (s["agent"], s["sensors"], tuple(s["hidden"] or ()), s["batch_size"], s["buffer_size"], reward)
         cells.setdefault(cell, []).append(r)
     rows = []
-    for (agent, sensors, hidden, batch, buffer), rs in sorted(cells.items(), key=lambda kv: _cell_order(kv[0])):
+    for (agent, sensors, hidden, batch, buffer, reward), rs in sorted(cells.items(),
+                                                                      key=lambda kv: _cell_order(kv[0])):
         row = {"agent": agent, "sensors": sensors, "hidden": list(hidden) or None, "batch_size": batch,
-               "buffer_size": buffer, "n": len(rs), "seeds": sorted(r["spec"]["seed"] for r in rs)}
+               "buffer_size": buffer, "reward": reward, "n": len(rs),
+               "seeds": sorted(r["spec"]["seed"] for r in rs)}
         for name in SCORES + ("train_s",):
-            values = np.array([r["report"][name] if name in r["report"] else r[name] for r in rs], dtype=float)
+            values = np.array([r["report"].get(name, 0) if name in SCORES else r[name] for r in rs],
+                              dtype=float)
             row[f"{name}_mean"] = float(values.mean())
             row[f"{name}_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
         rows.append(row)
@@ -59,18 +65,28 @@ def summarise(results, config):
 
 
 def _cell_order(cell):
-    agent, sensors, hidden, batch, buffer = cell
-    return (agent != "qtable", sensors, batch or 0, buffer or 0)
+    agent, sensors, hidden, batch, buffer, reward = cell
+    kind = {"qtable": 0, "mlpq": 1}.get(agent, 2)
+    return (reward != "paper", kind, agent, sensors, batch or 0, buffer or 0)
 
 
-def table2_rows(rows, config):
-    """The Table 2 cells: QTable per sensors, MLPQ at the Table 2 batch and buffer, per sensors."""
+def table2_rows(rows, config, reward=None):
+    """The Table 2 cells under ``reward`` (default: the grid's): QTable and MLPQ at the Table 2
+    batch and buffer, per sensors."""
+    reward = config.reward if reward is None else reward
     out = []
     for row in rows:
+        if row["reward"] != reward or row["agent"] not in ("qtable", "mlpq"):
+            continue
         if row["agent"] == "qtable" or (row["batch_size"] == config.table2_batch_size
                                         and row["buffer_size"] == config.table2_buffer_size):
             out.append(row)
     return out
+
+
+def baseline_rows(rows):
+    """The rows of the hand-written baseline policies (:mod:`qavoid.policies`)."""
+    return [row for row in rows if row["agent"] in BASELINE_NAMES]
 
 
 def best_result(results):
@@ -81,6 +97,7 @@ def best_result(results):
     would otherwise win. If no run qualifies, the fewest crashes overall. Ties: the higher
     F1, then MLPQ, then more sensors.
     """
+    results = [r for r in results if r["spec"]["agent"] in ("qtable", "mlpq")]
     if not results:
         return None
     driving = [r for r in results if r["report"]["reverse_share"] <= 0.25] or results
@@ -111,6 +128,81 @@ def targets(rows, config):
             checks.append((f"{agent}: more sensors do not do worse (crashes by sensors "
                            f"{', '.join(f'{c:.1f}' for c in cs)}; 10% + 1 tolerance)", ok))
     return checks
+
+
+def _seed0(results, agent, sensors, reward, config):
+    """The seed-0 result of a Table 2 cell under ``reward`` (None if it did not run)."""
+    for r in results:
+        s = r["spec"]
+        if (s["agent"], s["sensors"], s["seed"], dict(s.get("world_options", {})).get("reward", "paper")) \
+                == (agent, sensors, 0, reward) and (agent == "qtable" or (
+                    s["batch_size"] == config.table2_batch_size and s["buffer_size"] == config.table2_buffer_size)):
+            return r["report"]
+    return None
+
+
+def drive_checks(results, rows, config):
+    """Does the learned car drive? Checks of the drive study: list of (text, passed).
+
+    On MLPQ with 7 sensors, seed 0, under the progress reward: at most 5 crashes, at least
+    12 km net forward, reversing on at most 15% of the steps, at least 100 cells of 10 m
+    visited (counts and km over 17,492 steps, scaled to ``eval_steps``). The Q-table with the
+    same reward must get at least as far as the reflex policy.
+    """
+    scale = config.eval_steps / PAPER_EVAL_STEPS
+    checks = []
+    r = _seed0(results, "mlpq", 7, "progress", config)
+    if r is not None:
+        checks += [
+            (f"MLPQ, 7 sensors, progress reward, seed 0: crashes <= {5 * scale:.1f}: {r['crashes']}",
+             r["crashes"] <= 5 * scale),
+            (f"... net forward >= {12 * scale:.2f} km: {r['net_forward_km']:.2f} km",
+             r["net_forward_km"] >= 12 * scale),
+            (f"... reversing on <= 15% of steps: {100 * r['reverse_share']:.1f}%", r["reverse_share"] <= 0.15),
+            (f"... cells visited >= {100 * scale:.0f}: {r['cells_visited']}", r["cells_visited"] >= 100 * scale),
+        ]
+    reflex = {row["sensors"]: row for row in baseline_rows(rows) if row["agent"] == "reflex"}
+    for row in table2_rows(rows, config, reward="progress"):
+        if row["agent"] == "qtable" and row["sensors"] in reflex:
+            ref = reflex[row["sensors"]]["net_forward_km_mean"]
+            got = row["net_forward_km_mean"]
+            checks.append((f"QTable, {row['sensors']} sensors, progress reward: net forward km (mean) >= the "
+                           f"reflex policy's {ref:.2f}: {got:.2f}", got >= ref))
+    return checks
+
+
+def _drive_row(name, row, fmt_reward=True):
+    reward = f" | {row['reward']}" if fmt_reward else " | -"
+    return (f"| {name} | {row['sensors']}{reward} | {_pm(row, 'crashes', '.1f')} | "
+            f"{_pm(row, 'net_forward_km', '.2f')} | {_pm(row, 'reverse_share', '.2f')} | "
+            f"{_pm(row, 'cells_visited', '.0f')} | {_pm(row, 'f1', '.4f')} |")
+
+
+def drive_study_lines(results, rows, config, checks):
+    """report.md's drive study: Table 2's cells under both rewards, the baselines, the checks."""
+    progress = table2_rows(rows, config, reward="progress")
+    if not progress and not baseline_rows(rows):
+        return []
+    out = ["## The drive study: the paper's reward beside the progress reward", "",
+           "Table 2's cells trained again with `reward=\"progress\"` (+5 for a step straight on, -5 for a "
+           "step back, 0 for a full-lock turn, -500 for a crash: rocking and circling earn nothing; "
+           "chapter 07), beside the same cells under the paper's reward and the hand-written baselines, "
+           f"all scored by the same evaluation ({config.eval_steps:,} greedy steps on "
+           f"`{config.test_layout}`, seed {config.eval_seed}; mean ± std over seeds). *Net km* is "
+           "kilometres forwards minus backwards; *cells* counts the distinct 10 m x 10 m squares entered.",
+           "", "| policy | sensors | reward | crashes | net forward km | reverse share | cells | F1 |",
+           "|---|---:|---|---:|---:|---:|---:|---:|"]
+    for row in table2_rows(rows, config, reward="paper") + progress:
+        out.append(_drive_row(AGENT_NAMES[row["agent"]], row))
+    for row in baseline_rows(rows):
+        out.append(_drive_row(BASELINE_NAMES[row["agent"]], row, fmt_reward=False))
+    out += ["", "Checks (does the learned car drive?):", ""]
+    out += [f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in checks] or ["- (the cells did not run)"]
+    out += ["", "![driving curves](drive_curves.png)", "",
+            "Driving during training: every few thousand iterations the greedy policy drives 1,000 steps "
+            "on the test town (seed 0 each time); crashes per km, net km per 1,000 steps and the reverse "
+            "share, mean over seeds, for Table 2's 7-sensor cells under both rewards.", ""]
+    return out
 
 
 # ---- report.md ------------------------------------------------------------------------------
@@ -185,7 +277,7 @@ def deviations(config):
     ]
 
 
-def write_report(path, config, rows, results, best, stats, checks, frame_files):
+def write_report(path, config, rows, results, best, stats, checks, frame_files, drive=()):
     """Write ``report.md``: Table 2 beside the paper's, the grid, the targets, deviations, discussion."""
     quick = config.iterations < 100_000 or config.eval_steps < PAPER_EVAL_STEPS
     out = ["# qavoid: reproducing Arvinda & Senthilnath (2018)", ""]
@@ -214,12 +306,15 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
                    f"{p.get('precision', '')} | {p.get('recall', '')} | {p.get('f1', '')} |")
     out += ["", "## The issue's learning-quality targets", ""]
     out += [f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in checks] or ["- (no Table 2 cells ran)"]
-    out += ["", "## The full grid (Table 1)", "",
-            "| agent | sensors | batch | buffer | n | crashes | F1 | crashes/km | train time (s) |",
-            "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    out += [""] + drive_study_lines(results, rows, config, drive)
+    out += ["## The full grid (Table 1)", "",
+            "| agent | sensors | batch | buffer | reward | n | crashes | F1 | crashes/km | train time (s) |",
+            "|---|---:|---:|---:|---|---:|---:|---:|---:|---:|"]
     for row in rows:
+        if row["agent"] not in AGENT_NAMES:
+            continue
         out.append(f"| {row['agent']} | {row['sensors']} | {row['batch_size'] or '-'} | "
-                   f"{row['buffer_size'] or '-'} | {row['n']} | {_pm(row, 'crashes', '.1f')} | "
+                   f"{row['buffer_size'] or '-'} | {row['reward']} | {row['n']} | {_pm(row, 'crashes', '.1f')} | "
                    f"{_pm(row, 'f1', '.4f')} | {_pm(row, 'crashes_per_km', '.3f')} | {_pm(row, 'train_s', '.1f')} |")
     b = best["report"]
     between = b["mean_km_between_crashes"]
@@ -263,7 +358,7 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
                 f"steps (F1 {worst['f1_mean']:.4f}, {worst['crashes_per_km_mean']:.3f} crashes per km)."]
     per_kind, cpu_total = {}, 0.0
     for r in results:
-        k = r["spec"]["agent"] if r["spec"]["agent"] == "qtable" else f"mlpq b{r['spec']['batch_size']}"
+        k = f"mlpq b{r['spec']['batch_size']}" if r["spec"]["agent"] == "mlpq" else r["spec"]["agent"]
         cpu = r.get("train_cpu_s", r["train_s"]) + r.get("eval_cpu_s", r["eval_s"])
         per_kind.setdefault(k, []).append((r["train_s"], cpu))
         cpu_total += cpu

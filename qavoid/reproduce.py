@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from qavoid.report import PAPER_TABLE2, best_result, summarise, targets, write_report
+from qavoid.report import PAPER_TABLE2, best_result, drive_checks, summarise, targets, write_report
 
 CACHE_VERSION = 1  # bump when the meaning of a cached result changes
 
@@ -53,6 +53,12 @@ class ReproduceConfig:
     gif_steps: int = field(default=300, metadata={"help": "steps of the best agent recorded in the GIF"})
     world_options: tuple = field(default=(), metadata={
         "help": "World options NAME=VALUE for training and test Worlds, e.g. reward_reverse=0 (default: none)"})
+    reward: str = field(default="paper", metadata={
+        "help": "reward of the Table 1 grid: 'paper' (+5 a crash-free step) or 'progress' (chapter 07)"})
+    drive_study: bool = field(default=True, metadata={
+        "help": "also train Table 2's cells under reward 'progress' and score the baseline policies"})
+    curve_points: int = field(default=20, metadata={
+        "help": "greedy driving checks during each training run (the learning curves; 0: none)"})
 
     def __post_init__(self):
         ints = ("iterations", "seeds", "eval_steps", "gif_steps", "table2_batch_size", "table2_buffer_size")
@@ -66,6 +72,18 @@ class ReproduceConfig:
                 raise ValueError(f"{name} must be a non-empty sequence of integers >= 1, got {v!r}")
             object.__setattr__(self, name, tuple(int(x) for x in v))
         object.__setattr__(self, "world_options", parse_world_options(self.world_options))
+        if any(name == "reward" for name, _ in self.world_options):
+            raise ValueError("set the reward with ReproduceConfig.reward (--reward), not as a world option")
+        from qavoid.world import REWARDS
+
+        if self.reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
+        if not isinstance(self.drive_study, (bool, np.bool_)):
+            raise ValueError(f"drive_study must be True or False, got {self.drive_study!r}")
+        if isinstance(self.curve_points, bool) or not isinstance(self.curve_points, (int, np.integer)) \
+                or not 0 <= self.curve_points <= self.iterations:
+            raise ValueError(f"curve_points must be an integer in 0..iterations ({self.iterations}), "
+                             f"got {self.curve_points!r}")
         bad = [s for s in self.sensors if s not in (3, 5, 7)]
         if bad:
             raise ValueError(f"sensors must be chosen from 3, 5, 7, got {self.sensors!r}")
@@ -77,26 +95,51 @@ class ReproduceConfig:
     @classmethod
     def quick(cls, **overrides):
         """A small grid that finishes in well under a minute on two cores (a smoke test, not results)."""
-        settings = dict(iterations=3_000, seeds=2, batch_sizes=(100,), buffer_sizes=(50_000,),
-                        eval_steps=2_000, gif_steps=60)
+        settings = dict(iterations=3_000, seeds=1, batch_sizes=(100,), buffer_sizes=(50_000,),
+                        eval_steps=2_000, gif_steps=60, curve_points=3)
         settings.update(overrides)
         return cls(**settings)
 
     def runs(self):
-        """Every :class:`RunSpec` of the grid: QTable per sensors x seed, MLPQ per sensors x batch x buffer x seed."""
+        """Every :class:`RunSpec`: the grid, then the drive study (if on), then the baselines.
+
+        The grid (Table 1) is QTable per sensors x seed and MLPQ per sensors x batch x buffer x
+        seed, under ``reward``. The drive study is Table 2's cells (QTable, and MLPQ at the
+        Table 2 batch and buffer) per sensors x seed under ``reward="progress"`` (none when the
+        grid already uses it), and one evaluation of each baseline policy per sensors.
+        """
         specs = []
         for sensors in self.sensors:
             for seed in range(self.seeds):
-                common = dict(sensors=sensors, seed=seed, iterations=self.iterations,
-                              train_layout=self.train_layout, test_layout=self.test_layout,
-                              eval_steps=self.eval_steps, eval_seed=self.eval_seed,
-                              world_options=self.world_options)
+                common = self._common(sensors, seed, self.reward)
                 specs.append(RunSpec(agent="qtable", **common))
                 for batch in self.batch_sizes:
                     for buffer in self.buffer_sizes:
                         specs.append(RunSpec(agent="mlpq", hidden=self.hidden, batch_size=batch,
                                              buffer_size=buffer, **common))
+        if not self.drive_study:
+            return specs
+        if self.reward != "progress":
+            for sensors in self.sensors:
+                for seed in range(self.seeds):
+                    common = self._common(sensors, seed, "progress")
+                    specs.append(RunSpec(agent="qtable", **common))
+                    specs.append(RunSpec(agent="mlpq", hidden=self.hidden, batch_size=self.table2_batch_size,
+                                         buffer_size=self.table2_buffer_size, **common))
+        from qavoid.policies import BASELINES
+
+        for name in BASELINES:  # deterministic policies: one evaluation per sensor count
+            for sensors in self.sensors:
+                specs.append(RunSpec(agent=name, **dict(self._common(sensors, 0, "paper"), iterations=0,
+                                                        curve_every=None)))
         return specs
+
+    def _common(self, sensors, seed, reward):
+        options = self.world_options + ((("reward", reward),) if reward != "paper" else ())
+        every = self.iterations // self.curve_points if self.curve_points else None
+        return dict(sensors=sensors, seed=seed, iterations=self.iterations, train_layout=self.train_layout,
+                    test_layout=self.test_layout, eval_steps=self.eval_steps, eval_seed=self.eval_seed,
+                    world_options=tuple(sorted(options)), curve_every=every)
 
     def to_dict(self):
         """The fields as a JSON-able dict."""
@@ -121,15 +164,31 @@ class RunSpec:
     batch_size: int = None
     buffer_size: int = None
     world_options: tuple = ()  # ((name, value), ...) for World(**options)
+    curve_every: int = None    # greedy driving check every this many iterations (None: none)
+
+    @property
+    def reward(self):
+        """The World's reward of this run: ``"paper"`` or ``"progress"``."""
+        return dict(self.world_options).get("reward", "paper")
+
+    @property
+    def is_baseline(self):
+        """True for a hand-written policy (:mod:`qavoid.policies`): evaluated, not trained."""
+        return self.agent not in ("qtable", "mlpq")
 
     def label(self):
-        """Short text naming the run, e.g. ``mlpq s7 b100 buf50000 seed0``."""
+        """Short text naming the run, e.g. ``mlpq s7 b100 buf50000 seed0`` (``progress`` added for that reward)."""
+        if self.is_baseline:
+            return f"{self.agent} s{self.sensors}"
+        suffix = "" if self.reward == "paper" else f" {self.reward}"
         if self.agent == "mlpq":
-            return f"mlpq   s{self.sensors} b{self.batch_size} buf{self.buffer_size} seed{self.seed}"
-        return f"qtable s{self.sensors} seed{self.seed}"
+            return f"mlpq   s{self.sensors} b{self.batch_size} buf{self.buffer_size} seed{self.seed}{suffix}"
+        return f"qtable s{self.sensors} seed{self.seed}{suffix}"
 
     def agent_settings(self):
         """The agent's full hyperparameters, the agent's own defaults filled in (JSON-able)."""
+        if self.is_baseline:
+            return {"policy": self.agent}
         if self.agent == "mlpq":
             from qavoid.mlpq import MLPQConfig
 
@@ -156,6 +215,8 @@ class RunSpec:
         spec["world_options"] = dict(self.world_options)
         if not self.world_options:
             del spec["world_options"]
+        if self.curve_every is None:
+            del spec["curve_every"]
         return {"cache_version": CACHE_VERSION, "run": spec, "agent": self.agent_settings(),
                 "world": dict(DEFAULT_OPTIONS)}
 
@@ -166,6 +227,8 @@ class RunSpec:
 
     def cost(self):
         """Rough relative run time, to start the slowest runs first (learning steps dominate)."""
+        if self.is_baseline:
+            return self.eval_steps * 0.5
         per_step = 1.0 if self.agent == "qtable" else 2.0 + self.batch_size / 60
         return self.iterations * per_step
 
@@ -214,7 +277,11 @@ def make_agent(spec, world):
         from qavoid.qtable import QTable
 
         return QTable.for_world(world, seed=spec.seed)
-    raise ValueError(f"agent must be 'qtable' or 'mlpq', got {spec.agent!r}")
+    from qavoid.policies import BASELINES
+
+    if spec.agent in BASELINES:
+        return BASELINES[spec.agent].for_world(world)
+    raise ValueError(f"agent must be 'qtable', 'mlpq' or a baseline {sorted(BASELINES)}, got {spec.agent!r}")
 
 
 def loss_curve(loss, bin_size):
@@ -246,23 +313,32 @@ def run_one(spec, runs_dir):
     world = World(layout=spec.train_layout, sensors=spec.sensors, seed=spec.seed, **options)
     agent = make_agent(spec, world)
     t0, c0 = time.perf_counter(), time.process_time()
-    history = train(agent, world, spec.iterations, seed=spec.seed, progress=False)
+    model_path, history, curve = None, None, {}
+    if not spec.is_baseline:
+        checks = {} if spec.curve_every is None else dict(
+            curve_every=spec.curve_every, curve_steps=min(1_000, spec.eval_steps),
+            curve_world=World(layout=spec.test_layout, sensors=spec.sensors, seed=spec.eval_seed, **options))
+        history = train(agent, world, spec.iterations, seed=spec.seed, progress=False, **checks)
+        model_path = os.path.join(runs_dir, f"{key}.npz")
+        agent.save(model_path)
+        curve = {name[len("curve_"):]: getattr(history, name).tolist()
+                 for name in ("curve_iteration", "curve_crashes_per_km", "curve_net_km_per_1000",
+                              "curve_reverse_share", "curve_cells_visited")}
     train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - c0
-    model_path = os.path.join(runs_dir, f"{key}.npz")
-    agent.save(model_path)
     t0, c0 = time.perf_counter(), time.process_time()
     report = evaluate(agent, World(layout=spec.test_layout, sensors=spec.sensors, seed=spec.eval_seed, **options),
                       steps=spec.eval_steps)
     eval_s, eval_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     bin_size = max(1, spec.iterations // 1000)
-    curve = loss_curve(np.abs(history.loss), bin_size)
+    losses = loss_curve(np.abs(history.loss), bin_size) if history is not None else []
     result = {
         "key": key, "label": spec.label(), "spec": spec.settings()["run"], "settings": spec.settings(),
         "report": report.to_dict(), "train_s": train_s, "eval_s": eval_s,
         "train_cpu_s": train_cpu_s, "eval_cpu_s": eval_cpu_s,
-        "train_crashes": int(history.crashes.sum()), "train_episodes": int(len(history.episode_return)),
-        "loss_bin": bin_size, "loss_curve": [None if not math.isfinite(v) else float(v) for v in curve],
-        "model": os.path.basename(model_path),
+        "train_crashes": int(history.crashes.sum()) if history is not None else 0,
+        "train_episodes": int(len(history.episode_return)) if history is not None else 0,
+        "loss_bin": bin_size, "loss_curve": [None if not math.isfinite(v) else float(v) for v in losses],
+        "drive_curve": curve, "model": None if model_path is None else os.path.basename(model_path),
     }
     _write_json(os.path.join(runs_dir, f"{key}.json"), result)
     return result
@@ -315,7 +391,8 @@ def run_grid(config, out_dir, jobs=None, log=print):
     for spec in specs:
         key = spec.key()
         cached = _load_cached(os.path.join(runs_dir, f"{key}.json"))
-        if cached is not None and os.path.exists(os.path.join(runs_dir, f"{key}.npz")):
+        if cached is not None and (cached.get("model") is None
+                                   or os.path.exists(os.path.join(runs_dir, cached["model"]))):
             results[key] = cached
         else:
             pending.append(spec)
@@ -340,9 +417,10 @@ def run_grid(config, out_dir, jobs=None, log=print):
         done_cost += cost_of.get(result["label"], 0.0)
         eta = elapsed * (total_cost - done_cost) / max(done_cost, 1e-9)
         r = result["report"]
-        log(f"[reproduce] {i:>3}/{len(pending)} {result['label']:<32} crashes {r['crashes']:>5}  "
-            f"F1 {r['f1']:.4f}  train {result['train_s']:6.1f} s  | elapsed {elapsed:6.0f} s, "
-            f"eta {eta:5.0f} s")
+        log(f"[reproduce] {i:>3}/{len(pending)} {result['label']:<41} crashes {r['crashes']:>5}  "
+            f"net {r['net_forward_km']:6.2f} km  reversing {100 * r['reverse_share']:3.0f}%  "
+            f"cells {r['cells_visited']:>3}  F1 {r['f1']:.4f}  train {result['train_s']:6.1f} s  "
+            f"| elapsed {elapsed:6.0f} s, eta {eta:5.0f} s")
 
     if pending and jobs == 1:
         for i, spec in enumerate(pending, 1):
@@ -395,15 +473,19 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print):
     frame_files = figures.best_agent_animation(best, config, out_dir, paths["gif"], paths["frames"])
     stats["total_s"] = time.perf_counter() - t0
     checks = targets(rows, config)
-    write_report(paths["report"], config, rows, results, best, stats, checks, frame_files)
+    drive = drive_checks(results, rows, config)
+    paths["drive_curves"] = os.path.join(out_dir, "drive_curves.png")
+    figures.drive_curves(results, config, paths["drive_curves"])
+    write_report(paths["report"], config, rows, results, best, stats, checks, frame_files, drive)
     _write_json(paths["results"], {
         "config": config.to_dict(), "paper_table2": {f"{a}_{s}": v for (a, s), v in PAPER_TABLE2.items()},
         "summary": rows, "best": best["key"], "targets": [{"check": t, "passed": bool(p)} for t, p in checks],
+        "drive_checks": [{"check": t, "passed": bool(p)} for t, p in drive],
         "stats": stats, "runs": results})
     log(f"[reproduce] wrote {out_dir}: report.md, fig4.png, best_agent.gif, "
         f"{len(frame_files)} PNG frames, results.json ({stats['cached']} of {stats['total']} runs "
         f"cached, {stats['trained']} trained, {len(stats['failed'])} failed, {stats['total_s']:.1f} s)")
-    return {"paths": paths, "stats": stats, "rows": rows, "best": best, "targets": checks}
+    return {"paths": paths, "stats": stats, "rows": rows, "best": best, "targets": checks, "drive_checks": drive}
 
 
 def log_stderr(line):

@@ -17,7 +17,7 @@ from qavoid import reproduce as rp
 def test_default_grid_is_table_1():
     config = rp.ReproduceConfig()
     assert (config.iterations, config.eval_steps, config.hidden) == (100_000, 17_492, (256,))
-    runs = config.runs()
+    runs = [r for r in config.runs() if r.reward == "paper" and not r.is_baseline]
     # Q-table: 3 sensor counts x 3 seeds; MLP: 3 sensors x 3 batch sizes x 2 buffers x 3 seeds
     assert len(runs) == 3 * 3 + 3 * 3 * 2 * 3
     mlp = {(r.sensors, r.batch_size, r.buffer_size) for r in runs if r.agent == "mlpq"}
@@ -26,8 +26,31 @@ def test_default_grid_is_table_1():
     assert all(r.test_layout == "test" and r.eval_seed == 1 for r in runs)
 
 
+def test_drive_study_is_table_2s_cells_under_progress_plus_one_run_per_baseline_and_sensors():
+    runs = rp.ReproduceConfig().runs()
+    drive = [r for r in runs if r.reward == "progress"]
+    assert {(r.agent, r.sensors, r.seed, r.batch_size, r.buffer_size) for r in drive} == {
+        (a, s, seed, b, m) for s in (3, 5, 7) for seed in (0, 1, 2)
+        for a, b, m in (("qtable", None, None), ("mlpq", 100, 50_000))}
+    baselines = [r for r in runs if r.is_baseline]
+    assert sorted((r.agent, r.sensors) for r in baselines) == sorted(
+        (a, s) for a in ("lane-keeper", "reflex", "rocking") for s in (3, 5, 7))
+    assert all(r.iterations == 0 for r in baselines)
+    # a grid trained under progress already holds the study's cells: only the baselines are added
+    assert not [r for r in rp.ReproduceConfig(reward="progress").runs() if r.reward == "paper" and not r.is_baseline]
+    off = rp.ReproduceConfig(drive_study=False).runs()
+    assert len(off) == 63 and all(r.reward == "paper" and not r.is_baseline for r in off)
+
+
+def test_reward_is_set_with_its_own_field_not_as_a_world_option():
+    with pytest.raises(ValueError, match="not as a world option"):
+        rp.ReproduceConfig(world_options=("reward=progress",))
+    with pytest.raises(ValueError, match="reward must be one of"):
+        rp.ReproduceConfig(reward="speed")
+
+
 def test_quick_grid_is_small():
-    runs = rp.ReproduceConfig.quick().runs()
+    runs = [r for r in rp.ReproduceConfig.quick().runs() if not r.is_baseline]
     assert len(runs) <= 12 and all(r.iterations <= 5_000 for r in runs)
 
 
@@ -186,7 +209,11 @@ def test_reproduce_quick_writes_every_artefact(quick_run):
     for run in data["runs"]:
         r = run["report"]
         assert r["steps"] == TINY["eval_steps"] and r["tp"] + r["fp"] + r["fn"] == r["steps"]
-        assert (out / "runs" / run["model"]).exists()
+        if run["model"] is None:  # a baseline policy: evaluated, nothing trained or saved
+            assert run["spec"]["agent"] in ("reflex", "lane-keeper", "rocking") and run["spec"]["iterations"] == 0
+        else:
+            assert (out / "runs" / run["model"]).exists()
+    assert "## The drive study" in report and (out / "drive_curves.png").read_bytes()[:4] == b"\x89PNG"
     assert f"{n_runs} runs: 0 skipped" in result.stdout
 
 
@@ -202,7 +229,8 @@ def test_reproduce_second_run_skips_cached_runs_and_says_so(quick_run):
 
 def test_run_grid_retrains_a_run_whose_cache_file_is_corrupt(tmp_path):
     config = rp.ReproduceConfig(iterations=200, seeds=1, sensors=(3,), batch_sizes=(40,), buffer_sizes=(10_000,),
-                                table2_batch_size=40, table2_buffer_size=10_000, eval_steps=50, gif_steps=5)
+                                table2_batch_size=40, table2_buffer_size=10_000, eval_steps=50, gif_steps=5,
+                                drive_study=False)
     lines = []
     results, stats = rp.run_grid(config, str(tmp_path), jobs=1, log=lines.append)
     assert stats["trained"] == 2 and stats["cached"] == 0
