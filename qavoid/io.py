@@ -11,13 +11,18 @@ holds three metadata entries, each a 0-d unicode array so that nothing needs unp
 
 Files are written atomically: to a temporary file in the same directory, flushed to disk
 (``fsync``), then renamed over the target with :func:`os.replace`, so a crash mid-save
-leaves either the old file or the new one, never half of one. They are read back with
+leaves either the old file or the new one, never half of one. An interrupted save removes
+its temporary file; one left by a killed process (``SIGKILL`` cannot be caught) is removed by
+the next save of the same path. Overwriting a file keeps its permission bits. Loading
+refuses archives that would expand to more than :data:`MAX_LOAD_BYTES` (so a "zip bomb"
+fails at once, before anything is decompressed). Files are read back with
 ``allow_pickle=False``; every way a file can be wrong (not an archive, cut short, a
 pickle, written by something else, another kind of model, an unknown version, arrays of
 the wrong shape) raises a :class:`ValueError` that names the file and the problem.
 """
 import json
 import os
+import stat
 import tempfile
 import zipfile
 import zlib
@@ -31,6 +36,23 @@ _META_KEYS = (KIND_KEY, VERSION_KEY, CONFIG_KEY)
 
 _ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # a zip with members / an empty zip
 _PICKLE_MAGIC = b"\x80"  # pickle protocols 2 and above start with the PROTO opcode
+
+#: The most bytes a load decompresses: a 50,000-transition checkpoint is a few MB, so 1 GiB
+#: leaves a wide margin and still stops a crafted archive before it fills the memory.
+MAX_LOAD_BYTES = 1 << 30
+_TMP_SUFFIX = ".tmp"
+
+
+def split_state(state):
+    """Split a flat ``state_dict`` into ``(arrays, meta)``: numpy arrays, and everything else.
+
+    ``arrays`` go into the archive as arrays, ``meta`` (numbers, strings, dicts of them such as
+    a generator's state, whose 128-bit integers fit no array) into its JSON config. Merging
+    the two back, ``{**meta, **arrays}``, gives the state again.
+    """
+    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+    meta = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in state.items() if k not in arrays}
+    return arrays, meta
 
 
 def save_npz(path, kind, version, arrays, config):
@@ -60,8 +82,11 @@ def save_npz(path, kind, version, arrays, config):
     payload[CONFIG_KEY] = np.array(json.dumps(config, sort_keys=True))
 
     directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    prefix = f".{os.path.basename(path)}."
+    _remove_stale_temps(directory, prefix)
+    fd, tmp = tempfile.mkstemp(dir=directory, prefix=f"{prefix}{os.getpid()}.", suffix=_TMP_SUFFIX)
     try:
+        os.chmod(tmp, _mode_for(path))
         with os.fdopen(fd, "wb") as f:
             np.savez(f, **payload)
             f.flush()
@@ -72,6 +97,48 @@ def save_npz(path, kind, version, arrays, config):
             os.remove(tmp)
         raise
     _fsync_directory(directory)
+
+
+def _mode_for(path):
+    """Permission bits of the file a save writes: the old file's, or those a new file would get."""
+    try:
+        return stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        umask = os.umask(0)  # the only way to read the umask is to set it; put it back at once
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
+def _remove_stale_temps(directory, prefix):
+    """Delete temporary files of earlier saves of this path whose writing process is gone.
+
+    Temporary names are ``.<name>.<pid>.<random>.tmp``; one whose process still runs may be
+    another save in progress and is left alone.
+    """
+    try:
+        names = os.listdir(directory)
+    except OSError:
+        return
+    for name in names:
+        if not (name.startswith(prefix) and name.endswith(_TMP_SUFFIX)):
+            continue
+        pid = name[len(prefix):].split(".", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and _process_alive(int(pid)):
+            continue
+        try:
+            os.remove(os.path.join(directory, name))
+        except OSError:
+            pass  # removed by someone else meanwhile, or not ours to remove
+
+
+def _process_alive(pid):
+    try:
+        os.kill(pid, 0)  # signal 0: only asks whether the process exists
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # exists, owned by someone else
+    return True
 
 
 def _fsync_directory(directory):
@@ -88,7 +155,7 @@ def _fsync_directory(directory):
         os.close(fd)
 
 
-def load_npz(path, kind, version=None):
+def load_npz(path, kind, version=None, max_bytes=None):
     """Read a file written by :func:`save_npz`, checking that it holds ``kind``.
 
     Args:
@@ -96,6 +163,7 @@ def load_npz(path, kind, version=None):
         kind: the kind expected, e.g. ``"mlpq"``.
         version: an int or a collection of ints: the format versions the caller can read
             (``None`` accepts any).
+        max_bytes: the most bytes the archive may expand to (default :data:`MAX_LOAD_BYTES`).
 
     Returns:
         ``(arrays, config)``: ``{name: np.ndarray}`` without the metadata, and the config dict.
@@ -115,6 +183,7 @@ def load_npz(path, kind, version=None):
                              "qavoid never unpickles files (allow_pickle=False)")
         raise ValueError(f"file {path!r} is not an .npz archive (corrupt, empty, or not a qavoid model)")
 
+    _check_expanded_size(path, MAX_LOAD_BYTES if max_bytes is None else max_bytes)
     try:
         with np.load(path, allow_pickle=False) as npz:
             raw = {name: npz[name] for name in npz.files}  # read everything now, inside the try
@@ -146,6 +215,22 @@ def load_npz(path, kind, version=None):
             raise ValueError(f"file {path!r} has {kind} format version {file_version}; this qavoid "
                              f"reads version(s) {sorted(accepted)}")
     return raw, config
+
+
+def _check_expanded_size(path, max_bytes):
+    """Refuse an archive whose members expand to more than ``max_bytes`` (read from its index).
+
+    Reading a member stops at the size its index declares, so the sum of declared sizes
+    bounds the memory a load can take.
+    """
+    try:
+        with zipfile.ZipFile(path) as archive:
+            total = sum(info.file_size for info in archive.infolist())
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise ValueError(f"file {path!r} is corrupt or truncated: {exc}") from exc
+    if total > max_bytes:
+        raise ValueError(f"file {path!r} would expand to {total:,} bytes, more than the {max_bytes:,} "
+                         "a qavoid load accepts (max_bytes); it is not a model qavoid wrote")
 
 
 def require_array(arrays, name, shape, path, dtype=None):

@@ -12,21 +12,28 @@ gradient step towards the one-step TD target, on the actions actually taken:
 ``double_dqn`` the next action is chosen by the online network and valued by the target
 network (van Hasselt et al. 2016), which curbs the overestimation of ``max``.
 
-Rewards enter the network multiplied by ``reward_scale`` (the paper's -500 / +5 become
--5 / +0.05 with the default 0.01) so the TD errors fit the Huber loss's quadratic zone;
-:meth:`MLPQ.q_values` divides it out again, so its values are in the paper's reward units.
+Rewards enter the network multiplied by ``reward_scale`` so that the TD errors fit the Huber
+loss's quadratic zone; :meth:`MLPQ.q_values` divides it out again, so its values are in the
+environment's reward units. The default, 1, suits rewards of about unit size (a bandit's 0 / 1);
+the World's -500 / +5 need :data:`WORLD_REWARD_SCALE` = 0.01 (to -5 / +0.05), which
+:meth:`MLPQ.for_world` sets.
 """
 import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from qavoid.io import load_npz, require_array, save_npz
+from qavoid import checks
+from qavoid.io import load_npz, save_npz, split_state
 from qavoid.mlp import LOSSES, MLP
 from qavoid.optim import OPTIMIZERS, clip_grad_norm
 from qavoid.replay import ReplayBuffer
 
 TARGET_UPDATES = ("hard", "polyak", "none")
+
+#: reward_scale for the World's rewards (-500 a crash, +5 a step): TD errors of order 1,
+#: inside the Huber loss's quadratic zone. Set by MLPQ.for_world; the generic default is 1.
+WORLD_REWARD_SCALE = 0.01
 
 
 def _field(default, help_text):
@@ -69,31 +76,34 @@ class MLPQConfig:
         True, "Double DQN target: argmax by the online network, value by the target network.")
     grad_clip: float = _field(10.0, "Maximum global L2 norm of the gradient (0 or None: no clipping).")
     reward_scale: float = _field(
-        0.01, "Rewards are multiplied by this before learning (q_values divides it out again).")
+        1.0, "Rewards are multiplied by this before learning; MLPQ.for_world sets 0.01 (World's -500/+5).")
     dtype: str = _field(
         "float32", 'Float type of the network: "float32" (fast) or "float64" (gradient checks).')
     seed: int = _field(None, "Seed of the weights, replay sampling and exploration (None: fresh randomness).")
 
     def __post_init__(self):
-        self.hidden = tuple(int(h) for h in self.hidden)
-        checks = [
-            ("loss", self.loss in LOSSES, sorted(LOSSES)),
-            ("optimiser", self.optimiser in OPTIMIZERS, sorted(OPTIMIZERS)),
-            ("target_update", self.target_update in TARGET_UPDATES, list(TARGET_UPDATES)),
-            ("dtype", self.dtype in ("float32", "float64"), ["float32", "float64"]),
+        self.hidden = checks.int_sequence("hidden", self.hidden, 1)
+        choices = [
+            ("loss", sorted(LOSSES)),
+            ("optimiser", sorted(OPTIMIZERS)),
+            ("target_update", list(TARGET_UPDATES)),
+            ("dtype", ["float32", "float64"]),
         ]
-        for name, ok, valid in checks:
-            if not ok:
+        for name, valid in choices:
+            if getattr(self, name) not in valid:
                 raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")
         for name in ("batch_size", "buffer_size", "train_every", "target_update_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+            setattr(self, name, checks.integer(name, getattr(self, name), 1))
+        for name in ("learning_starts", "epsilon_decay_steps"):
+            setattr(self, name, checks.integer(name, getattr(self, name), 0))
         for name in ("gamma", "epsilon_start", "epsilon_end", "tau"):
-            if not 0.0 <= float(getattr(self, name)) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
-        if not self.lr > 0 or not self.reward_scale > 0:
-            raise ValueError(f"lr and reward_scale must be > 0, got lr={self.lr!r}, "
-                             f"reward_scale={self.reward_scale!r}")
+            setattr(self, name, checks.fraction(name, getattr(self, name)))
+        self.lr = checks.positive("lr", self.lr)
+        self.reward_scale = checks.positive("reward_scale", self.reward_scale)
+        if self.grad_clip is not None:
+            self.grad_clip = checks.number("grad_clip", self.grad_clip, 0.0)
+        self.double_dqn = bool(self.double_dqn)
+        self.seed = checks.seed("seed", self.seed)
 
     @classmethod
     def help(cls):
@@ -123,7 +133,7 @@ class MLPQ:
     """
 
     kind = "mlpq"
-    format_version = 1
+    format_version = 2  # 2: config and state_dict() in separate entries
 
     def __init__(self, obs_dim, n_actions, hidden=None, batch_size=None, buffer_size=None, *, config=None,
                  **fields):
@@ -133,9 +143,8 @@ class MLPQ:
         fields.update({k: v for k, v in named.items() if v is not None})
         config = MLPQConfig(**fields) if config is None else dataclasses.replace(config, **fields)
         self.config = config
-        self.obs_dim, self.n_actions = int(obs_dim), int(n_actions)
-        if self.obs_dim < 1 or self.n_actions < 1:
-            raise ValueError(f"obs_dim and n_actions must be >= 1, got {obs_dim!r}, {n_actions!r}")
+        self.obs_dim = checks.integer("obs_dim", obs_dim, 1)
+        self.n_actions = checks.integer("n_actions", n_actions, 1)
         c = config
         # one seed, three independent streams: weights, replay sampling, exploration
         net_seed, replay_seed, act_seed = np.random.SeedSequence(c.seed).spawn(3)
@@ -157,6 +166,18 @@ class MLPQ:
         self.updates = 0
         self._rows = np.arange(c.batch_size)
 
+    @classmethod
+    def for_world(cls, world, *, config=None, **fields):
+        """An MLPQ sized for ``world`` (obs_dim inputs, n_actions outputs), on the World's reward scale.
+
+        The World pays -500 for a crash and +5 a step, so rewards are scaled by
+        :data:`WORLD_REWARD_SCALE` (0.01) unless ``reward_scale`` is given; every other field
+        keeps :class:`MLPQConfig`'s default or what ``config`` / ``fields`` say.
+        """
+        if config is None and "reward_scale" not in fields:
+            fields["reward_scale"] = WORLD_REWARD_SCALE
+        return cls(world.obs_dim, world.n_actions, config=config, **fields)
+
     # ---- acting -------------------------------------------------------------------------
     @property
     def epsilon(self):
@@ -171,12 +192,14 @@ class MLPQ:
 
     def act(self, obs, explore=True):
         """Epsilon-greedy action for one observation ``(obs_dim,)`` (``explore=False``: greedy)."""
+        obs = checks.observation("obs", obs, self.obs_dim)
         if explore and self.rng.random() < self.epsilon:
             return int(self.rng.integers(self.n_actions))
         return int(np.argmax(self.online(obs)))
 
     def act_batch(self, obs, explore=True):
         """Epsilon-greedy actions for a batch: obs ``(N, obs_dim)`` -> int64 ``(N,)``."""
+        obs = checks.observation("obs", obs, self.obs_dim, batch=True)
         actions = np.argmax(self.online(obs), axis=1)
         if explore:
             explore_mask = self.rng.random(len(actions)) < self.epsilon
@@ -189,7 +212,10 @@ class MLPQ:
 
         ``terminated``: the episode really ended at ``next_obs`` (a crash), so its value is 0.
         Pass False for a time-limit truncation: the car could have gone on.
+        ``obs``, ``next_obs``: finite ``(obs_dim,)``; ``action``: an int in 0..n_actions-1;
+        ``reward``: a finite number. Anything else raises before it is stored.
         """
+        action = checks.action("action", action, self.n_actions)
         self.replay.add(obs, action, reward, next_obs, terminated)
         self.steps += 1
         if self._learning_due(self.steps):
@@ -204,6 +230,7 @@ class MLPQ:
         All N are stored before the first of these steps (one ``add_batch`` instead of N
         ``add`` calls), so its minibatch may already hold the other cars' transitions.
         """
+        actions = checks.actions("actions", actions, self.n_actions)
         n = len(actions)
         self.replay.add_batch(obs, actions, rewards, next_obs, terminated)
         losses = np.full(n, np.nan)
@@ -263,64 +290,86 @@ class MLPQ:
             self._target_flat *= 1.0 - c.tau                             # target <- (1 - tau) target
             self._target_flat += c.tau * self._flat_params               #           + tau online
 
-    # ---- saving -------------------------------------------------------------------------
+    # ---- state and saving ----------------------------------------------------------------
+    def state_dict(self, include_replay=True):
+        """Everything that changes while learning, as a flat plain dict (copies).
+
+        ``"online.<i>"`` / ``"target.<i>"``: the networks' W and b arrays (no target entries
+        with ``target_update="none"``); ``"optim.<key>"``: the optimiser's
+        :meth:`~qavoid.optim.Optimizer.state_dict`; ``"replay.<key>"`` the replay buffer's
+        (with ``include_replay``); ``"steps"``, ``"updates"``: ints; ``"rng"``: the exploration
+        generator's state.
+        """
+        state = {f"online.{i}": p.copy() for i, p in enumerate(self.online.params)}
+        if self.target is not self.online:
+            state.update({f"target.{i}": p.copy() for i, p in enumerate(self.target.params)})
+        state.update({f"optim.{k}": v for k, v in self.optimiser.state_dict().items()})
+        if include_replay:
+            state.update({f"replay.{k}": v for k, v in self.replay.state_dict().items()})
+        state.update(steps=self.steps, updates=self.updates, rng=self.rng.bit_generator.state)
+        return state
+
+    def load_state_dict(self, state):
+        """Restore what :meth:`state_dict` returned; without ``"replay.*"`` keys the buffer is kept.
+
+        Weights must have this agent's shapes and be finite (a NaN network acts as action 0
+        everywhere and would still score well on the paper's F1).
+        """
+        checks.state_keys("MLPQ state", state, ("steps", "updates", "rng"))
+        nets = [("online", self.online)] + ([("target", self.target)] if self.target is not self.online else [])
+        weights = {}
+        for prefix, net in nets:
+            for i, p in enumerate(net.params):
+                key = f"{prefix}.{i}"
+                checks.state_keys("MLPQ state", state, (key,))
+                weights[key] = checks.finite_numbers(f"weights {key!r}", state[key], p.shape)
+        steps = checks.integer("state['steps']", state["steps"], 0)
+        updates = checks.integer("state['updates']", state["updates"], 0)
+        self.optimiser.load_state_dict(_sub(state, "optim."))
+        replay = _sub(state, "replay.")
+        if replay:
+            self.replay.load_state_dict(replay)
+        for prefix, net in nets:
+            net.load_params([weights[f"{prefix}.{i}"] for i in range(len(net.params))])
+        self.steps, self.updates = steps, updates
+        self.rng.bit_generator.state = state["rng"]
+
+    def config_dict(self):
+        """What it takes to build this agent again (JSON-able): sizes and the config."""
+        return {"obs_dim": self.obs_dim, "n_actions": self.n_actions, "config": self.config.to_dict()}
+
+    @classmethod
+    def from_config_dict(cls, meta):
+        """A fresh agent from :meth:`config_dict` (``ValueError`` if it is incomplete)."""
+        try:
+            return cls(meta["obs_dim"], meta["n_actions"], config=MLPQConfig(**meta["config"]))
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"incomplete mlpq config: {exc!r}") from exc
+
     def save(self, path, include_replay=False):
-        """Write config, online and target weights, optimiser state, counters and RNG state (.npz).
+        """Write the config and :meth:`state_dict` to ``path`` (.npz, atomic).
 
         ``include_replay=True`` also stores the replay buffer, so that training resumed from
-        the file continues exactly (checkpoints use it; a model file for acting does not need it).
+        the file continues exactly (a model file for acting does not need it).
         """
-        arrays = {}
-        for i, p in enumerate(self.online.params):
-            arrays[f"online.{i}"] = p
-        if self.target is not self.online:
-            for i, p in enumerate(self.target.params):
-                arrays[f"target.{i}"] = p
-        for key, value in self.optimiser.state_dict().items():
-            arrays[f"optim.{key}"] = value
-        meta = {"config": self.config.to_dict(), "obs_dim": self.obs_dim, "n_actions": self.n_actions,
-                "steps": self.steps, "updates": self.updates, "rng_state": self.rng.bit_generator.state,
-                "replay": None}
-        if include_replay:
-            r = self.replay
-            for name in ("obs", "action", "reward", "next_obs", "terminated"):
-                arrays[f"replay.{name}"] = getattr(r, name)[:len(r)]
-            meta["replay"] = {"ptr": r.ptr, "size": r.size, "rng_state": r.rng.bit_generator.state}
-        save_npz(path, self.kind, self.format_version, arrays, meta)
+        arrays, meta = split_state(self.state_dict(include_replay))
+        save_npz(path, self.kind, self.format_version, arrays, {"agent": self.config_dict(), "state": meta})
 
     @classmethod
     def load(cls, path):
         """A new MLPQ from a file written by :meth:`save` (``ValueError`` on a bad file)."""
         arrays, meta = load_npz(path, cls.kind, cls.format_version)
         try:
-            agent = cls(meta["obs_dim"], meta["n_actions"], config=MLPQConfig(**meta["config"]))
-            agent.steps, agent.updates = int(meta["steps"]), int(meta["updates"])
-            agent.rng.bit_generator.state = meta["rng_state"]
-            replay = meta["replay"]
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"file {str(path)!r} has an incomplete mlpq config: {exc!r}") from exc
-        dtype = agent.online.dtype
-        agent.online.load_params([require_array(arrays, f"online.{i}", p.shape, path, dtype)
-                                  for i, p in enumerate(agent.online.params)])
-        if agent.target is not agent.online:
-            agent.target.load_params([require_array(arrays, f"target.{i}", p.shape, path, dtype)
-                                      for i, p in enumerate(agent.target.params)])
-        expected = agent.optimiser.state_dict()
-        agent.optimiser.load_state({key: require_array(arrays, f"optim.{key}", value.shape, path)
-                                    for key, value in expected.items()})
-        if replay is not None:
-            r = agent.replay
-            size = int(replay["size"])
-            if not 0 <= size <= r.capacity or not 0 <= int(replay["ptr"]) < r.capacity:
-                raise ValueError(f"file {str(path)!r}: replay size/ptr {size}/{replay['ptr']} do not fit "
-                                 f"capacity {r.capacity}")
-            for name in ("obs", "action", "reward", "next_obs", "terminated"):
-                stored = getattr(r, name)
-                stored[:size] = require_array(arrays, f"replay.{name}", (size,) + stored.shape[1:], path)
-            r.size, r.ptr = size, int(replay["ptr"])
-            r.rng.bit_generator.state = replay["rng_state"]
+            agent = cls.from_config_dict(meta["agent"])
+            agent.load_state_dict({**meta["state"], **arrays})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"file {str(path)!r}: {exc}") from exc
         return agent
 
+
+def _sub(state, prefix):
+    """The entries of ``state`` under ``prefix``, with the prefix taken off their keys."""
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
 
 def _flatten(net):
     """Make ``net.params`` and ``net.grads`` views into one flat vector each; returns the two vectors.

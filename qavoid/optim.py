@@ -7,8 +7,8 @@ update rules are written beside the code with the code's names: ``p`` a paramete
 
 Moment arrays (``v``, ``m``, ...) are preallocated and updated in place; each optimiser
 also keeps one scratch array per parameter, so a step allocates nothing.
-``state_dict()`` returns them (copies) as a flat ``dict`` of arrays, ready for
-``np.savez``; ``load_state(d)`` puts them back.
+``state_dict()`` returns them (copies) as a flat ``dict`` of arrays and the step count,
+ready for ``np.savez``; ``load_state_dict(d)`` puts them back.
 
 Example::
 
@@ -23,6 +23,8 @@ Example::
 import math
 
 import numpy as np
+
+from qavoid import checks
 
 
 class Optimizer:
@@ -54,14 +56,14 @@ class Optimizer:
             self._update(i, p, g)
 
     def state_dict(self):
-        """Copies of the optimiser state: ``{"t": 0-d int64, "<slot>.<i>": array, ...}``."""
-        out = {"t": np.array(self.t, dtype=np.int64)}
+        """Copies of the optimiser state: ``{"t": int, "<slot>.<i>": array, ...}``."""
+        out = {"t": self.t}
         for name, arrays in self.state.items():
             for i, a in enumerate(arrays):
                 out[f"{name}.{i}"] = a.copy()
         return out
 
-    def load_state(self, state):
+    def load_state_dict(self, state):
         """Restore what ``state_dict`` returned (for example read back from an .npz file)."""
         expected = set(self.state_dict())
         got = set(state)
@@ -75,9 +77,10 @@ class Optimizer:
                 if new.shape != a.shape:
                     raise ValueError(f"state[{name + '.' + str(i)!r}] must have shape "
                                      f"{a.shape}, got {new.shape}")
+                checks.finite_numbers(f"state[{name + '.' + str(i)!r}]", new)
         t = np.asarray(state["t"])
         if t.shape != () or t.dtype.kind not in "iu" or int(t) < 0:
-            raise ValueError(f"state['t'] must be a non-negative integer scalar, got {t!r}")
+            raise ValueError(f"state['t'] must be a non-negative integer scalar, got {state['t']!r}")
         for name, arrays in self.state.items():
             for i, a in enumerate(arrays):
                 np.copyto(a, state[f"{name}.{i}"], casting="same_kind")
@@ -236,20 +239,8 @@ def _check_params(params):
 
 
 def _positive(name, value):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        x = float("nan")
-    if not (x > 0 and math.isfinite(x)):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return x
+    return checks.positive(name, value)
 
 
 def _fraction(name, value):
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        x = float("nan")
-    if not 0.0 <= x < 1.0:
-        raise ValueError(f"{name} must be a number in [0, 1), got {value!r}")
-    return x
+    return checks.number(name, value, 0.0, 1.0, high_open=True)

@@ -13,15 +13,67 @@ The World gives continuous sensor readings, so a :class:`Discretiser` first cuts
 sensor's distance into a few bins (for example "closer than 2 m", "2-5 m", "5-10 m",
 "farther") and numbers the combination of bins as one state.
 """
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
 import numpy as np
 
-from qavoid.io import load_npz, require_array, save_npz
+from qavoid import checks
+from qavoid.io import load_npz, save_npz, split_state
+from qavoid.world import Action
 
-ACTION_NAMES = ("FORWARD", "REVERSE", "LEFT", "RIGHT")  # the paper's order (qavoid.world.Action)
+ACTION_NAMES = tuple(a.name for a in Action)  # the paper's order
 
 #: Default bin edges in metres (shared by every sensor): 4 bins per sensor,
 #: [0, 2) "about to hit", [2, 5) "close", [5, 10) "near", [10, max_range] "clear".
 DEFAULT_EDGES_M = (2.0, 5.0, 10.0)
+
+#: State indices are int64: a discretiser with more states than this cannot number them.
+MAX_STATES = np.iinfo(np.int64).max
+
+
+def _field(default, help_text):
+    """A dataclass field carrying its one-line description (``QTableConfig.help()`` reads it)."""
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass
+class QTableConfig:
+    """Hyperparameters of :class:`QTable`, one per field; ``QTableConfig.help()`` lists them.
+
+    The table's size is not here: it follows from the World (``QTable.for_world``) or is
+    given as ``n_states``, ``n_actions``.
+    """
+
+    alpha: float = _field(0.1, "Learning rate of the TD update (paper, Algorithm 1: 0.1).")
+    gamma: float = _field(0.9, "Discount factor in [0, 1].")
+    epsilon: float = _field(1.0, "Exploration rate at the first update.")
+    epsilon_end: float = _field(
+        0.05, "Exploration rate after epsilon_decay_steps updates (None: keep epsilon constant).")
+    epsilon_decay_steps: int = _field(20_000, "Updates over which epsilon falls linearly to epsilon_end.")
+    bins: tuple = _field(DEFAULT_EDGES_M, "Distance bin edges in metres shared by every sensor "
+                                          "(QTable.for_world).")
+    seed: int = _field(None, "Seed of exploration and tie-breaking (None: fresh randomness).")
+
+    def __post_init__(self):
+        for name in ("alpha", "gamma", "epsilon"):
+            setattr(self, name, checks.fraction(name, getattr(self, name)))
+        if self.epsilon_end is not None:
+            self.epsilon_end = checks.fraction("epsilon_end", self.epsilon_end)
+        self.epsilon_decay_steps = checks.integer("epsilon_decay_steps", self.epsilon_decay_steps, 0)
+        self.seed = checks.seed("seed", self.seed)
+
+    @classmethod
+    def help(cls):
+        """``{field name: one-line description}`` for every hyperparameter."""
+        return {f.name: f.metadata["help"] for f in dataclasses.fields(cls)}
+
+    def to_dict(self):
+        """The fields as a JSON-able dict."""
+        d = dataclasses.asdict(self)
+        d["bins"] = [list(b) if np.ndim(b) else b for b in self.bins]
+        return d
 
 
 class Discretiser:
@@ -41,10 +93,8 @@ class Discretiser:
     """
 
     def __init__(self, n_sensors, edges_m=DEFAULT_EDGES_M, max_range=30.0):
-        if int(n_sensors) < 1:
-            raise ValueError(f"n_sensors must be >= 1, got {n_sensors!r}")
-        self.n_sensors = int(n_sensors)
-        self.max_range = float(max_range)
+        self.n_sensors = checks.integer("n_sensors", n_sensors, 1)
+        self.max_range = checks.positive("max_range", max_range)
         if len(edges_m) > 0 and np.ndim(edges_m[0]) == 0:
             edges_m = [edges_m] * self.n_sensors  # one list shared by all sensors
         if len(edges_m) != self.n_sensors:
@@ -55,8 +105,14 @@ class Discretiser:
             if len(edges) == 0 or np.any(np.diff(edges) <= 0) or edges[0] <= 0 or edges[-1] >= self.max_range:
                 raise ValueError(f"edges_m for sensor {i} must be increasing metres in (0, {self.max_range:g}), "
                                  f"got {edges}")
+        n_states = 1
+        for edges in self.edges_m:  # Python ints: they cannot overflow
+            n_states *= len(edges) + 1
+        if n_states > MAX_STATES:
+            raise ValueError(f"edges_m give {n_states:,} states ({self.n_sensors} sensors), more than the "
+                             f"{MAX_STATES:,} int64 state indices can number; use fewer sensors or edges")
         self.n_bins = np.array([len(e) + 1 for e in self.edges_m], dtype=np.int64)
-        self.n_states = int(np.prod(self.n_bins))
+        self.n_states = n_states
         # Compare in observation units (distance / max_range); pad with +inf (never reached)
         # so sensors with fewer edges share one (n_sensors, max_edges) table.
         width = max(len(e) for e in self.edges_m)
@@ -74,10 +130,14 @@ class Discretiser:
     def __call__(self, obs):
         """State index: obs ``(obs_dim,)`` -> int, or a batch ``(N, obs_dim)`` -> ``(N,)`` int64."""
         obs = np.asarray(obs)
-        if obs.ndim not in (1, 2) or obs.shape[-1] < self.n_sensors:
-            raise ValueError(f"obs must have shape (obs_dim,) or (N, obs_dim) with obs_dim >= "
-                             f"{self.n_sensors}, got shape {obs.shape}")
-        states = self.bins(obs) @ self._radix
+        if obs.ndim not in (1, 2) or obs.shape[-1] < self.n_sensors or obs.dtype.kind not in "fiu":
+            raise ValueError(f"obs must be a number array of shape (obs_dim,) or (N, obs_dim) with obs_dim >= "
+                             f"{self.n_sensors}, got dtype {obs.dtype} with shape {obs.shape}")
+        readings = obs[..., :self.n_sensors]
+        # NaN compares False with every edge and would silently become bin 0
+        if obs.dtype.kind == "f" and not np.isfinite(readings).all():
+            raise ValueError(f"obs must hold finite sensor readings, got {readings!r}")
+        states = self.bins(readings) @ self._radix
         return int(states) if obs.ndim == 1 else states
 
     def describe(self, state):
@@ -99,16 +159,12 @@ class QTable:
 
     Args:
         n_states, n_actions: table size; ``q`` is ``(n_states, n_actions)`` float64, zeros.
-        alpha: learning rate (the paper: 0.1).
-        gamma: discount factor in [0, 1].
-        epsilon: exploration rate at the start.
-        epsilon_end: exploration rate after ``epsilon_decay_steps`` updates (linear decay);
-            ``None`` keeps ``epsilon`` constant.
-        epsilon_decay_steps: number of updates over which epsilon falls linearly to
-            ``epsilon_end``.
-        seed: seed of the ``numpy.random.Generator`` used for exploration and tie-breaking.
         discretiser: a :class:`Discretiser`; when given, :meth:`act` and :meth:`observe`
             take World observations instead of state indices (see :meth:`for_world`).
+        config: a :class:`QTableConfig`; ``**fields`` are its fields by keyword (``alpha``
+            the learning rate, ``gamma``, ``epsilon`` falling linearly to ``epsilon_end``
+            over ``epsilon_decay_steps`` updates, ``seed`` of the exploration and
+            tie-breaking generator), overriding ``config``'s.
 
     ``act`` picks a random action with probability epsilon, otherwise a greedy one; ties
     among greedy actions (all of a fresh table) are broken uniformly at random, so an
@@ -116,39 +172,40 @@ class QTable:
     """
 
     kind = "qtable"
-    format_version = 1
+    format_version = 2  # 2: config and state_dict() in separate entries
 
-    def __init__(self, n_states, n_actions=4, alpha=0.1, gamma=0.9, epsilon=1.0, epsilon_end=0.05,
-                 epsilon_decay_steps=20_000, seed=None, discretiser=None):
-        if int(n_states) < 1 or int(n_actions) < 1:
-            raise ValueError(f"n_states and n_actions must be >= 1, got {n_states!r}, {n_actions!r}")
-        for name, value in (("alpha", alpha), ("gamma", gamma), ("epsilon", epsilon)):
-            if not 0.0 <= float(value) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {value!r}")
-        if discretiser is not None and discretiser.n_states != int(n_states):
+    def __init__(self, n_states, n_actions=4, discretiser=None, *, config=None, **fields):
+        # every hyperparameter is a QTableConfig field: by keyword, or a whole config=
+        config = QTableConfig(**fields) if config is None else dataclasses.replace(config, **fields)
+        self.config = config
+        self.n_states = checks.integer("n_states", n_states, 1)
+        self.n_actions = checks.integer("n_actions", n_actions, 1)
+        if discretiser is not None and discretiser.n_states != self.n_states:
             raise ValueError(f"discretiser has {discretiser.n_states} states but n_states={n_states}")
-        self.n_states, self.n_actions = int(n_states), int(n_actions)
-        self.alpha, self.gamma = float(alpha), float(gamma)
-        self.epsilon_start = float(epsilon)
-        self.epsilon_end = float(epsilon if epsilon_end is None else epsilon_end)
-        self.epsilon_decay_steps = int(epsilon_decay_steps)
-        self.seed = seed
-        self.rng = np.random.default_rng(seed)
+        self.alpha, self.gamma = config.alpha, config.gamma
+        self.epsilon_start = config.epsilon
+        self.epsilon_end = config.epsilon if config.epsilon_end is None else config.epsilon_end
+        self.epsilon_decay_steps = config.epsilon_decay_steps
+        self.seed = config.seed
+        self.rng = np.random.default_rng(config.seed)
         self.discretiser = discretiser
         self.q = np.zeros((self.n_states, self.n_actions), dtype=np.float64)
         self.visits = np.zeros(self.n_states, dtype=np.int64)  # updates made from each state
         self.steps = 0  # number of updates so far; drives the epsilon schedule
 
     @classmethod
-    def for_world(cls, world, bins=DEFAULT_EDGES_M, **kwargs):
+    def for_world(cls, world, bins=None, *, config=None, **fields):
         """A QTable over ``world``'s sensors, discretised by ``bins`` (edges in metres).
 
-        ``bins`` is one increasing sequence of edges shared by all sensors, or one per sensor;
-        ``kwargs`` go to :class:`QTable`. Only the sensor readings of an observation are used.
+        ``bins`` is one increasing sequence of edges shared by all sensors, or one per sensor
+        (default: the config's, :data:`DEFAULT_EDGES_M`); ``config`` and ``fields`` as for
+        :class:`QTable`. Only the sensor readings of an observation are used.
         """
-        n_sensors = len(world.sensor_angles)
-        discretiser = Discretiser(n_sensors, bins, max_range=world.max_range)
-        return cls(discretiser.n_states, world.n_actions, discretiser=discretiser, **kwargs)
+        if bins is not None:
+            fields["bins"] = bins
+        config = QTableConfig(**fields) if config is None else dataclasses.replace(config, **fields)
+        discretiser = Discretiser(len(world.sensor_angles), config.bins, max_range=world.max_range)
+        return cls(discretiser.n_states, world.n_actions, discretiser=discretiser, config=config)
 
     # ---- the learning rule -------------------------------------------------------------
     def update(self, state, action, reward, next_state, terminated):
@@ -161,8 +218,9 @@ class QTable:
         ``terminated`` means the episode ended in ``next_state`` (a crash): nothing follows
         it, so there is no bootstrap. (A time-limit truncation is not a termination.)
         """
-        s, a, s_next = self._state(state), self._action(action), self._state(next_state)
-        td_target = float(reward) + self.gamma * self.q[s_next].max() * (1.0 - float(bool(terminated)))
+        s, a, s_next = self._state(state), checks.action("action", action, self.n_actions), self._state(next_state)
+        reward = reward if type(reward) is float and math.isfinite(reward) else checks.number("reward", reward)
+        td_target = reward + self.gamma * self.q[s_next].max() * (1.0 - float(bool(terminated)))
         td_error = td_target - self.q[s, a]
         self.q[s, a] += self.alpha * td_error
         self.visits[s] += 1
@@ -213,8 +271,13 @@ class QTable:
         return self.update(self.state_of(obs), action, reward, self.state_of(next_obs), terminated)
 
     def state_of(self, obs):
-        """State index of one observation (the observation itself without a discretiser)."""
-        return obs if self.discretiser is None else self.discretiser(obs)
+        """State index of one observation ``(obs_dim,)`` (the observation itself without a discretiser)."""
+        if self.discretiser is None:
+            return obs
+        if np.ndim(obs) != 1:
+            raise ValueError(f"obs must be one observation of shape (obs_dim,), got shape {np.shape(obs)}; "
+                             "use act_batch for a batch")
+        return self.discretiser(obs)
 
     def states_of(self, obs):
         """State indices ``(N,)`` int64 of a batch of observations."""
@@ -244,40 +307,60 @@ class QTable:
             lines.append(f"{label:<{width}} -> {names[a]:<7} (Q = {self.q[s, a]:8.2f}, {self.visits[s]:,} visits)")
         return "\n".join(lines)
 
-    # ---- saving ------------------------------------------------------------------------
-    def config(self):
-        """Hyperparameters as a JSON-able dict (what :meth:`save` stores)."""
+    # ---- state and saving ----------------------------------------------------------------
+    def state_dict(self):
+        """Everything that changes while learning, as a plain dict (copies).
+
+        ``{"q": (n_states, n_actions) float64, "visits": (n_states,) int64, "steps": int,
+        "rng": the exploration generator's bit-generator state (a dict of numbers and strings)}``.
+        """
+        return {"q": self.q.copy(), "visits": self.visits.copy(), "steps": self.steps,
+                "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state):
+        """Restore what :meth:`state_dict` returned into this agent (shapes must match)."""
+        state = checks.state_keys("QTable state", state, ("q", "visits", "steps", "rng"))
+        q = checks.finite_numbers("state['q']", state["q"], self.q.shape)
+        visits = np.asarray(state["visits"])
+        if visits.shape != self.visits.shape or visits.dtype.kind not in "iu":
+            raise ValueError(f"state['visits'] must be integers of shape {self.visits.shape}, "
+                             f"got dtype {visits.dtype} with shape {visits.shape}")
+        steps = checks.integer("state['steps']", state["steps"], 0)
+        self.rng.bit_generator.state = state["rng"]
+        self.q[...], self.visits[...], self.steps = q, visits, steps
+
+    def config_dict(self):
+        """What it takes to build this agent again (JSON-able): table size, config, discretiser."""
         d = self.discretiser
-        return {
-            "n_states": self.n_states, "n_actions": self.n_actions, "alpha": self.alpha, "gamma": self.gamma,
-            "epsilon": self.epsilon_start, "epsilon_end": self.epsilon_end,
-            "epsilon_decay_steps": self.epsilon_decay_steps, "seed": self.seed, "steps": self.steps,
-            "discretiser": None if d is None else {"n_sensors": d.n_sensors, "edges_m": d.edges_m,
-                                                   "max_range": d.max_range},
-            "rng_state": self.rng.bit_generator.state,
-        }
+        return {"n_states": self.n_states, "n_actions": self.n_actions, "config": self.config.to_dict(),
+                "discretiser": None if d is None else {"n_sensors": d.n_sensors, "edges_m": d.edges_m,
+                                                       "max_range": d.max_range}}
+
+    @classmethod
+    def from_config_dict(cls, meta):
+        """A fresh agent from :meth:`config_dict` (``ValueError`` if it is incomplete)."""
+        try:
+            d = meta["discretiser"]
+            discretiser = None if d is None else Discretiser(d["n_sensors"], d["edges_m"], d["max_range"])
+            return cls(meta["n_states"], meta["n_actions"], discretiser=discretiser,
+                       config=QTableConfig(**meta["config"]))
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"incomplete qtable config: {exc!r}") from exc
 
     def save(self, path):
-        """Write the table, hyperparameters, discretiser and RNG state to ``path`` (.npz, atomic)."""
-        save_npz(path, self.kind, self.format_version, {"q": self.q, "visits": self.visits}, self.config())
+        """Write the config and :meth:`state_dict` to ``path`` (.npz, atomic)."""
+        arrays, meta = split_state(self.state_dict())
+        save_npz(path, self.kind, self.format_version, arrays, {"agent": self.config_dict(), "state": meta})
 
     @classmethod
     def load(cls, path):
         """A new QTable from a file written by :meth:`save` (``ValueError`` on a bad file)."""
-        arrays, config = load_npz(path, cls.kind, cls.format_version)
+        arrays, meta = load_npz(path, cls.kind, cls.format_version)
         try:
-            d = config["discretiser"]
-            discretiser = None if d is None else Discretiser(d["n_sensors"], d["edges_m"], d["max_range"])
-            agent = cls(config["n_states"], config["n_actions"], alpha=config["alpha"], gamma=config["gamma"],
-                        epsilon=config["epsilon"], epsilon_end=config["epsilon_end"],
-                        epsilon_decay_steps=config["epsilon_decay_steps"], seed=config["seed"],
-                        discretiser=discretiser)
-            agent.steps = int(config["steps"])
-            agent.rng.bit_generator.state = config["rng_state"]
-        except (KeyError, TypeError) as exc:
-            raise ValueError(f"file {str(path)!r} has an incomplete qtable config: {exc!r}") from exc
-        agent.q[...] = require_array(arrays, "q", agent.q.shape, path, dtype=np.float64)
-        agent.visits[...] = require_array(arrays, "visits", agent.visits.shape, path, dtype=np.int64)
+            agent = cls.from_config_dict(meta["agent"])
+            agent.load_state_dict({**meta["state"], **arrays})
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"file {str(path)!r}: {exc}") from exc
         return agent
 
     # ---- argument checks ---------------------------------------------------------------
@@ -286,12 +369,6 @@ class QTable:
             raise TypeError(f"state must be an int (got {type(state).__name__} {state!r}); "
                             "pass World observations through a QTable made with QTable.for_world")
         if not 0 <= state < self.n_states:
-            raise IndexError(f"state {state} is out of range: valid states are 0..{self.n_states - 1}")
+            raise ValueError(f"state must be in 0..{self.n_states - 1}, got {state}")
         return int(state)
 
-    def _action(self, action):
-        if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
-            raise TypeError(f"action must be an int, got {type(action).__name__} {action!r}")
-        if not 0 <= action < self.n_actions:
-            raise IndexError(f"action {action} is out of range: valid actions are 0..{self.n_actions - 1}")
-        return int(action)

@@ -21,6 +21,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from qavoid import checks
+
+_FIELDS = ("obs", "action", "reward", "next_obs", "terminated")
+
 
 class Batch(NamedTuple):
     """A minibatch of transitions (fresh arrays, safe to modify)."""
@@ -59,8 +63,8 @@ class ReplayBuffer:
     """
 
     def __init__(self, capacity, obs_dim, seed=None):
-        self.capacity = _positive_int("capacity", capacity)
-        self.obs_dim = _positive_int("obs_dim", obs_dim)
+        self.capacity = checks.integer("capacity", capacity, 1)
+        self.obs_dim = checks.integer("obs_dim", obs_dim, 1)
         self.obs = np.zeros((self.capacity, self.obs_dim), np.float32)
         self.next_obs = np.zeros((self.capacity, self.obs_dim), np.float32)
         self.action = np.zeros(self.capacity, np.int64)
@@ -89,15 +93,14 @@ class ReplayBuffer:
         obs, next_obs : (obs_dim,) array-like; action : int; reward : float;
         terminated : bool.
         """
-        obs = np.asarray(obs)
-        next_obs = np.asarray(next_obs)
-        if obs.shape != (self.obs_dim,) or next_obs.shape != (self.obs_dim,):
-            raise ValueError(f"obs and next_obs must have shape ({self.obs_dim},), got "
-                             f"{obs.shape} and {next_obs.shape}")
+        obs = checks.observation("obs", obs, self.obs_dim)
+        next_obs = checks.observation("next_obs", next_obs, self.obs_dim)
         try:
             action = operator.index(action)
         except TypeError:
             raise TypeError(f"action must be an int, got {action!r}") from None
+        if not (type(reward) is float and reward - reward == 0.0):  # x - x is 0 unless x is inf or nan
+            reward = checks.number("reward", reward)
         i = self.ptr
         self.obs[i] = obs
         self.action[i] = action
@@ -113,11 +116,12 @@ class ReplayBuffer:
         obs, next_obs : (B, obs_dim); action : (B,) ints; reward, terminated : (B,).
         If B exceeds ``capacity`` only the newest ``capacity`` transitions are kept.
         """
-        obs, next_obs = np.asarray(obs), np.asarray(next_obs)
-        action, reward = np.asarray(action), np.asarray(reward)
+        obs = checks.observation("obs", obs, self.obs_dim, batch=True)
+        next_obs = checks.observation("next_obs", next_obs, self.obs_dim, batch=True)
+        action, reward = np.asarray(action), checks.finite_numbers("reward", reward)
         terminated = np.asarray(terminated)
-        if obs.ndim != 2 or obs.shape[1] != self.obs_dim or next_obs.shape != obs.shape:
-            raise ValueError(f"obs and next_obs must have shape (B, {self.obs_dim}), got "
+        if next_obs.shape != obs.shape:
+            raise ValueError(f"obs and next_obs must have the same shape (B, {self.obs_dim}), got "
                              f"{obs.shape} and {next_obs.shape}")
         B = obs.shape[0]
         for name, a in (("action", action), ("reward", reward), ("terminated", terminated)):
@@ -143,7 +147,7 @@ class ReplayBuffer:
         Returns a :class:`Batch` of new arrays: obs (B, obs_dim) float32, action (B,)
         int64, reward (B,) float32, next_obs (B, obs_dim) float32, terminated (B,) float32.
         """
-        batch_size = _positive_int("batch_size", batch_size)
+        batch_size = checks.integer("batch_size", batch_size, 1)
         if self.size == 0:
             raise ValueError("cannot sample from an empty ReplayBuffer: add transitions first")
         idx = self.rng.integers(0, self.size, size=batch_size)
@@ -151,11 +155,30 @@ class ReplayBuffer:
                      self.next_obs[idx], self.terminated[idx])
 
 
-def _positive_int(name, value):
-    try:
-        n = operator.index(value)
-    except TypeError:
-        n = 0
-    if n < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return n
+    # ---- state --------------------------------------------------------------------------
+    def state_dict(self):
+        """The stored transitions in slot order and the ring's position, as a plain dict (copies).
+
+        ``{"obs": (size, obs_dim) float32, "action", "reward", "next_obs", "terminated": (size, ...),
+        "ptr": int, "size": int, "rng": the sampling generator's state}``. Only the ``size``
+        filled slots are included: an empty 50,000-slot buffer costs nothing to save.
+        """
+        state = {name: getattr(self, name)[:self.size].copy() for name in _FIELDS}
+        state.update(ptr=self.ptr, size=self.size, rng=self.rng.bit_generator.state)
+        return state
+
+    def load_state_dict(self, state):
+        """Restore what :meth:`state_dict` returned (this buffer's capacity and obs_dim)."""
+        checks.state_keys("ReplayBuffer state", state, _FIELDS + ("ptr", "size", "rng"))
+        size = checks.integer("state['size']", state["size"], 0, self.capacity)
+        ptr = checks.integer("state['ptr']", state["ptr"], 0, self.capacity - 1)
+        if size < self.capacity and ptr != size % self.capacity:
+            raise ValueError(f"state['ptr'] must be size={size} while the buffer is not full, got {ptr}")
+        values = {}
+        for name in _FIELDS:
+            stored = getattr(self, name)
+            values[name] = checks.finite_numbers(f"state[{name!r}]", state[name], (size,) + stored.shape[1:])
+        for name, value in values.items():
+            getattr(self, name)[:size] = value
+        self.rng.bit_generator.state = state["rng"]
+        self.ptr, self.size = ptr, size

@@ -19,18 +19,19 @@ Example::
     print(history.episode_return[-10:].mean(), history.crashes.sum())
 """
 import dataclasses
+import json
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from qavoid.io import load_npz, save_npz
+from qavoid import checks
+from qavoid.io import load_npz, save_npz, split_state
+from qavoid.world import COLLISION_NAMES, CRASH_BORDER, CRASH_OBSTACLE
 
-CRASH_OBSTACLE, CRASH_BORDER = 1, 2  # BatchWorld's info["collision"] codes
-_COLLISION_CODES = {None: 0, "obstacle": CRASH_OBSTACLE, "border": CRASH_BORDER}
+_COLLISION_CODES = {name: code for code, name in COLLISION_NAMES.items()}
 
 
 @dataclass
@@ -127,16 +128,22 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         log_every: window length, in iterations, of the per-window counts in the History.
         progress: print a progress line to stderr (iterations/s, epsilon, recent return,
             crashes); ``None`` prints on runs of 20,000 iterations or more.
-        checkpoint_every, checkpoint_path: every ``checkpoint_every`` iterations write the
-            agent (with its replay buffer), the History so far, the World's state and the
-            loop's state to ``checkpoint_path`` (.npz, atomic).
+        checkpoint_every, checkpoint_path: every ``checkpoint_every`` iterations, and once
+            more at the end, write the agent's state (with its replay buffer), the History so
+            far, the World's configuration and state and the loop's state to
+            ``checkpoint_path`` (.npz, atomic). A path without ``checkpoint_every`` writes only
+            the final one, from which a finished run can be extended.
         resume: a checkpoint file: restore ``agent`` and ``world`` from it (in place) and
             continue up to ``iterations`` (the total, not the number still to run; ``seed``
-            is then not used). The result equals the uninterrupted run's.
+            is then not used; it may be more than the checkpointed run's, to extend it). The
+            result equals the uninterrupted run's. The World must have the checkpoint's
+            layout, sensors and options and the agent its kind, sizes and hyperparameters;
+            anything else is a ``ValueError``, never a silent rewrite.
     """
-    for name, value in (("iterations", iterations), ("log_every", log_every)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    iterations = checks.integer("iterations", iterations, 1)
+    log_every = checks.integer("log_every", log_every, 1)
+    if checkpoint_every is not None:
+        checkpoint_every = checks.integer("checkpoint_every", checkpoint_every, 1)
     env = world if hasattr(world, "n_cars") else _OneCar(world)
     n_cars = env.n_cars
     if iterations % n_cars:
@@ -160,7 +167,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     it = 0
     if resume is not None:
         it, obs, ep_return, ep_length, episodes = _restore_checkpoint(
-            resume, agent, env, loss, crashes, epsilon)
+            resume, agent, env, log_every, loss, crashes, epsilon)
     else:
         obs, _ = env.reset(seed=seed)
 
@@ -207,9 +214,12 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
             last_print = time.perf_counter()
             _print_progress(it, iterations, start_it, start_time, agent, episodes, crashes[:, 1:].sum())
         if checkpoint_every and it % checkpoint_every == 0 and it < iterations:
-            _write_checkpoint(checkpoint_path, it, agent, env, obs, ep_return, ep_length, episodes,
+            _write_checkpoint(checkpoint_path, it, agent, env, log_every, obs, ep_return, ep_length, episodes,
                               loss, crashes, epsilon)
 
+    if checkpoint_path:  # the end, before the last partial window is filled in: a run to extend
+        _write_checkpoint(checkpoint_path, it, agent, env, log_every, obs, ep_return, ep_length, episodes,
+                          loss, crashes, epsilon)
     if n_windows and np.isnan(epsilon[-1]):
         epsilon[-1] = agent.epsilon  # a last, partial window
     return _history(log_every, loss, crashes, epsilon, episodes)
@@ -231,79 +241,91 @@ def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_cra
 
 
 # ---- checkpoints ---------------------------------------------------------------------------
-# A checkpoint is one .npz: the agent's own file (with its replay buffer) embedded under
-# "agent.*", the World's state under "world.*", and the loop's arrays.
+# A checkpoint is one .npz built from plain state: the agent's state_dict under "agent.*",
+# the World's under "world.*", the loop's arrays, and in its config what they belong to (the
+# agent's kind, sizes and hyperparameters, the World's layout, sensors and options).
 
-def _write_checkpoint(path, it, agent, env, obs, ep_return, ep_length, episodes, loss, crashes, epsilon):
-    with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(path))) as tmp:
-        agent_file = os.path.join(tmp, "agent.npz")
-        if hasattr(agent, "replay"):
-            agent.save(agent_file, include_replay=True)
-        else:
-            agent.save(agent_file)
-        agent_arrays, agent_config = load_npz(agent_file, agent.kind)
-    world_arrays, world_meta = _world_state(env)
+def _write_checkpoint(path, it, agent, env, log_every, obs, ep_return, ep_length, episodes, loss, crashes,
+                      epsilon):
+    world = _the_world(env)
+    agent_arrays, agent_meta = split_state(agent.state_dict())
+    world_arrays, world_meta = split_state(_world_state_dict(world))
     arrays = {f"agent.{k}": v for k, v in agent_arrays.items()}
     arrays.update({f"world.{k}": v for k, v in world_arrays.items()})
-    arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss, crashes=crashes, epsilon=epsilon,
-                  episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4))
-    config = {"iteration": it, "agent_kind": agent.kind, "agent_config": agent_config, "world": world_meta}
-    save_npz(path, "checkpoint", 1, arrays, config)
+    arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss[:it], crashes=crashes,
+                  epsilon=epsilon, episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4))
+    config = {"iteration": it, "log_every": log_every,
+              "agent": {"kind": agent.kind, **agent.config_dict()}, "agent_state": agent_meta,
+              "world": _world_config(env), "world_state": world_meta}
+    save_npz(path, "checkpoint", 2, arrays, config)
 
 
-def _restore_checkpoint(path, agent, env, loss, crashes, epsilon):
-    arrays, config = load_npz(path, "checkpoint", 1)
-    if config["agent_kind"] != agent.kind:
-        raise ValueError(f"checkpoint {os.fspath(path)!r} holds a {config['agent_kind']!r} agent, "
-                         f"but train got a {agent.kind!r}")
-    for name, target in (("loss", loss), ("crashes", crashes), ("epsilon", epsilon)):
-        if arrays[name].shape != target.shape:
-            raise ValueError(f"checkpoint {os.fspath(path)!r} was written by a run with other iterations/log_every: "
-                             f"{name} has shape {arrays[name].shape}, this run needs {target.shape}")
-        target[...] = arrays[name]
-    with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(path))) as tmp:
-        agent_file = os.path.join(tmp, "agent.npz")
-        save_npz(agent_file, agent.kind, agent.format_version,
-                 {k[len("agent."):]: v for k, v in arrays.items() if k.startswith("agent.")}, config["agent_config"])
-        restored = type(agent).load(agent_file)
-    agent.__dict__.update(restored.__dict__)  # resume in place: the caller's agent object continues
-    _set_world_state(env, {k[len("world."):]: v for k, v in arrays.items() if k.startswith("world.")},
-                     config["world"])
+def _restore_checkpoint(path, agent, env, log_every, loss, crashes, epsilon):
+    arrays, config = load_npz(path, "checkpoint", 2)
+    where = f"checkpoint {os.fspath(path)!r}"
+    _same(where, "agent", config["agent"], {"kind": agent.kind, **agent.config_dict()})
+    _same(where, "World", config["world"], _world_config(env))
+    it = int(config["iteration"])
+    if config["log_every"] != log_every:
+        raise ValueError(f"{where} was written with log_every={config['log_every']}, this run has {log_every}")
+    if it > len(loss):
+        raise ValueError(f"{where} is at iteration {it:,}, past this run's iterations={len(loss):,}")
+    # the run may be longer than the checkpointed one (extending it): fill the prefix
+    loss[:it] = arrays["loss"]
+    n = min(len(arrays["crashes"]), len(crashes))
+    crashes[:n], epsilon[:n] = arrays["crashes"][:n], arrays["epsilon"][:n]
+    agent.load_state_dict({**config["agent_state"], **_sub(arrays, "agent.")})
+    _load_world_state_dict(_the_world(env), {**config["world_state"], **_sub(arrays, "world.")})
     episodes = [(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
-    return int(config["iteration"]), arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes
+    return it, arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes
 
 
-def _world_state(env):
-    """The World's dynamic state (car poses, step counters, RNG) as arrays + JSON metadata.
-
-    Taken generically from the World's attributes: numpy arrays, numbers, tuples of numbers
-    and numpy Generators (stored by their bit-generator state). Layout and renderer objects
-    are rebuilt by the constructor and are not needed.
-    """
-    world = env.world if isinstance(env, _OneCar) else env
-    arrays, meta = {}, {}
-    for name, value in vars(world).items():
-        if isinstance(value, np.random.Generator):
-            meta[name] = {"rng": value.bit_generator.state}
-        elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
-            arrays[name] = value
-        elif isinstance(value, (bool, int, float, np.bool_, np.integer, np.floating)):
-            meta[name] = {"scalar": value.item() if isinstance(value, np.generic) else value}
-        elif isinstance(value, tuple) and all(isinstance(v, (int, float, np.integer, np.floating)) for v in value):
-            meta[name] = {"tuple": [float(v) for v in value]}
-    return arrays, meta
+def _same(where, what, saved, current):
+    """Refuse to restore into a set-up other than the one saved (compared as JSON)."""
+    saved, current = json.loads(json.dumps(saved)), json.loads(json.dumps(current, default=str))
+    if saved != current:
+        keys = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
+        diffs = "; ".join(f"{k}: saved {saved.get(k)!r}, given {current.get(k)!r}" for k in keys)
+        raise ValueError(f"{where} belongs to another {what}: {diffs}")
 
 
-def _set_world_state(env, arrays, meta):
-    world = env.world if isinstance(env, _OneCar) else env
-    for name, value in arrays.items():
-        setattr(world, name, value.copy())
-    for name, entry in meta.items():
-        if "rng" in entry:
-            rng = np.random.default_rng()
-            rng.bit_generator.state = entry["rng"]
-            setattr(world, name, rng)
-        elif "scalar" in entry:
-            setattr(world, name, entry["scalar"])
-        else:
-            setattr(world, name, tuple(entry["tuple"]))
+def _sub(state, prefix):
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+
+
+def _the_world(env):
+    return env.world if isinstance(env, _OneCar) else env
+
+
+def _world_config(env):
+    """What the World is: layout, sensors, options and number of cars (JSON-able)."""
+    world = _the_world(env)
+    return {"type": type(world).__name__, "layout": world.layout_name,
+            "sensor_angles": [float(a) for a in world.sensor_angles],
+            "options": {k: v for k, v in sorted(world.options.items())}, "n_cars": env.n_cars}
+
+
+def _world_state_dict(world):
+    """The World's dynamic state as a plain dict: ``world.state_dict()`` where the World has it."""
+    if hasattr(world, "state_dict"):
+        return world.state_dict()
+    # until World.state_dict lands: the same plain dict, taken from the fields that change
+    names = ("_poses", "_distances", "_steps") if hasattr(world, "n_cars") else \
+        ("_pose", "_distances", "_steps", "_done")
+    state = {name: getattr(world, name) for name in names}
+    state = {k: (np.array(v) if isinstance(v, tuple) else v) for k, v in state.items()}
+    state["rng"] = world._rng.bit_generator.state
+    return state
+
+
+def _load_world_state_dict(world, state):
+    if hasattr(world, "load_state_dict"):
+        return world.load_state_dict(state)
+    state = dict(state)
+    world._rng.bit_generator.state = state.pop("rng")
+    for name, value in state.items():
+        if name == "_pose" and value is not None:
+            value = tuple(float(v) for v in value)
+        elif isinstance(value, np.ndarray):
+            value = value.copy()
+        setattr(world, name, value)

@@ -114,7 +114,7 @@ def test_state_round_trip_through_npz_continues_identically(name, tmp_path):
     p_b = [x.copy() for x in p_a]
     b = OPTIMIZERS[name](p_b, lr=0.01)
     with np.load(tmp_path / "opt.npz", allow_pickle=False) as f:
-        b.load_state(dict(f))
+        b.load_state_dict(dict(f))
     assert b.t == 3
     for gr in grads[3:]:
         a.step(gr)
@@ -139,11 +139,11 @@ def test_load_state_rejects_missing_keys_and_wrong_shapes():
     opt = Adam([np.ones(2)])
     state = opt.state_dict()
     with pytest.raises(ValueError, match=r"missing \['v.0'\]"):
-        opt.load_state({"t": state["t"], "m.0": state["m.0"]})
+        opt.load_state_dict({"t": state["t"], "m.0": state["m.0"]})
     with pytest.raises(ValueError, match=r"state\['m.0'\] must have shape \(2,\), got \(3,\)"):
-        opt.load_state({**state, "m.0": np.zeros(3)})
+        opt.load_state_dict({**state, "m.0": np.zeros(3)})
     with pytest.raises(ValueError, match=r"state\['t'\] must be a non-negative integer"):
-        opt.load_state({**state, "t": np.array(1.5)})
+        opt.load_state_dict({**state, "t": np.array(1.5)})
 
 
 # ---------------------------------------------------------------------- clipping
@@ -169,17 +169,17 @@ def test_clip_grad_norm_leaves_small_gradients_unchanged():
 # ---------------------------------------------------------------------- validation
 def test_bad_hyperparameters_raise_value_error_naming_them():
     p = [np.ones(2)]
-    with pytest.raises(ValueError, match="lr must be a positive finite number, got 0"):
+    with pytest.raises(ValueError, match="lr must be a finite number > 0, got 0"):
         SGD(p, lr=0)
-    with pytest.raises(ValueError, match=r"beta must be a number in \[0, 1\), got 1.0"):
+    with pytest.raises(ValueError, match=r"beta must be a finite number in \[0, 1\), got 1.0"):
         Momentum(p, lr=0.1, beta=1.0)
-    with pytest.raises(ValueError, match=r"betas\[1\] must be a number in \[0, 1\), got -0.1"):
+    with pytest.raises(ValueError, match=r"betas\[1\] must be a finite number in \[0, 1\), got -0.1"):
         Adam(p, betas=(0.9, -0.1))
     with pytest.raises(ValueError, match="betas must be a pair"):
         Adam(p, betas=0.9)
-    with pytest.raises(ValueError, match="eps must be a positive finite number, got 'x'"):
+    with pytest.raises(TypeError, match="eps must be a finite number > 0, got str 'x'"):
         RMSprop(p, lr=0.1, eps="x")
-    with pytest.raises(ValueError, match="max_norm must be a positive finite number"):
+    with pytest.raises(ValueError, match="max_norm must be a finite number > 0, got -1.0"):
         clip_grad_norm([np.ones(2)], -1.0)
 
 

@@ -107,9 +107,9 @@ def test_epsilon_decays_linearly_and_explores_at_that_rate():
 
 @pytest.mark.parametrize("args", [(5, 0, 0.0, 0, False), (-1, 0, 0.0, 0, False), (0, 0, 0.0, 5, False),
                                   (0, 2, 0.0, 0, False), (0, -1, 0.0, 0, False)])
-def test_out_of_range_states_and_actions_raise(args):
+def test_out_of_range_states_and_actions_raise_naming_the_accepted_range(args):
     agent = QTable(5, 2)
-    with pytest.raises(IndexError, match="out of range"):
+    with pytest.raises(ValueError, match=r"(state|action) must be (an integer )?in 0\.\.[14], got -?\d"):
         agent.update(*args)
 
 
@@ -117,7 +117,7 @@ def test_non_integer_states_raise_a_helpful_type_error():
     agent = QTable(5, 2)
     with pytest.raises(TypeError, match="for_world"):
         agent.act(np.zeros(7, dtype=np.float32))
-    with pytest.raises(IndexError):
+    with pytest.raises(ValueError, match="state must be in 0..4, got 99"):
         agent.greedy(99)
     with pytest.raises(ValueError, match="alpha"):
         QTable(5, 2, alpha=1.5)
@@ -160,7 +160,7 @@ def test_discretiser_describes_bins_in_metres_and_rejects_bad_edges():
         Discretiser(3, (5.0, 2.0))
     with pytest.raises(ValueError, match="one per sensor"):
         Discretiser(3, [(1.0,), (2.0,)])
-    with pytest.raises(ValueError, match="obs must have shape"):
+    with pytest.raises(ValueError, match=r"obs must be a number array of shape \(obs_dim,\)"):
         disc(np.zeros(2))
 
 
@@ -203,10 +203,11 @@ def test_save_load_round_trip_keeps_table_discretiser_and_rng(tmp_path):
 def test_load_rejects_a_table_of_the_wrong_shape(tmp_path):
     from qavoid.io import save_npz
     agent = QTable(6, 4)
-    config = agent.config()
+    config = {"agent": agent.config_dict(), "state": {"steps": 0, "rng": agent.rng.bit_generator.state}}
     path = tmp_path / "bad.npz"
-    save_npz(path, "qtable", 1, {"q": np.zeros((5, 4)), "visits": np.zeros(6, int)}, config)
-    with pytest.raises(ValueError, match=r"'q' has shape \(5, 4\), expected \(6, 4\)"):
+    save_npz(path, "qtable", QTable.format_version, {"q": np.zeros((5, 4)), "visits": np.zeros(6, int)}, config)
+    with pytest.raises(ValueError, match=r"state\['q'\] must be numbers of shape \(6, 4\), got dtype float64 "
+                                         r"with shape \(5, 4\)"):
         QTable.load(path)
     save_npz(path, "mlpq", 1, {"q": np.zeros((6, 4))}, config)
     with pytest.raises(ValueError, match="holds a 'mlpq', expected 'qtable'"):

@@ -138,18 +138,18 @@ def test_memory_is_fixed_at_construction():
 
 
 def test_bad_arguments_raise_errors_naming_them():
-    with pytest.raises(ValueError, match="capacity must be a positive int, got 0"):
+    with pytest.raises(ValueError, match="capacity must be an integer >= 1, got 0"):
         ReplayBuffer(0, 3)
-    with pytest.raises(ValueError, match="obs_dim must be a positive int, got 2.5"):
+    with pytest.raises(TypeError, match="obs_dim must be an integer >= 1, got float 2.5"):
         ReplayBuffer(10, 2.5)
     buf = ReplayBuffer(10, 3)
     with pytest.raises(ValueError, match="cannot sample from an empty ReplayBuffer"):
         buf.sample(4)
-    with pytest.raises(ValueError, match=r"obs and next_obs must have shape \(3,\), got \(4,\)"):
+    with pytest.raises(ValueError, match=r"obs must be a number array of shape \(3,\), got dtype float64 with shape \(4,\)"):
         buf.add(np.zeros(4), 0, 0.0, np.zeros(3), False)
     with pytest.raises(TypeError, match="action must be an int, got 1.5"):
         buf.add(np.zeros(3), 1.5, 0.0, np.zeros(3), False)
-    with pytest.raises(ValueError, match=r"obs and next_obs must have shape \(B, 3\)"):
+    with pytest.raises(ValueError, match=r"obs must be a number array of shape \(B, 3\)"):
         buf.add_batch(np.zeros((2, 4)), np.zeros(2, int), np.zeros(2), np.zeros((2, 4)),
                       np.zeros(2))
     with pytest.raises(ValueError, match=r"reward must have shape \(2,\) to match obs, got \(3,\)"):
@@ -158,6 +158,6 @@ def test_bad_arguments_raise_errors_naming_them():
     with pytest.raises(TypeError, match="action must hold integers, got dtype float64"):
         buf.add_batch(np.zeros((2, 3)), np.zeros(2), np.zeros(2), np.zeros((2, 3)), np.zeros(2))
     buf.add(np.zeros(3), 0, 0.0, np.zeros(3), False)
-    with pytest.raises(ValueError, match="batch_size must be a positive int, got 0"):
+    with pytest.raises(ValueError, match="batch_size must be an integer >= 1, got 0"):
         buf.sample(0)
     assert len(buf) == 1                          # rejected adds stored nothing

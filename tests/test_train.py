@@ -22,6 +22,14 @@ class Corridor:
         self.rng = np.random.default_rng(seed)
         self.max_steps = max_steps
         self.x, self.steps = 0.0, 0
+        self.layout_name, self.options = "corridor", {"max_steps": max_steps}
+
+    def state_dict(self):
+        return {"x": self.x, "steps": self.steps, "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state):
+        self.x, self.steps = float(state["x"]), int(state["steps"])
+        self.rng.bit_generator.state = state["rng"]
 
     def _obs(self):
         return np.array([self.x, 10.0 - self.x], dtype=np.float32) / 10.0
@@ -53,6 +61,14 @@ class BatchCorridor:
         self.rng = np.random.default_rng(seed)
         self.x = np.zeros(n_cars)
         self.steps = np.zeros(n_cars, dtype=np.int64)
+        self.layout_name, self.options = "corridor", {"max_steps": max_steps}
+
+    def state_dict(self):
+        return {"x": self.x.copy(), "steps": self.steps.copy(), "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state):
+        self.x, self.steps = state["x"].copy(), state["steps"].copy()
+        self.rng.bit_generator.state = state["rng"]
 
     def _obs(self, x):
         return (np.stack([x, 10.0 - x], axis=1) / 10.0).astype(np.float32)
@@ -143,17 +159,33 @@ def test_same_seed_gives_the_same_history_bit_for_bit(kind, batched):
     assert np.isfinite(first["loss"]).sum() > 100
 
 
+def interrupt_after(world, n_calls):
+    """Make ``world.step`` raise KeyboardInterrupt on call ``n_calls + 1``: a run killed part-way."""
+    step, calls = world.step, [0]
+
+    def interrupted(action):
+        calls[0] += 1
+        if calls[0] > n_calls:
+            raise KeyboardInterrupt
+        return step(action)
+    world.step = interrupted
+    return world
+
+
 @pytest.mark.parametrize("batched", [False, True])
 @pytest.mark.parametrize("kind", ["qtable", "mlpq"])
-def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(kind, batched, tmp_path):
+def test_resume_after_an_interrupted_run_equals_the_uninterrupted_run(kind, batched, tmp_path):
     def fresh():
         world = BatchCorridor(4) if batched else Corridor()
         agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
         return agent, world
     ckpt = tmp_path / "ckpt.npz"
     agent, world = fresh()
-    full = train(agent, world, 800, seed=3, log_every=100, progress=False, checkpoint_every=520,
-                 checkpoint_path=ckpt)
+    full = train(agent, world, 800, seed=3, log_every=100, progress=False)
+    doomed, world1 = fresh()
+    with pytest.raises(KeyboardInterrupt):  # killed after the checkpoint at 520, before the end
+        train(doomed, interrupt_after(world1, 640 // (4 if batched else 1)), 800, seed=3,
+              log_every=100, progress=False, checkpoint_every=520, checkpoint_path=ckpt)
     agent2, world2 = fresh()
     resumed = train(agent2, world2, 800, seed=3, log_every=100, progress=False, resume=ckpt)
     for name, value in full.to_dict().items():
@@ -164,6 +196,36 @@ def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(kind, batched, tm
         np.testing.assert_array_equal(agent.online.params[0], agent2.online.params[0])
     else:
         np.testing.assert_array_equal(agent.q, agent2.q)
+
+
+@pytest.mark.parametrize("batched", [False, True])
+@pytest.mark.parametrize("kind", ["qtable", "mlpq"])
+def test_a_finished_run_extended_to_twice_the_iterations_equals_the_longer_run(kind, batched, tmp_path):
+    def fresh():
+        world = BatchCorridor(4) if batched else Corridor()
+        agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
+        return agent, world
+    ckpt = tmp_path / "ckpt.npz"
+    straight = train(*fresh(), 800, seed=3, log_every=100, progress=False)
+    agent, world = fresh()
+    train(agent, world, 400, seed=3, log_every=100, progress=False, checkpoint_path=ckpt)
+    extended = train(agent, world, 800, log_every=100, progress=False, resume=ckpt)
+    for name, value in straight.to_dict().items():
+        np.testing.assert_array_equal(value, extended.to_dict()[name], err_msg=name)
+
+
+def test_resume_refuses_a_world_with_other_options_or_an_agent_with_other_settings(tmp_path):
+    ckpt = tmp_path / "ckpt.npz"
+    train(make_mlpq(), Corridor(max_steps=12), 100, seed=3, progress=False, checkpoint_path=ckpt)
+    with pytest.raises(ValueError, match=r"another World: options: saved \{'max_steps': 12\}, given \{'max_steps': 9\}"):
+        train(make_mlpq(), Corridor(max_steps=9), 200, progress=False, resume=ckpt)
+    with pytest.raises(ValueError, match="another agent: config: .*'batch_size': 8.*'batch_size': 9"):
+        train(MLPQ(2, 4, hidden=(16,), batch_size=9, buffer_size=500, learning_starts=20, epsilon_decay_steps=300,
+                   target_update_every=50, seed=0), Corridor(), 200, progress=False, resume=ckpt)
+    with pytest.raises(ValueError, match="another agent: .*kind: saved 'mlpq', given 'qtable'"):
+        train(QTable.for_world(Corridor(), bins=(2.0, 5.0)), Corridor(), 200, progress=False, resume=ckpt)
+    with pytest.raises(ValueError, match="another World: n_cars: saved 1, given 4"):
+        train(make_mlpq(), BatchCorridor(4), 200, progress=False, resume=ckpt)
 
 
 def test_history_records_windows_and_round_trips_through_a_file(tmp_path):
@@ -233,8 +295,11 @@ def test_resume_on_the_world_equals_the_uninterrupted_run(batched, tmp_path):
                     epsilon_decay_steps=1000, seed=1), world
     ckpt = tmp_path / "ckpt.npz"
     agent, world = fresh()
-    full = train(agent, world, 1600, seed=2, log_every=400, progress=False, checkpoint_every=800,
-                 checkpoint_path=ckpt)
+    full = train(agent, world, 1600, seed=2, log_every=400, progress=False)
+    doomed, world1 = fresh()
+    with pytest.raises(KeyboardInterrupt):  # killed between the checkpoint at 800 and the end
+        train(doomed, interrupt_after(world1, 1200 // getattr(world1, "n_cars", 1)), 1600, seed=2,
+              log_every=400, progress=False, checkpoint_every=800, checkpoint_path=ckpt)
     agent2, world2 = fresh()
     resumed = train(agent2, world2, 1600, seed=2, log_every=400, progress=False, resume=ckpt)
     for name, value in full.to_dict().items():

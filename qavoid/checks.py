@@ -1,0 +1,179 @@
+"""Argument checks at the public boundary: one place for the checks every module repeats.
+
+Each function takes the argument's ``name`` and ``value``, returns the value in its plain
+Python type, and otherwise raises a ``ValueError`` or ``TypeError`` that names the argument,
+the value given and what is accepted, e.g.
+``ValueError: batch_size must be an integer >= 1, got 0``.
+
+They are meant for constructors and once-per-call checks, not for inner loops: each costs
+about a microsecond.
+"""
+import math
+import operator
+
+import numpy as np
+
+
+def integer(name, value, low=None, high=None):
+    """``value`` as an ``int`` in ``[low, high]`` (either bound ``None``: unbounded).
+
+    Booleans are refused (``True`` is not a count); numpy integers are accepted; floats,
+    even whole ones, are refused with ``TypeError``.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be an integer{_range_text(low, high)}, got {value!r}")
+    try:
+        n = operator.index(value)
+    except TypeError:
+        raise TypeError(f"{name} must be an integer{_range_text(low, high)}, got "
+                        f"{type(value).__name__} {value!r}") from None
+    if (low is not None and n < low) or (high is not None and n > high):
+        raise ValueError(f"{name} must be an integer{_range_text(low, high)}, got {value!r}")
+    return n
+
+
+def number(name, value, low=None, high=None, low_open=False, high_open=False):
+    """``value`` as a finite ``float`` in the interval given (bounds ``None``: unbounded).
+
+    ``low_open`` / ``high_open`` exclude the bound itself. NaN and infinities are refused.
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a finite number{_interval_text(low, high, low_open, high_open)}, "
+                        f"got {type(value).__name__} {value!r}")
+    x = float(value)
+    ok = math.isfinite(x)
+    if ok and low is not None:
+        ok = x > low if low_open else x >= low
+    if ok and high is not None:
+        ok = x < high if high_open else x <= high
+    if not ok:
+        raise ValueError(f"{name} must be a finite number{_interval_text(low, high, low_open, high_open)}, "
+                         f"got {value!r}")
+    return x
+
+
+def fraction(name, value):
+    """A probability-like number in ``[0, 1]`` (epsilons, gamma, alpha, tau)."""
+    return number(name, value, 0.0, 1.0)
+
+
+def positive(name, value):
+    """A finite number ``> 0`` (learning rates, scales)."""
+    return number(name, value, 0.0, low_open=True)
+
+
+def seed(name, value):
+    """A seed for ``numpy.random.default_rng``: ``None``, an integer >= 0, or a Generator."""
+    if value is None or isinstance(value, (np.random.Generator, np.random.SeedSequence)):
+        return value
+    return integer(name, value, 0)
+
+
+def action(name, value, n_actions):
+    """One discrete action as an ``int`` in ``0..n_actions-1``.
+
+    Accepts Python and numpy integers (``Action.LEFT`` too) and 0-d integer arrays, as
+    Gymnasium's ``Discrete(n).contains`` does; refuses booleans, floats (``np.array(2.7)``)
+    and anything out of range.
+    """
+    if type(value) is int and 0 <= value < n_actions:  # the common case, fast
+        return value
+    if isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "iu":
+        value = value[()]
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer in 0..{n_actions - 1}, got "
+                        f"{type(value).__name__} {value!r}")
+    if not 0 <= value < n_actions:
+        raise ValueError(f"{name} must be an integer in 0..{n_actions - 1}, got {value!r}")
+    return int(value)
+
+
+def actions(name, values, n_actions, shape=None):
+    """An integer array of actions, each in ``0..n_actions-1`` (``shape`` checked if given)."""
+    a = np.asarray(values)
+    if a.dtype.kind not in "iu" or (shape is not None and a.shape != tuple(shape)):
+        want = "an integer array" + ("" if shape is None else f" of shape {tuple(shape)}")
+        raise TypeError(f"{name} must be {want}, got dtype {a.dtype} with shape {a.shape}")
+    if a.size and (a.min() < 0 or a.max() >= n_actions):
+        raise ValueError(f"{name} must hold integers in 0..{n_actions - 1}, got values from "
+                         f"{a.min()} to {a.max()}")
+    return a
+
+
+def observation(name, value, obs_dim, batch=False):
+    """A finite float observation: shape ``(obs_dim,)``, or ``(B, obs_dim)`` with ``batch=True``.
+
+    Returns it as an array (no copy when it already is one). Refuses other shapes, non-number
+    dtypes and NaN or infinite entries (one NaN would turn every weight of a network NaN).
+    """
+    x = np.asarray(value)
+    want = (obs_dim,) if not batch else ("B", obs_dim)
+    if x.dtype.kind not in "fiub" or x.ndim != len(want) or x.shape[-1] != obs_dim:
+        raise ValueError(f"{name} must be a number array of shape {_shape_text(want)}, got "
+                         f"dtype {x.dtype} with shape {x.shape}")
+    if x.dtype.kind == "f" and not np.isfinite(x).all():
+        raise ValueError(f"{name} must be finite, got {_first_bad(x)} in {name}")
+    return x
+
+
+def finite_numbers(name, value, shape=None):
+    """A float array of finite numbers (rewards, weights), ``shape`` checked if given."""
+    x = np.asarray(value)
+    if x.dtype.kind not in "fiub" or (shape is not None and x.shape != tuple(shape)):
+        want = "numbers" + ("" if shape is None else f" of shape {tuple(shape)}")
+        raise ValueError(f"{name} must be {want}, got dtype {x.dtype} with shape {x.shape}")
+    if x.dtype.kind == "f" and not np.isfinite(x).all():
+        raise ValueError(f"{name} must be finite, got {_first_bad(x)}")
+    return x
+
+
+def int_sequence(name, value, low=1, allow_empty=True):
+    """A tuple of ints, each ``>= low``, from a sequence (not a string: ``"256"`` is refused)."""
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+        raise TypeError(f"{name} must be a sequence of integers >= {low}, e.g. (256,) or [128, 128], "
+                        f"got {type(value).__name__} {value!r}")
+    items = tuple(value)
+    out = tuple(integer(f"{name}[{i}]", v, low) for i, v in enumerate(items))
+    if not out and not allow_empty:
+        raise ValueError(f"{name} must be a non-empty sequence of integers >= {low}, got {value!r}")
+    return out
+
+
+def state_keys(what, state, keys):
+    """``state`` after checking it is a dict holding ``keys`` (for ``load_state_dict``)."""
+    if not isinstance(state, dict):
+        raise TypeError(f"{what} must be a dict (from state_dict()), got {type(state).__name__}")
+    missing = [k for k in keys if k not in state]
+    if missing:
+        raise ValueError(f"{what} is missing {missing}; it holds {sorted(state)}")
+    return state
+
+
+# ---- message helpers -------------------------------------------------------------------
+def _range_text(low, high):
+    if low is not None and high is not None:
+        return f" in {low}..{high}"
+    if low is not None:
+        return f" >= {low}"
+    if high is not None:
+        return f" <= {high}"
+    return ""
+
+
+def _interval_text(low, high, low_open, high_open):
+    if low is None and high is None:
+        return ""
+    if high is None:
+        return f" {'>' if low_open else '>='} {low:g}"
+    if low is None:
+        return f" {'<' if high_open else '<='} {high:g}"
+    return f" in {'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+
+
+def _shape_text(shape):
+    return "(" + ", ".join(str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+
+
+def _first_bad(x):
+    bad = np.flatnonzero(~np.isfinite(x.ravel()))
+    return f"{x.ravel()[bad[0]]!r} at flat index {bad[0]} ({len(bad)} non-finite value(s))"
