@@ -172,11 +172,11 @@ def test_load_rejects_wrong_shaped_weights_and_other_kinds(tmp_path):
     agent.save(path)
     arrays, meta = load_npz(path, "mlpq")
     arrays["online.0"] = np.zeros((3, 9), np.float32)
-    save_npz(path, "mlpq", 1, arrays, meta)
+    save_npz(path, "mlpq", MLPQ.format_version, arrays, meta)
     with pytest.raises(ValueError, match=r"weights 'online.0' must be numbers of shape \(3, 8\), got dtype float32 with shape \(3, 9\)"):
         MLPQ.load(path)
     del arrays["online.0"]
-    save_npz(path, "mlpq", 1, arrays, meta)
+    save_npz(path, "mlpq", MLPQ.format_version, arrays, meta)
     with pytest.raises(ValueError, match=r"MLPQ state is missing \['online.0'\]"):
         MLPQ.load(path)
     save_npz(path, "qtable", 1, {"q": np.zeros((2, 2))}, {})
