@@ -171,9 +171,9 @@ def training_ratio(iterations, n_cars):
     from qavoid.world import BatchWorld
     world = BatchWorld(layout="train", sensors=7, n_cars=n_cars, seed=0)
     # learning_starts=0: every iteration is a learning step, as in the bare loop below
-    agent = MLPQ(world.obs_dim, world.n_actions, learning_starts=0, seed=0)
+    agent = MLPQ.for_world(world, learning_starts=0, seed=0)
     t_train = timed(lambda: train(agent, world, iterations, seed=0, progress=False, log_every=10_000))
-    bare = MLPQ(world.obs_dim, world.n_actions, seed=0)
+    bare = MLPQ.for_world(world, seed=0)
     bare.replay.add_batch(*random_buffer(np.random.default_rng(1)))
 
     def learn_steps():

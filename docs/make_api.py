@@ -46,6 +46,8 @@ SECTIONS = [
     ("qavoid.report", "The reproduction report"),
     ("qavoid.render", "Rendering"),
     ("qavoid.io", "Saved models (.npz)"),
+    ("qavoid.models", "Loading a saved model"),
+    ("qavoid.checks", "Argument checks"),
     ("qavoid.pi", "Raspberry Pi"),
     ("qavoid.pi.sim", "Simulated Raspberry Pi hardware"),
 ]

@@ -55,8 +55,8 @@ def main(argv=None):
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     world = BatchWorld(layout="train", sensors=args.sensors, n_cars=args.n_cars, seed=args.seed)
-    agent = MLPQ(world.obs_dim, world.n_actions, batch_size=args.batch_size, buffer_size=args.buffer_size,
-                 seed=args.seed, **({"learning_starts": 500, "epsilon_decay_steps": 2_000} if args.fast else {}))
+    agent = MLPQ.for_world(world, batch_size=args.batch_size, buffer_size=args.buffer_size, seed=args.seed,
+                           **({"learning_starts": 500, "epsilon_decay_steps": 2_000} if args.fast else {}))
     history = train(agent, world, args.iterations, seed=args.seed)
     report = evaluate(agent, World(layout="test", sensors=args.sensors, seed=args.seed + 1), steps=args.test_steps)
 

@@ -1,7 +1,8 @@
 """Argument checks at the public boundary: one place for the checks every module repeats.
 
 Each function takes the argument's ``name`` and ``value``, returns the value in its plain
-Python type, and otherwise raises a ``ValueError`` or ``TypeError`` that names the argument,
+Python type, and otherwise raises a ``ValueError`` (``TypeError`` where a whole kind of object
+is wrong: an array of floats for actions, a string for a sequence) that names the argument,
 the value given and what is accepted, e.g.
 ``ValueError: batch_size must be an integer >= 1, got 0``.
 
@@ -18,15 +19,15 @@ def integer(name, value, low=None, high=None):
     """``value`` as an ``int`` in ``[low, high]`` (either bound ``None``: unbounded).
 
     Booleans are refused (``True`` is not a count); numpy integers are accepted; floats,
-    even whole ones, are refused with ``TypeError``.
+    even whole ones, are refused.
     """
     if isinstance(value, (bool, np.bool_)):
-        raise TypeError(f"{name} must be an integer{_range_text(low, high)}, got {value!r}")
+        raise ValueError(f"{name} must be an integer{_range_text(low, high)}, got {value!r}")
     try:
         n = operator.index(value)
     except TypeError:
-        raise TypeError(f"{name} must be an integer{_range_text(low, high)}, got "
-                        f"{type(value).__name__} {value!r}") from None
+        raise ValueError(f"{name} must be an integer{_range_text(low, high)}, got "
+                         f"{type(value).__name__} {value!r}") from None
     if (low is not None and n < low) or (high is not None and n > high):
         raise ValueError(f"{name} must be an integer{_range_text(low, high)}, got {value!r}")
     return n
@@ -38,7 +39,7 @@ def number(name, value, low=None, high=None, low_open=False, high_open=False):
     ``low_open`` / ``high_open`` exclude the bound itself. NaN and infinities are refused.
     """
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a finite number{_interval_text(low, high, low_open, high_open)}, "
+        raise ValueError(f"{name} must be a finite number{_interval_text(low, high, low_open, high_open)}, "
                         f"got {type(value).__name__} {value!r}")
     x = float(value)
     ok = math.isfinite(x)
@@ -176,4 +177,4 @@ def _shape_text(shape):
 
 def _first_bad(x):
     bad = np.flatnonzero(~np.isfinite(x.ravel()))
-    return f"{x.ravel()[bad[0]]!r} at flat index {bad[0]} ({len(bad)} non-finite value(s))"
+    return f"{float(x.ravel()[bad[0]])!r} at flat index {bad[0]} ({len(bad)} non-finite value(s))"

@@ -50,6 +50,36 @@ def _positive_int(text):
     return value
 
 
+def _seed(text):
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a seed, an integer >= 0, got {text!r}")
+    return value
+
+
+def _check_output_file(path, option="--out"):
+    """Refuse, before any work, an output path that cannot be written: a directory, a missing folder."""
+    if os.path.isdir(path):
+        raise ValueError(f"{option} {path!r} is a directory; give a file name such as {os.path.join(path, 'model.npz')!r}")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"{option} {path!r}: the directory {folder!r} does not exist (create it first)")
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"{option} {path!r}: the directory {folder!r} is not writable")
+
+
+def _check_display():
+    """Refuse ``--window`` where no window can open (Linux without X11 or Wayland)."""
+    if not sys.platform.startswith("linux") or os.environ.get("SDL_VIDEODRIVER"):
+        return  # macOS and Windows always have a display; an explicit SDL driver is the user's choice
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ValueError("--window needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set; "
+                         "write --gif PATH or --png-dir DIR instead")
+
+
 def _int_list(text):
     try:
         values = tuple(int(v.replace("_", "")) for v in text.split(","))
@@ -100,6 +130,7 @@ def cmd_train(args):
     from qavoid.training import train
     from qavoid.world import World
 
+    _check_output_file(args.out)
     world = World(layout=args.layout, sensors=args.sensors, seed=args.seed)
     spec = RunSpec(agent=args.agent, sensors=args.sensors, seed=args.seed, iterations=args.iterations,
                    hidden=tuple(args.hidden), batch_size=args.batch_size, buffer_size=args.buffer_size)
@@ -110,13 +141,11 @@ def cmd_train(args):
     if overrides:
         from qavoid.mlpq import MLPQ
 
-        agent = MLPQ(world.obs_dim, world.n_actions, hidden=spec.hidden, batch_size=spec.batch_size,
-                     buffer_size=spec.buffer_size, seed=spec.seed, **overrides)
+        agent = MLPQ.for_world(world, hidden=spec.hidden, batch_size=spec.batch_size,
+                               buffer_size=spec.buffer_size, seed=spec.seed, **overrides)
     else:
         agent = make_agent(spec, world)
     history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False)
-    out_dir = os.path.dirname(os.path.abspath(args.out))
-    os.makedirs(out_dir, exist_ok=True)
     agent.save(args.out)
     crashes = int(history.crashes.sum())
     print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, seed {args.seed}) for "
@@ -127,7 +156,7 @@ def cmd_train(args):
 
 def cmd_evaluate(args):
     from qavoid.evaluation import evaluate
-    from qavoid.figures import load_agent, model_sensors
+    from qavoid.models import load_agent, model_sensors
     from qavoid.world import World
 
     agent = load_agent(args.model)
@@ -140,7 +169,9 @@ def cmd_evaluate(args):
 
 
 def cmd_render(args):
-    from qavoid.figures import drive_frames, load_agent, model_sensors
+    from qavoid.evaluation import drive
+    from qavoid.figures import drive_frames
+    from qavoid.models import load_agent, model_sensors
     from qavoid.render import save_gif, save_png
     from qavoid.world import World
 
@@ -148,6 +179,10 @@ def cmd_render(args):
         raise ValueError("render needs a model file or --policy random (exactly one of them)")
     if not (args.gif or args.png_dir or args.window):
         raise ValueError("render needs at least one output: --gif PATH, --png-dir DIR or --window")
+    if args.window:
+        _check_display()
+    if args.gif:
+        _check_output_file(args.gif, "--gif")
     if args.model is not None:
         agent = load_agent(args.model)
         sensors = model_sensors(agent)
@@ -160,11 +195,8 @@ def cmd_render(args):
         try:
             obs, _ = world.reset()
             world.render()
-            for _ in range(args.steps):
-                obs, _, terminated, truncated, _ = world.step(agent.act(obs, explore=False))
+            for _ in drive(agent, world, obs, args.steps):
                 world.render()
-                if terminated or truncated:
-                    obs, _ = world.reset()
         finally:
             world.close()
     if args.gif or args.png_dir:
@@ -221,7 +253,7 @@ def build_parser():
     p.add_argument("--layout", choices=layouts, default="train", help="layout to train on (default: train)")
     p.add_argument("--iterations", type=_positive_int, default=100_000,
                    help="training iterations, one car transition each (default: 100000, Table 1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the World and the agent (default: 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the World and the agent (default: 0)")
     p.add_argument("--hidden", type=_int_list, default=(256,), help="MLP hidden widths, e.g. 256 or 128,128 (default: 256)")
     p.add_argument("--batch-size", type=_positive_int, default=100, help="MLP minibatch size (default: 100)")
     p.add_argument("--buffer-size", type=_positive_int, default=50_000, help="MLP replay buffer size (default: 50000)")
@@ -244,7 +276,7 @@ def build_parser():
     p.add_argument("model", help="model file written by 'qavoid train' (or a reproduce run)")
     p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
     p.add_argument("--steps", type=_positive_int, default=17_492, help="steps to score (default: 17492, Table 2)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the test World (default: 1)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of the test World (default: 1)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("render", help="draw a policy driving: GIF, PNG frames or a window",
@@ -255,7 +287,7 @@ def build_parser():
     p.add_argument("--sensors", type=int, choices=(3, 5, 7), default=7, help="sensors for --policy random (default: 7)")
     p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
     p.add_argument("--steps", type=_positive_int, default=200, help="steps to drive (default: 200)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the World (default: 1)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of the World (default: 1)")
     p.add_argument("--gif", help="write an animated GIF here")
     p.add_argument("--fps", type=_positive_int, default=10, help="GIF frames per second (default: 10)")
     p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
@@ -276,7 +308,7 @@ def build_parser():
         if isinstance(f.default, tuple):
             kind = _int_list
         elif isinstance(f.default, int):
-            kind = int if "seed" in f.name else _positive_int
+            kind = _seed if "seed" in f.name else _positive_int
         else:
             kind = str
         p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=None,

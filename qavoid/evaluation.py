@@ -27,7 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-REVERSE = 1  # Action.REVERSE (qavoid.world); a literal here keeps this module numpy-only
+from qavoid import checks
+from qavoid.world import COLLISION_NAMES, NO_CRASH, Action
+
+REVERSE = int(Action.REVERSE)
+#: World.step names its collision (the Gymnasium boundary); counting uses the integer codes
+CODE_OF_COLLISION = {name: code for code, name in COLLISION_NAMES.items()}
 CELL_M = 10.0  # side of the squares that cells_visited counts, metres (a road is 7 m wide)
 
 
@@ -187,9 +192,10 @@ def evaluate(agent, world, steps=17_492, seed=None):
         ties between equal greedy values) is restored afterwards, so evaluating does not
         change the agent and evaluating twice gives the same Report.
     """
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    steps = int(steps)
+    from qavoid.models import check_fits
+
+    steps = checks.integer("steps", steps, 1)
+    check_fits(agent, world)
     rng = getattr(agent, "rng", None)
     saved = rng.bit_generator.state if isinstance(rng, np.random.Generator) else None
     try:
@@ -213,33 +219,45 @@ def count_cells(xy):
     return len(np.unique(np.floor(xy / CELL_M).astype(np.int64), axis=0))
 
 
+def drive(agent, world, obs, steps):
+    """The greedy drive loop: ``steps`` steps of ``agent`` on ``world`` from observation ``obs``.
+
+    Yields ``(action, terminated, truncated, info)`` after each step, *before* the World is
+    reset after a crash or truncation, so a caller sees (or draws) the step that ended the
+    episode. Evaluation counts with it, the figures and ``qavoid render`` draw with it.
+    """
+    for _ in range(steps):
+        action = agent.act(obs, explore=False)
+        obs, _, terminated, truncated, info = world.step(action)
+        yield action, terminated, truncated, info
+        if terminated or truncated:
+            obs, _ = world.reset()
+
+
 def _drive(agent, world, steps, seed):
-    """One car: (tp, fp, fn, reverse_steps, truncations) over ``steps`` greedy steps."""
-    tp = fp = fn = reverse_steps = truncations = 0
+    """One car: (tp, fp, fn, reverse_steps, truncations, cells) over ``steps`` greedy steps."""
+    counted = np.zeros(len(COLLISION_NAMES), dtype=np.int64)  # steps per collision code
+    reverse_steps = truncations = 0
     xy = np.empty((steps, 2))
     obs, _ = world.reset(seed=seed)
-    for t in range(steps):
-        action = agent.act(obs, explore=False)
+    for t, (action, terminated, truncated, info) in enumerate(drive(agent, world, obs, steps)):
         reverse_steps += action == REVERSE
-        obs, _, terminated, truncated, info = world.step(action)
         xy[t] = info["pose"][:2]
-        collision = info["collision"]
-        if collision == "obstacle":
-            fp += 1
-        elif collision == "border":
-            fn += 1
-        else:
-            tp += 1
-        if terminated or truncated:
-            truncations += truncated and not terminated
-            obs, _ = world.reset()
-    return tp, fp, fn, int(reverse_steps), int(truncations), count_cells(xy)
+        counted[CODE_OF_COLLISION[info["collision"]]] += 1
+        truncations += truncated and not terminated
+    return _counts(counted) + (int(reverse_steps), int(truncations), count_cells(xy))
+
+
+def _counts(counted):
+    """(tp, fp, fn) from steps per collision code: TP no crash, FP obstacle, FN border."""
+    return int(counted[NO_CRASH]), int(counted[CODE_OF_COLLISION["obstacle"]]), \
+        int(counted[CODE_OF_COLLISION["border"]])
 
 
 def _drive_batch(agent, world, steps, seed):
     """Many cars (a BatchWorld, which resets crashed cars itself): the same counts."""
     n = world.n_cars
-    counted = np.zeros(3, dtype=np.int64)  # tp, fp, fn
+    counted = np.zeros(len(COLLISION_NAMES), dtype=np.int64)  # steps per collision code
     reverse_steps = truncations = 0
     xy = []
     obs, _ = world.reset(seed=seed)
@@ -248,10 +266,9 @@ def _drive_batch(agent, world, steps, seed):
         actions = np.asarray(agent.act_batch(obs, explore=False))
         obs, _, terminated, truncated, info = world.step(actions)
         take = min(n, steps - done)
-        counted += np.bincount(info["collision"][:take].astype(np.int64), minlength=3)[:3]
+        counted += np.bincount(info["collision"][:take].astype(np.int64), minlength=len(counted))
         reverse_steps += int(np.count_nonzero(actions[:take] == REVERSE))
         truncations += int(np.count_nonzero(truncated[:take] & ~terminated[:take]))
         xy.append(info["poses"][:take, :2])
         done += take
-    tp, fp, fn = (int(c) for c in counted)
-    return tp, fp, fn, reverse_steps, truncations, count_cells(np.concatenate(xy))
+    return _counts(counted) + (reverse_steps, truncations, count_cells(np.concatenate(xy)))

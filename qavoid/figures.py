@@ -112,43 +112,17 @@ def fig4(results, config, path, window_bins=20):
 def drive_frames(agent, world, steps, seed=None):
     """Frames of ``agent``'s greedy policy driving ``world`` (render_mode "rgb_array") for ``steps`` steps.
 
-    The car restarts after a crash or truncation, as in evaluation. Returns a list of
-    ``steps + 1`` (H, W, 3) uint8 frames (the start, then one per step).
+    The car restarts after a crash or truncation, as in evaluation (the same drive loop,
+    :func:`qavoid.evaluation.drive`). Returns a list of ``steps + 1`` (H, W, 3) uint8 frames
+    (the start, then one per step).
     """
+    from qavoid.evaluation import drive
+
     obs, _ = world.reset(seed=seed)
     frames = [world.render()]
-    for _ in range(steps):
-        obs, _, terminated, truncated, _ = world.step(agent.act(obs, explore=False))
+    for _ in drive(agent, world, obs, steps):
         frames.append(world.render())
-        if terminated or truncated:
-            obs, _ = world.reset()
     return frames
-
-
-def load_agent(path):
-    """Load a QTable or MLPQ model file, whichever kind it holds (``ValueError``/``OSError`` if bad)."""
-    from qavoid.io import KIND_KEY
-    from qavoid.mlpq import MLPQ
-    from qavoid.qtable import QTable
-
-    kinds = {"qtable": QTable, "mlpq": MLPQ}
-    kind = None
-    try:
-        with np.load(os.fspath(path), allow_pickle=False) as npz:
-            kind = str(npz[KIND_KEY][()])
-    except Exception:  # not readable: QTable.load below raises the precise, named error
-        kind = None
-    if kind is not None and kind not in kinds:
-        raise ValueError(f"model file {os.fspath(path)!r} holds a {kind!r}; qavoid reads 'qtable' and 'mlpq' models")
-    return kinds.get(kind, QTable).load(path)
-
-
-def model_sensors(agent):
-    """Number of sensors an agent was trained with (its observation size)."""
-    discretiser = getattr(agent, "discretiser", None)
-    if discretiser is not None:
-        return discretiser.n_sensors
-    return int(agent.obs_dim)
 
 
 def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
@@ -157,6 +131,7 @@ def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
     Returns the list of PNG paths written. The GIF holds every other step at half size to
     stay small; the PNGs are full size.
     """
+    from qavoid.models import load_agent
     from qavoid.render import save_gif, save_png
     from qavoid.world import World
 

@@ -18,6 +18,7 @@ except ImportError as exc:  # pragma: no cover - depends on the environment
 
 import numpy as np
 
+from qavoid import checks
 from qavoid.world import World
 
 
@@ -41,7 +42,9 @@ class UrbanEnv(gymnasium.Env):
         return self.world.reset(seed=seed, options=options)
 
     def step(self, action):
-        return self.world.step(int(action) if isinstance(action, np.ndarray) else action)
+        # Discrete(4) holds the integers 0..3 (numpy integers and 0-d integer arrays too), not
+        # 2.7 or True: refuse what action_space.contains refuses instead of rounding it
+        return self.world.step(checks.action("action", action, self.world.n_actions))
 
     def render(self):
         return self.world.render()

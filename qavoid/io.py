@@ -172,18 +172,7 @@ def load_npz(path, kind, version=None, max_bytes=None):
         FileNotFoundError: no such file.
         ValueError: the file is not a readable qavoid model of this kind and version.
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"model file {path!r} does not exist")
-    with open(path, "rb") as f:
-        head = f.read(4)
-    if not head.startswith(_ZIP_MAGIC):
-        if head.startswith(_PICKLE_MAGIC):
-            raise ValueError(f"file {path!r} is a Python pickle, not an .npz model; "
-                             "qavoid never unpickles files (allow_pickle=False)")
-        raise ValueError(f"file {path!r} is not an .npz archive (corrupt, empty, or not a qavoid model)")
-
-    _check_expanded_size(path, MAX_LOAD_BYTES if max_bytes is None else max_bytes)
+    path = _check_archive(path, max_bytes)
     try:
         with np.load(path, allow_pickle=False) as npz:
             raw = {name: npz[name] for name in npz.files}  # read everything now, inside the try
@@ -217,6 +206,22 @@ def load_npz(path, kind, version=None, max_bytes=None):
     return raw, config
 
 
+def _check_archive(path, max_bytes):
+    """``path`` as a string, after checking it exists, is a zip (not a pickle) of bounded size."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"model file {path!r} does not exist")
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head.startswith(_ZIP_MAGIC):
+        if head.startswith(_PICKLE_MAGIC):
+            raise ValueError(f"file {path!r} is a Python pickle, not an .npz model; "
+                             "qavoid never unpickles files (allow_pickle=False)")
+        raise ValueError(f"file {path!r} is not an .npz archive (corrupt, empty, or not a qavoid model)")
+    _check_expanded_size(path, MAX_LOAD_BYTES if max_bytes is None else max_bytes)
+    return path
+
+
 def _check_expanded_size(path, max_bytes):
     """Refuse an archive whose members expand to more than ``max_bytes`` (read from its index).
 
@@ -248,3 +253,19 @@ def require_array(arrays, name, shape, path, dtype=None):
     if value.dtype.kind not in "biuf":
         raise ValueError(f"file {os.fspath(path)!r}: array {name!r} has dtype {value.dtype}, expected a number type")
     return value if dtype is None else value.astype(dtype, copy=False)
+
+
+def read_kind(path, max_bytes=None):
+    """What a qavoid file holds (its ``__kind__``, e.g. ``"mlpq"``), reading nothing else.
+
+    Raises ``FileNotFoundError`` or ``ValueError`` as :func:`load_npz` does.
+    """
+    path = _check_archive(path, max_bytes)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            if KIND_KEY not in npz.files:
+                raise ValueError(f"file {path!r} has no qavoid metadata (missing {KIND_KEY}); "
+                                 "it was not written by a qavoid save()")
+            return str(npz[KIND_KEY][()])
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, KeyError) as exc:
+        raise ValueError(f"file {path!r} is corrupt or truncated: {exc}") from exc

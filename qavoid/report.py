@@ -121,28 +121,30 @@ def _pm(row, name, fmt):
 
 
 def flattering_f1(every_k_steps):
-    """F1 of an agent that crashes once every ``k`` steps (half into obstacles, half into borders)."""
-    tp, crashes = every_k_steps - 1, 1.0
-    p = tp / (tp + crashes / 2)
-    return 2 * p * p / (p + p)
+    """F1 of an agent that crashes once every ``k`` steps (half into obstacles, half into borders).
+
+    Scored by :class:`~qavoid.evaluation.Report` itself over ``2k`` steps: 2 crashes, one FP and one FN.
+    """
+    from qavoid.evaluation import Report
+
+    k = every_k_steps
+    return Report(steps=2 * k, tp=2 * k - 2, fp=1, fn=1, distance_km=0.0).f1
 
 
 def deviations(config):
     """The numbered "Deviations from the paper" list: (what, paper, ours, reason) per item."""
-    from qavoid.mlpq import MLPQConfig
-    from qavoid.qtable import DEFAULT_EDGES_M, QTable
-    import inspect
+    from qavoid.mlpq import WORLD_REWARD_SCALE, MLPQConfig
+    from qavoid.qtable import QTableConfig
 
-    q = {n: p.default for n, p in inspect.signature(QTable.__init__).parameters.items()}
-    m = MLPQConfig()
-    edges = ", ".join(f"{e:g}" for e in DEFAULT_EDGES_M)
+    q, m = QTableConfig(), MLPQConfig(reward_scale=WORLD_REWARD_SCALE)  # as MLPQ.for_world makes it
+    edges = ", ".join(f"{e:g}" for e in q.bins)
     return [
         ("Learning rate", "α = 0.9 (Table 1)",
-         f"Q-table alpha = {q['alpha']:g}; MLP {m.optimiser} step size lr = {m.lr:g}",
+         f"Q-table alpha = {q.alpha:g}; MLP {m.optimiser} step size lr = {m.lr:g}",
          "0.9 is no usable step size for a gradient optimiser, and for the table it lets one noisy "
          "transition overwrite what many taught (the paper's own Algorithm 1 text uses 0.1)"),
         ("Discount factor", "γ = 0.1 (Table 1)",
-         f"Q-table gamma = {q['gamma']:g}; MLP gamma = {m.gamma:g}",
+         f"Q-table gamma = {q.gamma:g}; MLP gamma = {m.gamma:g}",
          "with γ = 0.1 a crash 3 steps (3 m) ahead is worth 0.1% of one now, so the car cannot learn to "
          "turn early; its turning circle is several metres"),
         ("Learning library", "TensorFlow", "hand-written numpy MLP (qavoid.mlp, qavoid.optim)",
@@ -159,7 +161,7 @@ def deviations(config):
          "values are therefore not on the paper's scale, only their shape compares"),
         ("Exploration", "not stated",
          f"epsilon-greedy, MLP {m.epsilon_start:g} -> {m.epsilon_end:g} over {m.epsilon_decay_steps:,} "
-         f"transitions; Q-table {q['epsilon']:g} -> {q['epsilon_end']:g} over {q['epsilon_decay_steps']:,}",
+         f"transitions; Q-table {q.epsilon:g} -> {q.epsilon_end:g} over {q.epsilon_decay_steps:,}",
          "the paper gives no schedule"),
         ("Q-table states", "not stated",
          f"each sensor's distance cut into bins at {edges} m, combined into one state (4^sensors states)",

@@ -131,19 +131,14 @@ class RunSpec:
     def agent_settings(self):
         """The agent's full hyperparameters, the agent's own defaults filled in (JSON-able)."""
         if self.agent == "mlpq":
-            from qavoid.mlpq import MLPQConfig
+            from qavoid.mlpq import WORLD_REWARD_SCALE, MLPQConfig
 
             return MLPQConfig(hidden=self.hidden, batch_size=self.batch_size, buffer_size=self.buffer_size,
-                              seed=self.seed).to_dict()
-        import inspect
+                              reward_scale=WORLD_REWARD_SCALE, seed=self.seed).to_dict()
+        from qavoid.qtable import QTableConfig
+        from qavoid.world import Action
 
-        from qavoid.qtable import DEFAULT_EDGES_M, QTable
-
-        params = inspect.signature(QTable.__init__).parameters
-        settings = {name: p.default for name, p in params.items()
-                    if p.default is not inspect.Parameter.empty and name not in ("discretiser", "seed")}
-        settings.update(bins=list(DEFAULT_EDGES_M), seed=self.seed)
-        return settings
+        return {**QTableConfig(seed=self.seed).to_dict(), "n_actions": len(Action)}
 
     def settings(self):
         """Everything that decides the run's outcome, as a JSON-able dict (what :meth:`key` hashes)."""
@@ -208,8 +203,8 @@ def make_agent(spec, world):
     if spec.agent == "mlpq":
         from qavoid.mlpq import MLPQ
 
-        return MLPQ(world.obs_dim, world.n_actions, hidden=spec.hidden, batch_size=spec.batch_size,
-                    buffer_size=spec.buffer_size, seed=spec.seed)
+        return MLPQ.for_world(world, hidden=spec.hidden, batch_size=spec.batch_size,
+                              buffer_size=spec.buffer_size, seed=spec.seed)
     if spec.agent == "qtable":
         from qavoid.qtable import QTable
 
@@ -275,12 +270,34 @@ def _write_json(path, data):
     os.replace(tmp, path)  # atomic: a half-written result never looks cached
 
 
-def _load_cached(path):
+#: what every cached result holds (a record without them was cut short or written by hand)
+_RESULT_KEYS = ("key", "label", "spec", "settings", "report", "loss_bin", "loss_curve", "model")
+
+
+def _load_cached(runs_dir, key, log=print):
+    """The cached result of run ``key``, or None (train it) if its record or model is missing or unreadable.
+
+    An unreadable entry (a corrupt model, a record cut short or without its fields) is treated
+    as missing, with a warning, so one broken file costs one retrained run, not the grid.
+    """
+    from qavoid.models import load_agent
+
+    record, model = os.path.join(runs_dir, f"{key}.json"), os.path.join(runs_dir, f"{key}.npz")
+    if not os.path.exists(record):
+        return None
     try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return None  # missing or unreadable: train it again
+        with open(record) as f:
+            result = json.load(f)
+        missing = [k for k in _RESULT_KEYS if not isinstance(result, dict) or k not in result]
+        if missing:
+            raise ValueError(f"the record has no {missing}")
+        if result["key"] != key or result["model"] != os.path.basename(model):
+            raise ValueError(f"the record is of run {result['key']!r}")
+        load_agent(model)
+    except (OSError, ValueError) as exc:
+        log(f"[reproduce] warning: cached run {key} is unreadable ({str(exc).splitlines()[0]}); training it again")
+        return None
+    return result
 
 
 def _worker(args):
@@ -314,8 +331,8 @@ def run_grid(config, out_dir, jobs=None, log=print):
     results, pending = {}, []
     for spec in specs:
         key = spec.key()
-        cached = _load_cached(os.path.join(runs_dir, f"{key}.json"))
-        if cached is not None and os.path.exists(os.path.join(runs_dir, f"{key}.npz")):
+        cached = _load_cached(runs_dir, key, log)
+        if cached is not None:
             results[key] = cached
         else:
             pending.append(spec)

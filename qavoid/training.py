@@ -14,7 +14,7 @@ Example::
 
     from qavoid import World, MLPQ, train
     world = World(layout="train", sensors=7, seed=0)
-    agent = MLPQ(world.obs_dim, world.n_actions, seed=0)
+    agent = MLPQ.for_world(world, seed=0)
     history = train(agent, world, iterations=100_000, seed=0)
     print(history.episode_return[-10:].mean(), history.crashes.sum())
 """
@@ -317,8 +317,8 @@ def _write_checkpoint(path, it, agent, env, log_every, obs, ep_return, ep_length
 def _restore_checkpoint(path, agent, env, log_every, loss, crashes, epsilon):
     arrays, config = load_npz(path, "checkpoint", 2)
     where = f"checkpoint {os.fspath(path)!r}"
-    _same(where, "agent", config["agent"], {"kind": agent.kind, **agent.config_dict()})
     _same(where, "World", config["world"], _world_config(env))
+    _same(where, "agent", config["agent"], {"kind": agent.kind, **agent.config_dict()})
     it = int(config["iteration"])
     if config["log_every"] != log_every:
         raise ValueError(f"{where} was written with log_every={config['log_every']}, this run has {log_every}")

@@ -5,6 +5,8 @@ import re
 import subprocess
 import sys
 
+import pytest
+
 import qavoid
 
 DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
@@ -79,11 +81,16 @@ def test_signatures_on_the_page_are_the_real_ones():
     assert f"`evaluate{inspect.signature(evaluate)}`" in text
 
 
-def test_every_mlpq_config_field_is_listed_with_its_description():
+@pytest.mark.parametrize("config", ["qtable.QTableConfig", "mlpq.MLPQConfig"])
+def test_every_config_field_is_listed_with_its_description(config):
     import dataclasses
+    import importlib
 
+    module, name = config.split(".")
+    cls = getattr(importlib.import_module(f"qavoid.{module}"), name)
     text = (DOCS / "api.md").read_text()
-    for f in dataclasses.fields(qavoid.MLPQConfig):
+    text = text[text.index(f"### `qavoid.{config}`"):]  # the class's own section
+    for f in dataclasses.fields(cls):
         row = re.search(rf"^\| `{f.name}` \| .* \| (.*) \|$", text, re.M)
-        assert row is not None, f"MLPQConfig.{f.name} has no row in docs/api.md"
+        assert row is not None, f"{name}.{f.name} has no row in docs/api.md"
         assert row.group(1) == f.metadata["help"].replace("|", "/")

@@ -177,7 +177,7 @@ def test_bad_hyperparameters_raise_value_error_naming_them():
         Adam(p, betas=(0.9, -0.1))
     with pytest.raises(ValueError, match="betas must be a pair"):
         Adam(p, betas=0.9)
-    with pytest.raises(TypeError, match="eps must be a finite number > 0, got str 'x'"):
+    with pytest.raises(ValueError, match="eps must be a finite number > 0, got str 'x'"):
         RMSprop(p, lr=0.1, eps="x")
     with pytest.raises(ValueError, match="max_norm must be a finite number > 0, got -1.0"):
         clip_grad_norm([np.ones(2)], -1.0)

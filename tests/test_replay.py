@@ -140,7 +140,7 @@ def test_memory_is_fixed_at_construction():
 def test_bad_arguments_raise_errors_naming_them():
     with pytest.raises(ValueError, match="capacity must be an integer >= 1, got 0"):
         ReplayBuffer(0, 3)
-    with pytest.raises(TypeError, match="obs_dim must be an integer >= 1, got float 2.5"):
+    with pytest.raises(ValueError, match="obs_dim must be an integer >= 1, got float 2.5"):
         ReplayBuffer(10, 2.5)
     buf = ReplayBuffer(10, 3)
     with pytest.raises(ValueError, match="cannot sample from an empty ReplayBuffer"):

@@ -57,7 +57,7 @@ def test_cache_key_includes_the_agents_full_default_hyperparameters():
                           buffer_size=10_000).settings()
     from qavoid.mlpq import MLPQConfig
 
-    expected = MLPQConfig(hidden=(256,), batch_size=40, buffer_size=10_000, seed=0).to_dict()
+    expected = MLPQConfig(hidden=(256,), batch_size=40, buffer_size=10_000, reward_scale=0.01, seed=0).to_dict()
     assert settings["agent"] == expected
     q = rp.RunSpec(agent="qtable", sensors=3, seed=0, iterations=10).settings()["agent"]
     assert {"alpha", "gamma", "epsilon", "bins"} <= set(q)

@@ -22,11 +22,14 @@ import math
 
 import numpy as np
 
+from qavoid.models import load_agent
+from qavoid.world import Action
+
 from .control import GO, ControlLoop, SafetyGate
 from .hcsr04 import Reading
 
-FORWARD, REVERSE, LEFT, RIGHT = 0, 1, 2, 3
-ACTION_NAMES = ("FORWARD", "REVERSE", "LEFT", "RIGHT")
+FORWARD, REVERSE, LEFT, RIGHT = Action.FORWARD, Action.REVERSE, Action.LEFT, Action.RIGHT
+ACTION_NAMES = tuple(a.name for a in Action)
 
 
 def wheel_speeds(action, cruise=0.6, inner=0.3):
@@ -40,12 +43,6 @@ def wheel_speeds(action, cruise=0.6, inner=0.3):
     if action == RIGHT:
         return cruise, cruise * inner
     raise ValueError(f"action must be 0 FORWARD, 1 REVERSE, 2 LEFT or 3 RIGHT, got {action!r}")
-
-
-def load_agent(path):
-    """Load a saved MLPQ model (``qavoid.mlpq.MLPQ.load``)."""
-    from qavoid.mlpq import MLPQ
-    return MLPQ.load(path)
 
 
 class PolicyRunner(ControlLoop):
