@@ -208,3 +208,21 @@ def test_every_config_field_has_a_one_line_description():
     help_texts = MLPQConfig.help()
     assert list(help_texts) == [f.name for f in dataclasses.fields(MLPQConfig)]
     assert all(text and "\n" not in text and len(text) < 100 for text in help_texts.values())
+
+
+def test_defaults_learn_a_unit_reward_bandit_and_for_world_sets_the_paper_scale():
+    # a 4-armed contextual bandit, rewards 0 / 1: the best arm is the largest of 4 readings
+    rng = np.random.default_rng(0)
+    bandit = MLPQ(4, 4, hidden=(32,), batch_size=32, seed=0)
+    for _ in range(4_000):
+        obs = rng.random(4).astype(np.float32)
+        action = bandit.act(obs)
+        bandit.observe(obs, action, float(action == np.argmax(obs)), obs, True)
+    test = rng.random((2_000, 4)).astype(np.float32)
+    assert np.mean(bandit.act_batch(test, explore=False) == np.argmax(test, axis=1)) >= 0.90
+    from qavoid.mlpq import WORLD_REWARD_SCALE
+    from qavoid.world import World
+    paired = MLPQ.for_world(World(sensors=5), hidden=(8,))
+    assert WORLD_REWARD_SCALE == 0.01
+    assert (paired.obs_dim, paired.n_actions, paired.config.reward_scale) == (5, 4, 0.01)
+    assert MLPQ.for_world(World(sensors=3), reward_scale=0.5).config.reward_scale == 0.5
