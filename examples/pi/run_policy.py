@@ -9,7 +9,9 @@ The model must take one reading per sensor. This example wires one HC-SR04 strai
 a model trained with ``World(sensors=[0.0])`` fits; for more sensors pass ``--sensor TRIG,ECHO,DEG``
 once per sensor, in the model's sensor order. Readings are scaled as in training
 (``distance / 30 m``). Whatever the model says, the car never drives forward, left or right with
-something under 20 cm in front of the front sensor; any sensor fault stops it.
+something under 20 cm in front of the front sensor; any sensor fault stops it. Every way out
+(the time budget, an error, Ctrl-C or any stop signal) stops the motors first, then cleans up;
+the exit status is ``RunSummary.exit_status``.
 """
 import argparse
 import os
@@ -62,14 +64,17 @@ def main(argv=None):
     runner = pi.PolicyRunner(GPIO, agent, sensors, wiring.motors(GPIO),
                              sensor_angles_deg=[a for _, _, a in specs], cruise=args.cruise,
                              log=lambda line: print(f"[{clock.now() - t0:7.3f} s] {line}", flush=True))
-    summary = runner.run(seconds=seconds)
-    applied = [h[3] for h in runner.history]
-    counts = {name: sum(a == i for a in applied) for i, name in enumerate(pi.policy.ACTION_NAMES)}
-    counts["vetoed"] = sum(a is None for a in applied)
-    print(f"{summary.steps} steps ({summary.reason}); actions driven: "
-          + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    print("shutdown: " + " -> ".join(runner.shutdown_log))
-    return 0
+    summary = runner.run(seconds=seconds)       # motors stopped first on every way out
+    try:
+        applied = [h[3] for h in runner.history]
+        counts = {name: sum(a == i for a in applied) for i, name in enumerate(pi.policy.ACTION_NAMES)}
+        counts["vetoed"] = sum(a is None for a in applied)
+        print(f"{summary.steps} steps ({summary.reason}); actions driven: "
+              + ", ".join(f"{k} {v}" for k, v in counts.items()))
+        print("shutdown: " + " -> ".join(runner.shutdown_log))
+    except KeyboardInterrupt:       # a late second Ctrl-C: the car is already stopped and clean
+        pass
+    return summary.exit_status
 
 
 if __name__ == "__main__":

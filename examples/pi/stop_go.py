@@ -9,8 +9,12 @@ The same file runs on a Raspberry Pi (real RPi.GPIO) and on a laptop (the simula
 
 In simulation (no devices attached yet) the car starts 1 m from a box; the box is taken away
 after half the run, so you see GO -> STOP -> GO. Under ``python -m qavoid.pi.sim --hcsr04 ...``
-the devices given on that command line are used instead. On exit, by any route, the motors are
-stopped first, then the PWM, then GPIO.cleanup(); in simulation the final pin states are printed.
+the devices given on that command line are used instead. On exit, by any route (the time
+budget, an error, Ctrl-C, SIGTERM, SIGHUP, SIGQUIT, SIGABRT, SIGUSR1/2, a second signal during
+the shutdown), the motors are stopped first, then the PWM, then GPIO.cleanup(); in simulation
+the final pin states are printed. Exit status: 0 for the time budget, Ctrl-C and SIGTERM (the
+ways a user or systemd ask it to stop), 128 + the signal's number for the other stop signals,
+1 for anything else.
 """
 import argparse
 import math
@@ -68,6 +72,14 @@ def main(argv=None):
     log(f"stop-go on {'simulated' if simulated else 'real'} GPIO: stop < {args.stop_cm:.0f} cm, "
         f"go > {args.go_cm:.0f} cm, cruise {args.cruise:.2f}")
     summary = car.run(seconds=seconds)
+    try:
+        report(car, simulated, wiring, world, log)
+    except KeyboardInterrupt:       # a late second Ctrl-C: the car is already stopped and clean
+        pass
+    return summary.exit_status
+
+
+def report(car, simulated, wiring, world, log):
     log("shutdown: " + " -> ".join(car.shutdown_log))
     if simulated is not None:
         b = simulated.board
@@ -78,7 +90,6 @@ def main(argv=None):
         if world is not None:
             gap = world.front_distance_m()
             log(f"car at {world.x:.3f} m, gap ahead {'clear' if math.isinf(gap) else f'{gap * 100:.1f} cm'}")
-    return 0 if summary.reason in ("seconds", "steps", "interrupted", "sigterm") else 1
 
 
 if __name__ == "__main__":

@@ -6,6 +6,9 @@
 * Drivers that work on either backend: :class:`HCSR04` (ultrasonic range), :class:`L298N`
   (motors, 50 Hz PWM), :class:`StopGo` (the controller), :class:`PolicyRunner` (drive with a
   trained MLPQ), with :class:`SafetyGate` and :class:`Watchdog`.
+* :mod:`qavoid.pi.failsafe`: what makes the stop path hold on every way out (every step run,
+  every stop signal caught, signals masked during the shutdown); the guarantee is stated in
+  :class:`ControlLoop` and in docs chapter 06, "The stop guarantee".
 
 Only the standard library and numpy are needed.
 """

@@ -58,10 +58,14 @@ class _ThreadTimer:
         while not self._stop.wait(period_s):
             fn(clock.now())
 
-    def cancel(self):
+    def cancel(self, join_timeout_s=1.0):
+        """Stop the timer; wait up to ``join_timeout_s`` for a call in progress to return.
+
+        Bounded, so that a shutdown never hangs on a timer job stuck in a hung GPIO call.
+        """
         self._stop.set()
         if self._thread is not threading.current_thread():
-            self._thread.join()
+            self._thread.join(join_timeout_s)
 
 
 class VirtualClock:

@@ -7,8 +7,8 @@
   "nothing in range" pulse counts as far away.
 * :class:`Watchdog` stops the motors from a timer if the control loop has not called
   ``beat()`` for ``timeout_s`` (250 ms).
-* :class:`ControlLoop` runs ``step()`` until a time or step budget, Ctrl-C or SIGTERM, and on
-  every way out: motors stopped first, then the PWM stopped, then ``GPIO.cleanup()``.
+* :class:`ControlLoop` runs ``step()`` until a time or step budget or a stop signal, and on
+  every way out stops the motors first (see its docstring for the guarantee).
 * :class:`StopGo` is the paper's car: forward at ``cruise`` when the gate says GO, brake
   otherwise.
 """
@@ -16,6 +16,7 @@ import signal
 import threading
 from dataclasses import dataclass
 
+from .failsafe import StopSignals, Terminated, run_all, signal_name, signals_masked
 from .hcsr04 import clock_for
 from .systemd import Notifier
 
@@ -97,21 +98,29 @@ class Watchdog:
             self._timer = None
 
 
-class Terminated(KeyboardInterrupt):
-    """Raised in the main thread on SIGTERM, so that it takes the same way out as Ctrl-C."""
-
-
-def _raise_terminated(signum, frame):
-    raise Terminated(f"signal {signum}")
-
-
 @dataclass
 class RunSummary:
-    """What a run did: ``reason`` is "seconds", "steps", "interrupted" or "sigterm"."""
+    """What a run did.
+
+    ``reason`` is "seconds", "steps", "interrupted" (Ctrl-C / SIGINT) or the stop signal's name
+    in lower case ("sigterm", "sighup", "sigquit", "sigabrt", "sigusr1", "sigusr2").
+    ``signals`` names every stop signal received during the run, in order (a second Ctrl-C
+    during the shutdown is recorded here, not raised).
+    """
     reason: str
     steps: int
     seconds: float
     watchdog_trips: int
+    signals: tuple = ()
+
+    @property
+    def exit_status(self):
+        """A process exit status for this ending: 0 for a budget, Ctrl-C or SIGTERM (the ways a user
+        or systemd ask a car to stop), 128 + the signal's number for another stop signal (the
+        shell's convention for "ended by signal N")."""
+        if self.reason in ("seconds", "steps", "interrupted", "sigterm"):
+            return 0
+        return 128 + getattr(signal, self.reason.upper())
 
 
 class ControlLoop:
@@ -121,7 +130,27 @@ class ControlLoop:
 
     ``gpio`` is the RPi.GPIO module, ``motors`` an :class:`~qavoid.pi.l298n.L298N`.
     ``watchdog_s=None`` disables the watchdog. ``log`` (a callable taking a str) gets one line per
-    state change. ``shutdown_log`` lists the shutdown steps in the order they ran.
+    state change. ``shutdown_log`` lists the shutdown steps in the order they ran ("motors
+    stopped", "pwm stopped", "gpio cleanup"; a step that raised as "<step> FAILED <error>").
+
+    **The stop guarantee** (docs chapter 06, "The stop guarantee"):
+
+    * On every way out of :meth:`run` (the budget, an exception in ``step()``, Ctrl-C, SIGTERM,
+      SIGHUP, SIGQUIT, SIGABRT, SIGUSR1, SIGUSR2) the motors are stopped before anything else. A
+      stop signal stops them in its handler, before the loop even unwinds; the shutdown stops them
+      again as its first step.
+    * The first stop signal raises :class:`~qavoid.pi.failsafe.Terminated` once; any later one,
+      and any that arrives during the shutdown, is only recorded in ``RunSummary.signals``: it
+      can never interrupt the shutdown.
+    * :meth:`shutdown` runs its steps with the stop signals masked, each even if an earlier one
+      raised, ``GPIO.cleanup()`` last; it is idempotent and re-entrant.
+    * An exception in one bridge or one pin write does not keep the others from stopping.
+    * The watchdog's stop takes no lock, so a GPIO call hung inside ``motors.drive`` (holding
+      the bridge's lock) does not delay it; the hung drive undoes itself when it returns.
+
+    Outside software's reach: a GPIO call that hangs *holding the GIL* stops every Python
+    thread, the watchdog's too, and SIGKILL or a power cut leaves the pins latched. Fit the
+    hardware fail-safes of chapter 06 as well.
     """
 
     def __init__(self, gpio, motors, *, watchdog_s=0.25, clock=None, log=None, cleanup=True):
@@ -132,25 +161,48 @@ class ControlLoop:
         self.watchdog = None if watchdog_s is None else Watchdog(self.clock, watchdog_s, self._on_trip)
         self.notifier = Notifier(clock=self.clock)
         self.shutdown_log = []
+        self.signals = []               # names of the stop signals received during run()
         self._trip_pending = threading.Event()
-        self._closed = False
+        self._interrupted = False       # a stop signal has raised Terminated in this run
+        self._stopping = False          # a shutdown has begun: signals are only recorded
+        self._shutdown_lock = threading.Lock()   # taken once, by the one shutdown that runs
+        self._shut_down = False
 
     def _on_trip(self):
-        self.motors.stop()              # from the timer thread: motors off first, think later
-        self._trip_pending.set()
+        try:
+            self.motors.stop()          # from the timer thread, lock-free: motors off first, think later
+        except Exception as exc:        # the timer thread must live on; the loop will see the trip
+            self.log(f"watchdog: stopping the motors raised {exc!r}")
+        finally:
+            self._trip_pending.set()
         self.log(f"watchdog: control loop silent for > {self.watchdog.timeout_s * 1000:.0f} ms, motors stopped")
 
-    def run(self, seconds=None, steps=None):
-        """Run until ``seconds`` of clock time or ``steps`` steps (None = forever), Ctrl-C or SIGTERM.
+    def _on_signal(self, signum, frame):
+        """Handler of every stop signal during :meth:`run`: motors off at once, then raise once."""
+        self.signals.append(signal_name(signum))
+        if self._stopping or self._interrupted:
+            return                      # the shutdown is under way, or the loop is unwinding to it
+        self._interrupted = True
+        try:
+            self.motors.stop()
+        except Exception as exc:        # still raise: the shutdown tries again, step by step
+            self.log(f"{signal_name(signum)}: stopping the motors raised {exc!r}")
+        raise Terminated(signum)
 
-        Always ends with :meth:`shutdown`. Exceptions other than Ctrl-C/SIGTERM are re-raised after
-        it (so a service manager sees the failure). Returns a :class:`RunSummary`.
+    def run(self, seconds=None, steps=None):
+        """Run until ``seconds`` of clock time or ``steps`` steps (None = forever) or a stop signal.
+
+        Always ends with :meth:`shutdown`. Exceptions other than Ctrl-C and the stop signals are
+        re-raised after it (so a service manager sees the failure). Stop signals are handled only
+        when run in the main thread; the previous handlers are restored on return. Returns a
+        :class:`RunSummary`.
         """
-        in_main = threading.current_thread() is threading.main_thread()
-        old_term = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
+        handlers = StopSignals(self._on_signal)
+        self.signals, self._interrupted = [], False
         t0 = self.clock.now()
         n, reason = 0, None
         try:
+            handlers.__enter__()        # inside the try: a signal that lands half-way is handled
             if self.watchdog is not None:
                 self.watchdog.start()
             self.notifier.send("READY=1")
@@ -165,33 +217,70 @@ class ControlLoop:
                     if self.watchdog is not None:
                         self.watchdog.beat()
                     self.notifier.watchdog()
-        except Terminated:
-            reason = "sigterm"
+        except Terminated as stop:
+            reason = "interrupted" if stop.signum == signal.SIGINT else signal_name(stop.signum).lower()
         except KeyboardInterrupt:
             reason = "interrupted"
         finally:
-            self.shutdown()
-            if in_main:
-                signal.signal(signal.SIGTERM, old_term)
+            # No call comes before this line in the finally, and CPython (3.11+) runs Python
+            # signal handlers only at calls and backward jumps, so none can raise before it: from
+            # here on a stop signal is only recorded and the shutdown below cannot be skipped.
+            self._stopping = True
+            try:
+                self.shutdown()
+            finally:
+                handlers.__exit__(None, None, None)
         self.log(f"stopped ({reason}) after {n} steps")
         trips = len(self.watchdog.trips) if self.watchdog is not None else 0
-        return RunSummary(reason, n, self.clock.now() - t0, trips)
+        return RunSummary(reason, n, self.clock.now() - t0, trips, tuple(self.signals))
 
     def shutdown(self):
-        """Motors stopped FIRST, then PWM stopped, then GPIO.cleanup(); safe to call twice."""
-        if self._closed:
-            return
-        self._closed = True
+        """Motors stopped FIRST, then the watchdog cancelled, the PWM stopped, STOPPING=1, GPIO.cleanup().
+
+        Every step runs even if an earlier one raised (the first error is re-raised at the end),
+        with the stop signals masked in this thread. Idempotent: a second call returns at once.
+        Re-entrant: a call while a shutdown is under way (from a signal handler or another
+        thread) stops the motors, lock-free, and returns, leaving the rest to the first call.
+        ``GPIO.cleanup()`` is tried twice if it raises (a cleanup stopped half-way resets the
+        rest the second time); it is skipped only when the loop was made with ``cleanup=False``.
+        """
+        self._stopping = True
+        with signals_masked():
+            if not self._shutdown_lock.acquire(blocking=False):
+                if not self._shut_down:
+                    self.motors.stop()
+                return
+            try:
+                run_all([self._logged("motors stopped", self.motors.stop),
+                         self._cancel_watchdog,
+                         self._logged("pwm stopped", self.motors.close),
+                         lambda: self.notifier.send("STOPPING=1"),
+                         self._logged("gpio cleanup", self._cleanup)])
+            finally:
+                self._shut_down = True      # the lock stays taken: later calls return at once
+
+    def _logged(self, name, step):
+        def logged():
+            try:
+                step()
+            except BaseException as exc:    # noqa: B036 - recorded, then re-raised by run_all
+                self.shutdown_log.append(f"{name} FAILED {exc!r}")
+                raise
+            self.shutdown_log.append(name)
+        return logged
+
+    def _cancel_watchdog(self):
         if self.watchdog is not None:
             self.watchdog.cancel()
-        self.motors.stop()
-        self.shutdown_log.append("motors stopped")
-        self.motors.close()
-        self.shutdown_log.append("pwm stopped")
-        self.notifier.send("STOPPING=1")
-        if self.cleanup:
+
+    def _cleanup(self):
+        if not self.cleanup:
+            return
+        try:
             self.gpio.cleanup()
-            self.shutdown_log.append("gpio cleanup")
+        except BaseException:               # noqa: B036 - once more, then report the first error
+            self.gpio.cleanup()
+            raise
 
 
 class StopGo(ControlLoop):

@@ -3,8 +3,26 @@
 Truth table (datasheet): EN HIGH with IN1 != IN2 drives (IN1 HIGH = forward), EN HIGH with
 IN1 == IN2 brakes, EN LOW lets the motor coast. Every output is set up LOW before the PWM starts,
 so the bridge comes up disabled. ``stop()`` is the safe state: EN duty 0 and IN1 = IN2 = LOW.
+
+The stop is the most trusted call here, so it is built differently from ``drive``/``brake``:
+
+* **It never waits for a lock.** ``drive`` and ``brake`` hold the bridge's lock while they write;
+  a GPIO call that hangs inside them holds it too. ``stop`` writes the pins directly, so the
+  watchdog's stop from its own thread lands at once even then.
+* **It wins over a drive it overlaps.** Each stop bumps a counter before and after its writes
+  (the counter's own lock is held for the increment only, never across a pin write). ``drive``
+  and ``brake`` check the counter after every write; if a stop came in meanwhile they write the
+  safe state again and give up. So a hung write that finally completes after the watchdog's stop
+  (its duty landing *after* the stop's duty 0) is undone at once, not left driving. Pin writes
+  are absolute levels, not toggles, so writing the safe state twice is harmless.
+* **Each write is on its own.** EN duty 0, IN1 LOW, IN2 LOW are three writes, each in its own
+  ``try``; if the duty write fails, the PWM is stopped instead (its thread drives EN LOW as it
+  exits) and EN is written LOW. The first error is re-raised after all of them.
+* On a two-bridge module :meth:`L298N.stop` stops each bridge even if the other one's stop raised.
 """
 import threading
+
+from .failsafe import run_all
 
 PWM_HZ = 50.0          # the paper's PWM frequency
 
@@ -20,52 +38,109 @@ class HBridge:
         self.pwm.start(0)
         self.speed, self._duty = 0.0, 0.0
         self._closed = False
-        # the watchdog may stop us from its thread, or (virtual clock) from inside our own write
+        # drive/brake take this; the watchdog may call them from its thread, or (virtual clock)
+        # from inside our own write. stop() never takes it.
         self._lock = threading.RLock()
+        self._stops = 0                     # bumped by every stop; see the module docstring
+        self._stops_lock = threading.RLock()   # held for `+= 1` only (re-entrant: signal handlers)
 
     def drive(self, speed):
-        """``speed`` in -1..1: the sign picks forward/reverse, the size the PWM duty."""
+        """``speed`` in -1..1: the sign picks forward/reverse, the size the PWM duty.
+
+        Does nothing once the bridge is closed. A :meth:`stop` that overlaps this call wins: the
+        bridge ends in the safe state.
+        """
         speed = float(speed)
         if not -1.0 <= speed <= 1.0:
             raise ValueError(f"speed must be in [-1, 1], got {speed!r}")
+        g = self.gpio
+        levels = [g.LOW, g.LOW] if speed == 0.0 else [g.HIGH, g.LOW] if speed > 0 else [g.LOW, g.HIGH]
+        duty = abs(speed) * 100.0
+
+        def direction():
+            g.output([self.in1, self.in2], levels)
+
+        def set_duty():
+            self._set_duty(duty)
+
         with self._lock:
-            if self._closed:
-                return
-            g = self.gpio
-            levels = [g.LOW, g.LOW] if speed == 0.0 else [g.HIGH, g.LOW] if speed > 0 else [g.LOW, g.HIGH]
             # order the two writes so that the old duty never drives in the new direction:
             # from a disabled bridge set the direction first, otherwise the duty first
-            if self._duty == 0.0:
-                g.output([self.in1, self.in2], levels)
-                self._set_duty(abs(speed) * 100.0)
-            else:
-                self._set_duty(abs(speed) * 100.0)
-                g.output([self.in1, self.in2], levels)
-            self.speed = speed
+            order = (direction, set_duty) if self._duty == 0.0 else (set_duty, direction)
+            if self._writes(order):
+                self.speed = speed
+
+    def brake(self):
+        """Short the motor (EN HIGH, IN1 = IN2 = HIGH): the fast stop. Does nothing once closed."""
+        g = self.gpio
+        with self._lock:
+            if self._writes((lambda: g.output([self.in1, self.in2], g.HIGH),
+                             lambda: self._set_duty(100.0))):
+                self.speed = 0.0
+
+    def _writes(self, writes):
+        """Do ``writes`` in order under the lock; False if closed or a stop overlapped (then undone)."""
+        if self._closed:
+            return False
+        stops = self._stops
+        for write in writes:
+            try:
+                write()
+            finally:
+                # a stop came in during (or just before) this write: it must win
+                overtaken = self._stops != stops or self._closed
+                if overtaken:
+                    self._write_safe()
+            if overtaken:
+                return False
+        return True
 
     def _set_duty(self, duty):
         self.pwm.ChangeDutyCycle(duty)
         self._duty = duty
 
-    def brake(self):
-        """Short the motor (EN HIGH, IN1 = IN2 = HIGH): the fast stop."""
-        with self._lock:
-            if not self._closed:
-                self.gpio.output([self.in1, self.in2], self.gpio.HIGH)
-                self._set_duty(100.0)
-                self.speed = 0.0
-
     def stop(self):
-        """The safe state: EN duty 0, IN1 = IN2 = LOW (the motor coasts to a stop)."""
-        self.drive(0.0)
+        """The safe state now: EN duty 0, IN1 = IN2 = LOW (the motor coasts to a stop). Lock-free.
+
+        Safe to call from any thread, from a signal handler, and while another thread is stuck
+        inside :meth:`drive`; see the module docstring for why that is safe. Does nothing once the
+        bridge is closed (:meth:`close` already left it safe). Every write is tried; the first
+        error is re-raised after the last.
+        """
+        if not self._closed:
+            self._write_safe()
+
+    def _write_safe(self):
+        self._bump()
+        try:
+            run_all([self._duty_zero, lambda: self.gpio.output(self.in1, self.gpio.LOW),
+                     lambda: self.gpio.output(self.in2, self.gpio.LOW)])
+        finally:
+            self._bump()           # a drive that began during our writes sees this one
+
+    def _bump(self):
+        with self._stops_lock:
+            self._stops += 1
+
+    def _duty_zero(self):
+        self.speed = 0.0
+        try:
+            self._set_duty(0.0)
+        except BaseException:      # noqa: B036 - still make EN LOW, then report the failure
+            self._duty = 0.0
+            run_all([self.pwm.stop, lambda: self.gpio.output(self.en, self.gpio.LOW)])
+            raise
 
     def close(self):
-        """Stop the motor, then stop the PWM. Does not call GPIO.cleanup()."""
-        self.stop()
-        with self._lock:
-            if not self._closed:
-                self.pwm.stop()
-                self._closed = True
+        """Stop the motor, then stop the PWM; later drive/brake/stop calls do nothing. Lock-free.
+
+        Both steps run even if the first raises (the first error is re-raised). Does not call
+        GPIO.cleanup().
+        """
+        if self._closed:
+            return
+        self._closed = True            # first: a drive now starting does nothing, one under way undoes itself
+        run_all([self._write_safe, self.pwm.stop])
 
 
 class L298N:
@@ -95,14 +170,18 @@ class L298N:
             b.brake()
 
     def stop(self):
-        """Put every bridge in the safe state: EN duty 0, IN1 = IN2 = LOW (the motors coast)."""
-        for b in self.bridges:
-            b.stop()
+        """Put every bridge in the safe state: EN duty 0, IN1 = IN2 = LOW (the motors coast). Lock-free.
+
+        Each bridge is stopped even if another one's ``stop()`` raised; the first error is
+        re-raised after all of them.
+        """
+        run_all([b.stop for b in self.bridges])
 
     def close(self):
         """Stop every motor, then its PWM; later drive/brake/stop calls do nothing. Safe to call twice.
 
-        (``drive`` still raises ValueError for a speed outside [-1, 1].) Does not call GPIO.cleanup().
+        Each bridge is closed even if another one's ``close()`` raised (the first error is
+        re-raised). ``drive`` still raises ValueError for a speed outside [-1, 1]. Does not call
+        GPIO.cleanup().
         """
-        for b in self.bridges:
-            b.close()
+        run_all([b.close for b in self.bridges])

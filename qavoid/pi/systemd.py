@@ -28,11 +28,11 @@ class Notifier:
         if not self.address:
             return False
         addr = "\0" + self.address[1:] if self.address.startswith("@") else self.address
-        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
-            try:
+        try:                # a lost notification must never break the loop or its shutdown
+            with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
                 s.sendto(message.encode(), addr)
-            except OSError:
-                return False
+        except OSError:
+            return False
         return True
 
     def watchdog(self, now=None):
