@@ -191,6 +191,20 @@ def test_an_exception_in_bridge_a_stop_still_stops_bridge_b():
     assert bridge.b.mode() == "coast" and board.pins[W.enb].pwm[2] == 0.0
 
 
+def test_a_stop_between_the_two_bridges_drives_holds_off_the_second_one():
+    board, G, bridge, sg = car()
+    motors = sg.motors
+    drive_a = motors.a.drive
+
+    def drive_a_then_the_watchdog_stops(speed, since=None):
+        drive_a(speed, since=since)
+        motors.stop()                   # as the watchdog's thread would, right between the two
+    motors.a.drive = drive_a_then_the_watchdog_stops
+    motors.drive(0.6, 0.6)
+    assert bridge.a.mode() == bridge.b.mode() == "coast"
+    assert board.pins[W.enb].pwm[2] == 0.0 and board.pins[W.in3].latch == 0
+
+
 def test_dead_pins_on_bridge_a_still_stop_bridge_b_and_reach_cleanup():
     board, G, bridge, sg = car()
     writes = {name: getattr(board, name) for name in ("write", "set_pwm")}

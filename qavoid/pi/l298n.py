@@ -38,17 +38,19 @@ class HBridge:
         self.pwm.start(0)
         self.speed, self._duty = 0.0, 0.0
         self._closed = False
-        # drive/brake take this; the watchdog may call them from its thread, or (virtual clock)
-        # from inside our own write. stop() never takes it.
+        # drive/brake take this so that two of them never interleave their writes (re-entrant: a
+        # virtual clock runs timer jobs inside our own writes). stop() never takes it.
         self._lock = threading.RLock()
         self._stops = 0                     # bumped by every stop; see the module docstring
         self._stops_lock = threading.RLock()   # held for `+= 1` only (re-entrant: signal handlers)
 
-    def drive(self, speed):
+    def drive(self, speed, *, since=None):
         """``speed`` in -1..1: the sign picks forward/reverse, the size the PWM duty.
 
         Does nothing once the bridge is closed. A :meth:`stop` that overlaps this call wins: the
-        bridge ends in the safe state.
+        bridge ends in the safe state. ``since`` (a value of :attr:`stops` read earlier) makes a
+        stop since then win too; :meth:`L298N.drive` uses it so that a stop between its two
+        bridges' drives also holds off the second one.
         """
         speed = float(speed)
         if not -1.0 <= speed <= 1.0:
@@ -67,7 +69,7 @@ class HBridge:
             # order the two writes so that the old duty never drives in the new direction:
             # from a disabled bridge set the direction first, otherwise the duty first
             order = (direction, set_duty) if self._duty == 0.0 else (set_duty, direction)
-            if self._writes(order):
+            if self._writes(order, since):
                 self.speed = speed
 
     def brake(self):
@@ -78,11 +80,16 @@ class HBridge:
                              lambda: self._set_duty(100.0))):
                 self.speed = 0.0
 
-    def _writes(self, writes):
+    @property
+    def stops(self):
+        """How many times the safe state has been written (a counter that only grows)."""
+        return self._stops
+
+    def _writes(self, writes, since=None):
         """Do ``writes`` in order under the lock; False if closed or a stop overlapped (then undone)."""
-        if self._closed:
+        stops = self._stops if since is None else since
+        if self._closed or self._stops != stops:
             return False
-        stops = self._stops
         for write in writes:
             try:
                 write()
@@ -159,10 +166,14 @@ class L298N:
         self.bridges = [b for b in (self.a, self.b) if b is not None]
 
     def drive(self, left, right=None):
-        """Set bridge A to ``left`` and bridge B to ``right`` (defaults to ``left``), each in -1..1."""
-        self.a.drive(left)
+        """Set bridge A to ``left`` and bridge B to ``right`` (defaults to ``left``), each in -1..1.
+
+        A stop of either bridge from the moment this call starts wins over it on that bridge.
+        """
+        since = [b.stops for b in self.bridges]
+        self.a.drive(left, since=since[0])
         if self.b is not None:
-            self.b.drive(left if right is None else right)
+            self.b.drive(left if right is None else right, since=since[1])
 
     def brake(self):
         """Brake every bridge (EN HIGH, IN1 = IN2 = HIGH): the fast stop. Closed bridges are left alone."""
