@@ -359,7 +359,7 @@ def test_every_stop_signal_stops_the_example_under_the_simulator():
     args = [sys.executable, "-m", "qavoid.pi.sim", "--report",
             "--hcsr04", f"trig={W.trig},echo={W.echo},distance_cm=100",
             "--l298n", f"ena={W.ena},in1={W.in1},in2={W.in2},enb={W.enb},in3={W.in3},in4={W.in4}",
-            str(EXAMPLES / "stop_go.py")]
+            str(EXAMPLES / "stop_go.py"), "--seconds", "30"]     # ends by itself if the test breaks
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONFAULTHANDLER="")
     procs = {name: subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                     env=env) for name in ALL_STOP}

@@ -55,7 +55,8 @@ class PolicyRunner(ControlLoop):
     model's observation); the gate watches the one nearest 0 deg. ``max_range_m`` is the World's
     sensor range (30 m) used to scale the observation. ``history`` holds
     ``(t_s, obs, action, applied, state)`` per step, where ``applied`` is the action actually
-    driven (None when the gate stopped the car).
+    driven (None when the gate stopped the car). Every way out of :meth:`run` stops the motors
+    first (the stop guarantee of :class:`~qavoid.pi.control.ControlLoop`).
     """
 
     def __init__(self, gpio, agent, sensors, motors, *, sensor_angles_deg=None, max_range_m=30.0,
