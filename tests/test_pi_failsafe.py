@@ -354,15 +354,19 @@ def test_run_restores_the_previous_signal_handlers():
     assert {s: signal.getsignal(s) for s in pi.failsafe.STOP_SIGNALS} == before
 
 
-def test_every_stop_signal_stops_the_example_under_the_simulator():
-    """examples/pi/stop_go.py as a child process under ``python -m qavoid.pi.sim --report``."""
+def test_every_stop_signal_stops_the_example_under_the_simulator(tmp_path):
+    """examples/pi/stop_go.py as a child process under ``python -m qavoid.pi.sim --report``.
+
+    The simulator's report gives the motors' final mode; the example prints the board's pins."""
     args = [sys.executable, "-m", "qavoid.pi.sim", "--report",
             "--hcsr04", f"trig={W.trig},echo={W.echo},distance_cm=100",
             "--l298n", f"ena={W.ena},in1={W.in1},in2={W.in2},enb={W.enb},in3={W.in3},in4={W.in4}",
             str(EXAMPLES / "stop_go.py"), "--seconds", "30"]     # ends by itself if the test breaks
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONFAULTHANDLER="")
+    # one board-state file per child, for a simulator that keeps the pins' state between runs
     procs = {name: subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    env=env) for name in ALL_STOP}
+                                    env=dict(env, QAVOID_PI_STATE=str(tmp_path / f"{name}.json")))
+             for name in ALL_STOP}
     try:
         for name, proc in procs.items():       # started together: one interpreter start-up's wait
             line = ""
@@ -379,7 +383,7 @@ def test_every_stop_signal_stops_the_example_under_the_simulator():
             assert f"stopped ({reason})" in out, (name, out)
             assert "shutdown: motors stopped -> pwm stopped -> gpio cleanup" in out
             assert f"motor en={W.ena}: coast" in err and f"motor en={W.enb}: coast" in err, (name, err)
-            assert "gpio: mode=None outputs=[]" in err, (name, err)
+            assert "pins: outputs left [], numbering mode None" in out, (name, out)
     finally:
         for proc in procs.values():
             if proc.poll() is None:

@@ -87,6 +87,8 @@ def report(car, simulated, wiring, world, log):
         latch = {bcm: lvl for _, bcm, lvl in b.trace}
         log(f"motors: ENA duty {duty.get(wiring.ena, 0):.0f}% IN1={latch.get(wiring.in1)} IN2={latch.get(wiring.in2)}; "
             f"ENB duty {duty.get(wiring.enb, 0):.0f}% IN3={latch.get(wiring.in3)} IN4={latch.get(wiring.in4)}")
+        outputs = [p.bcm for p in b.pins if p.function == car.gpio.OUT]      # none after GPIO.cleanup()
+        log(f"pins: outputs left {outputs}, numbering mode {car.gpio.getmode()}")
         if world is not None:
             gap = world.front_distance_m()
             log(f"car at {world.x:.3f} m, gap ahead {'clear' if math.isinf(gap) else f'{gap * 100:.1f} cm'}")

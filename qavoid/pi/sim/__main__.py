@@ -7,8 +7,7 @@
 Pins are BCM numbers. ``--hcsr04`` also takes ``fault=no_echo|stuck_high``, ``noise_cm=`` and
 ``seed=``. The script runs as ``__main__`` with ``sys.argv = [SCRIPT.py, args...]``; stdin and
 stdout are the terminal's, Ctrl-C raises KeyboardInterrupt in it as usual, and its exit code is
-this command's exit code. ``--report`` prints the devices' final state to stderr afterwards,
-and the pins left as outputs (none after ``GPIO.cleanup()``).
+this command's exit code. ``--report`` prints the devices' final state to stderr afterwards.
 """
 import argparse
 import os
@@ -74,7 +73,7 @@ def main(argv=None):
     for w in opts.wire:
         a, _, b = w.partition("=")
         board.connect(int(a), int(b))
-    gpio = install(board)
+    install(board)
     sys.argv = [opts.script] + opts.args
     sys.path.insert(0, os.path.dirname(os.path.abspath(opts.script)))
     try:
@@ -87,8 +86,6 @@ def main(argv=None):
                 for m in (b.a, b.b):
                     if m is not None:
                         print(f"motor en={m.en}: {m.mode()} speed={m.speed():+.2f}", file=sys.stderr)
-            outputs = [p.bcm for p in board.pins if p.function == gpio.OUT]    # [] after cleanup()
-            print(f"gpio: mode={gpio.getmode()} outputs={outputs}", file=sys.stderr)
 
 
 if __name__ == "__main__":
