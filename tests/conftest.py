@@ -16,3 +16,13 @@ if settings is not None:
     settings.register_profile("ci", derandomize=True, print_blob=True)
     if os.environ.get("CI"):
         settings.load_profile("ci")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _pi_sim_state_file(tmp_path, monkeypatch):
+    """Every test's simulated Pi keeps its between-runs pin state in its own file (inherited by
+    the ``python -m qavoid.pi.sim`` subprocesses), so tests never see each other's pins."""
+    monkeypatch.setenv("QAVOID_PI_STATE", str(tmp_path / "pi-sim-state.json"))

@@ -130,17 +130,14 @@ def test_outputs_come_up_low_before_the_pwm_starts(board):
         assert writes[bcm][1] == 0 and writes[bcm][0] <= first_pwm
 
 
-def test_motor_speed_follows_a_first_order_lag_above_the_deadband(board):
+def test_motor_speed_follows_a_first_order_lag_mapped_through_the_deadband(board):
     model, G, drv = bridge(board, deadband=0.2, tau_s=0.1)
-    drv.a.drive(0.1)                     # below the dead-band: does not turn
-    board.clock.sleep(1.0)
-    assert model.a.speed() == pytest.approx(0.0, abs=1e-9)
-    drv.a.drive(0.6)
+    drv.a.drive(1.0)                     # EN at 100 %, IN1 high: drive u = 1 from rest
     t0 = board.clock.peek()
-    target = (0.6 - 0.2) / (1 - 0.2)
     for dt in (0.05, 0.1, 0.3):
         board.clock.sleep_until(t0 + dt)
-        assert model.a.speed(t0 + dt) == pytest.approx(target * (1 - math.exp(-dt / 0.1)), abs=1e-4)
+        w = 1 - math.exp(-dt / 0.1)      # the shaft: a first-order step response
+        assert model.a.speed(t0 + dt) == pytest.approx(max(w - 0.2, 0) / 0.8, abs=1e-4)
 
 
 def test_car_steps_the_world_with_the_motor_speeds(board):
@@ -164,10 +161,11 @@ def test_car_steps_the_world_with_the_motor_speeds(board):
     model, G, drv = bridge(board, tau_s=1e-6, deadband=0.0)
     world = FakeWorld()
     car = sim.SimCar(world, model.a, model.b)
-    drv.drive(0.5, 1.0)
+    drv.a.drive(1.0)                     # left full ahead (EN at 100 %), right braked:
+    drv.b.brake()                        # no PWM ripple, so the speeds are exactly 1 and 0
     board.clock.sleep(0.35)
-    assert car.front_distance_m() == pytest.approx(2.0 - 3 * 0.75 * 0.1, abs=1e-6)
-    assert world.calls[-1] == pytest.approx((0.75, 0.25), abs=1e-6)
+    assert car.front_distance_m() == pytest.approx(2.0 - 3 * 0.5 * 0.1, abs=1e-6)
+    assert world.calls[-1] == pytest.approx((0.5, -0.5), abs=1e-6)
 
 
 def test_virtual_clock_runs_periodic_jobs_at_their_exact_times():

@@ -195,8 +195,8 @@ def test_edges_of_a_device_are_found_at_their_timestamps(board):
     G.output(23, 0)
     board.clock.sleep(0.01)                        # virtual time passes; the edges are found on the way
     assert wait_until(lambda: len(times) == 2)
-    rec = G._sim.events.detects[24]
-    assert rec.last_report_t - sonar.pings[0][0] == pytest.approx(430e-6 + 2 * 0.5 / 343, abs=1e-8)
+    rec = G._sim.events.records[24]
+    assert rec.lastcall - sonar.pings[0][0] == pytest.approx(430e-6 + 2 * 0.5 / 343, abs=1e-8)
 
 
 def test_wait_for_edge_times_out_with_none_after_timeout_ms(GPIO, board):

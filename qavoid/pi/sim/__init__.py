@@ -12,27 +12,26 @@ From the shell, an unmodified RPi.GPIO script::
 
     python -m qavoid.pi.sim --hcsr04 trig=23,echo=24,distance_cm=50 my_script.py
 
-``install(clock=VirtualClock())`` (or a board whose clock is virtual) also patches
-``time.sleep``, ``time.time``, ``time.perf_counter`` and ``time.monotonic`` (and their ``_ns``
-forms) so that the script's own timing runs on the virtual clock; ``uninstall`` restores them.
-With the default real clock, ``time`` is left alone. No top-level ``RPi`` package is ever
+``install(clock=VirtualClock())`` (or a board whose clock is virtual) also points ``time``
+(sleep, time, monotonic, perf_counter), ``threading`` (Condition/Event waits, Timer,
+Thread.start/join) and ``queue`` at the virtual clock, so that all of the script's waiting and
+timing runs on it (see :mod:`qavoid.pi.sim.vtime`); ``uninstall`` restores them. With the
+default real clock they are left alone. No top-level ``RPi`` package is ever
 created on disk: the modules live only in ``sys.modules``, so on a Pi the real one still wins.
 """
 import sys
-import time
 import types
 
 from ..clock import RealClock, VirtualClock
 from .board import Board
 from .devices import Corridor, SimCar, SimHCSR04, SimL298N, SimMotor
 from .rpigpio import make_gpio
+from . import vtime
 
 __all__ = ["install", "uninstall", "installed", "make_gpio", "Board", "RealClock",
            "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar", "Corridor"]
 
-_TIME_NAMES = ("sleep", "time", "perf_counter", "monotonic", "time_ns", "perf_counter_ns",
-               "monotonic_ns")
-_saved = None        # (previous sys.modules entries, previous time functions) while installed
+_saved = None        # previous sys.modules entries while installed
 
 
 def install(board=None, clock=None):
@@ -54,20 +53,10 @@ def install(board=None, clock=None):
     rpi.GPIO = gpio
     prev_modules = {name: sys.modules.get(name) for name in ("RPi", "RPi.GPIO")}
     sys.modules["RPi"], sys.modules["RPi.GPIO"] = rpi, gpio
-    prev_time = {}
     if board.clock.virtual:
-        prev_time = {name: getattr(time, name) for name in _TIME_NAMES}
-        _patch_time(board.clock)
-    _saved = (prev_modules, prev_time)
+        vtime.patch(board.clock)
+    _saved = prev_modules
     return gpio
-
-
-def _patch_time(clock):
-    time.sleep = clock.sleep
-    time.perf_counter = time.monotonic = clock.now
-    time.time = lambda: clock.epoch_s + clock.now()
-    time.perf_counter_ns = time.monotonic_ns = lambda: int(clock.now() * 1e9)
-    time.time_ns = lambda: int((clock.epoch_s + clock.now()) * 1e9)
 
 
 def uninstall():
@@ -75,14 +64,12 @@ def uninstall():
     global _saved
     if _saved is None:
         return
-    prev_modules, prev_time = _saved
-    for name, mod in prev_modules.items():
+    for name, mod in _saved.items():
         if mod is None:
             sys.modules.pop(name, None)
         else:
             sys.modules[name] = mod
-    for name, fn in prev_time.items():
-        setattr(time, name, fn)
+    vtime.restore()
     _saved = None
 
 

@@ -1,91 +1,222 @@
 """Run an unmodified RPi.GPIO script against the simulated board.
 
-    python -m qavoid.pi.sim [--hcsr04 trig=23,echo=24,distance_cm=50 ...]
-                            [--l298n ena=18,in1=23,in2=24[,enb=..,in3=..,in4=..] ...]
-                            [--wire 17=27 ...] [--virtual-clock] [--report] SCRIPT.py [args ...]
+    python -m qavoid.pi.sim [--hcsr04 trig=17,echo=18,distance_cm=80[,t2=10,t3=80] ...]
+                            [--l298n [ena=BCM|high,]in1=BCM,in2=BCM[,enb=..,in3=..,in4=..] ...]
+                            [--world LAYOUT | --line pin=25,track=oval] [--wire 17=27 ...]
+                            [--virtual-clock] [--report] [--state FILE] [--reset-state]
+                            SCRIPT.py [args ...]
 
 Pins are BCM numbers. ``--hcsr04`` also takes ``fault=no_echo|stuck_high``, ``noise_cm=`` and
-``seed=``. The script runs as ``__main__`` with ``sys.argv = [SCRIPT.py, args...]``; stdin and
-stdout are the terminal's, Ctrl-C raises KeyboardInterrupt in it as usual, and its exit code is
-this command's exit code. ``--report`` prints the devices' final state to stderr afterwards.
+``seed=``; ``distance_cm=80,t2=10,t3=80`` is a schedule: 80 cm, 10 cm from 2 s, 80 cm from 3 s
+(seconds since the run started). ``--l298n`` without ``ena`` (or with ``ena=high``) has its
+enable tied high, as on two-pin motor boards; with ``in3``/``in4`` it has a second motor.
+``--world LAYOUT`` puts the sonars without a ``distance_cm`` on a car in the qavoid World
+(``train``, ``test`` or ``random``), driven by the L298N's two motors (left = a, right = b);
+``--world-scale`` divides the World's metres into the sonar's (20: the 10 m/s World car
+becomes a 0.5 m/s kit robot). ``--line pin=BCM,track=oval|circle`` puts the two motors' robot on
+a floor with a black line and an IR line sensor on ``pin`` (0 over the line).
+
+The script runs as ``__main__`` with ``sys.argv = [SCRIPT.py, args...]``; stdin and stdout are
+the terminal's, Ctrl-C raises KeyboardInterrupt in it as usual, and its exit code is this
+command's exit code. ``--report`` prints the devices' final state to stderr afterwards.
+
+The board keeps its pins' state between runs in a small JSON file, as a real Pi keeps it until
+power-off, so a script re-run after skipping ``cleanup()`` gets RPi.GPIO's "This channel is
+already in use" warning. The file is ``--state FILE``, else ``$QAVOID_PI_STATE``, else
+``qavoid-pi-sim.json`` in ``$XDG_RUNTIME_DIR`` (or the temporary directory); ``--reset-state``
+starts from the power-on state.
 """
 import argparse
+import math
 import os
+import re
 import runpy
 import sys
+import tempfile
 
-from . import Board, SimHCSR04, SimL298N, VirtualClock, install
+from . import Board, SimCar, SimHCSR04, SimL298N, VirtualClock, install, vtime
+from .devices import StepSchedule
+from .floor import TRACKS, Floor, SimLineSensor
 
 _HCSR04_KEYS = {"trig": int, "echo": int, "distance_cm": float, "fault": str, "noise_cm": float,
                 "seed": int}
-_L298N_KEYS = {"ena": int, "in1": int, "in2": int, "enb": int, "in3": int, "in4": int}
+_SCHEDULE_KEY = re.compile(r"t(\d+(\.\d*)?|\.\d+)$")        # t2=10: 10 cm from 2 s
 
 
-def parse_spec(text, keys, what):
-    """``"trig=23,echo=24"`` -> ``{"trig": 23, "echo": 24}``, checked against ``keys``."""
+def _pin_or_high(text):
+    return "high" if text == "high" else int(text)
+
+
+_L298N_KEYS = {"ena": _pin_or_high, "in1": int, "in2": int, "enb": _pin_or_high, "in3": int,
+               "in4": int}
+_LINE_KEYS = {"pin": int, "track": str}
+
+
+def parse_spec(text, keys, what, schedule=False):
+    """``"trig=23,echo=24"`` -> ``{"trig": 23, "echo": 24}``, checked against ``keys``.
+
+    With ``schedule``, items ``tS=V`` (S seconds, V a float) are collected, in order, as
+    ``out["schedule"] = [(S, V), ...]``.
+    """
     out = {}
     for item in filter(None, text.split(",")):
         name, sep, value = item.partition("=")
+        if schedule and sep and _SCHEDULE_KEY.match(name):
+            try:
+                out.setdefault("schedule", []).append((float(name[1:]), float(value)))
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"{what}: {name}={value!r} is not a number")
+            continue
         if not sep or name not in keys:
             raise argparse.ArgumentTypeError(
-                f"{what}: bad item {item!r}; expected key=value with key in {sorted(keys)}")
+                f"{what}: bad item {item!r}; expected key=value with key in {sorted(keys)}"
+                + (" or tSECONDS=CM" if schedule else ""))
         try:
             out[name] = keys[name](value)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what}: {name}={value!r} is not a {keys[name].__name__}")
+            kind = "BCM pin or 'high'" if keys[name] is _pin_or_high else keys[name].__name__
+            raise argparse.ArgumentTypeError(f"{what}: {name}={value!r} is not a {kind}")
     return out
+
+
+def default_state_file():
+    """``$QAVOID_PI_STATE``, else ``qavoid-pi-sim.json`` in ``$XDG_RUNTIME_DIR`` or the temp dir."""
+    if os.environ.get("QAVOID_PI_STATE"):
+        return os.environ["QAVOID_PI_STATE"]
+    folder = os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()
+    return os.path.join(folder, "qavoid-pi-sim.json")
 
 
 def build_parser():
     p = argparse.ArgumentParser(prog="python -m qavoid.pi.sim", description=__doc__.split("\n")[0])
     p.add_argument("--hcsr04", action="append", default=[], metavar="SPEC",
-                   type=lambda s: parse_spec(s, _HCSR04_KEYS, "--hcsr04"),
-                   help="trig=BCM,echo=BCM,distance_cm=CM[,fault=no_echo|stuck_high,noise_cm=,seed=]")
+                   type=lambda s: parse_spec(s, _HCSR04_KEYS, "--hcsr04", schedule=True),
+                   help="trig=BCM,echo=BCM[,distance_cm=CM[,tS=CM ...],fault=no_echo|stuck_high,"
+                        "noise_cm=,seed=]")
     p.add_argument("--l298n", action="append", default=[], metavar="SPEC",
                    type=lambda s: parse_spec(s, _L298N_KEYS, "--l298n"),
-                   help="ena=BCM,in1=BCM,in2=BCM[,enb=BCM,in3=BCM,in4=BCM]")
+                   help="[ena=BCM|high,]in1=BCM,in2=BCM[,enb=BCM|high,in3=BCM,in4=BCM]")
+    drive = p.add_mutually_exclusive_group()
+    drive.add_argument("--world", metavar="LAYOUT", choices=("train", "test", "random"),
+                       help="sonars without distance_cm see a World car driven by the motors")
+    drive.add_argument("--line", metavar="SPEC", type=lambda s: parse_spec(s, _LINE_KEYS, "--line"),
+                       help=f"pin=BCM,track={'|'.join(sorted(TRACKS))}: IR line sensor on a floor car")
+    p.add_argument("--world-scale", type=float, default=20.0,
+                   help="World metres per sonar metre (default 20)")
     p.add_argument("--wire", action="append", default=[], metavar="A=B",
                    help="connect BCM pins A and B with a wire")
     p.add_argument("--virtual-clock", action="store_true",
-                   help="run the script on a virtual clock (time.sleep returns at once)")
+                   help="run the script on a virtual clock: sleeps, timeouts, timers and edge "
+                        "callbacks take no real time")
     p.add_argument("--report", action="store_true", help="print the devices' state to stderr at the end")
+    p.add_argument("--state", metavar="FILE", help="board state file (see below)")
+    p.add_argument("--reset-state", action="store_true", help="start from the power-on state")
     p.add_argument("script")
     p.add_argument("args", nargs=argparse.REMAINDER)
     return p
 
 
-def main(argv=None):
-    opts = build_parser().parse_args(argv)
-    board = Board(clock=VirtualClock() if opts.virtual_clock else None)
+def _car(board, bridges, world, what):
+    motors = [m for b in bridges for m in (b.a, b.b) if m is not None]
+    if len(motors) != 2:
+        raise SystemExit(f"{what} needs exactly two motors (--l298n with in1..in4, or two "
+                         f"--l298n), got {len(motors)}")
+    return SimCar(world, motors[0], motors[1])
+
+
+def build_devices(opts, board):
+    """The device models the options ask for, on ``board``: ``(sonars, bridges, car, line)``."""
     sonars, bridges = [], []
+    for spec in opts.l298n:
+        if not {"in1", "in2"} <= set(spec):
+            raise SystemExit("--l298n needs in1 and in2")
+        try:
+            bridges.append(SimL298N(board, **spec))
+        except ValueError as e:
+            raise SystemExit(f"--l298n: {e}")
+    car = line = None
+    if opts.world:
+        from ...world import World        # numpy only, but only needed here
+        world = World(layout=opts.world, sensors=3, seed=0)
+        world.reset()
+        car = _car(board, bridges, world, "--world")
+        car.distance_scale = float(opts.world_scale)
+    elif opts.line:
+        if "pin" not in opts.line:
+            raise SystemExit("--line needs pin=BCM")
+        try:
+            floor = Floor(opts.line.get("track", "oval"))
+        except ValueError as e:
+            raise SystemExit(f"--line: {e}")
+        car = _car(board, bridges, floor, "--line")
+        line = SimLineSensor(board, opts.line["pin"], car)
     for spec in opts.hcsr04:
         missing = {"trig", "echo"} - set(spec)
         if missing:
             raise SystemExit(f"--hcsr04 needs {sorted(missing)}")
-        sonars.append(SimHCSR04(board, spec["trig"], spec["echo"],
-                                distance=spec.get("distance_cm", 100.0) / 100.0,
+        if "schedule" in spec and "distance_cm" not in spec:
+            raise SystemExit("--hcsr04: a schedule tS=CM needs distance_cm= before it")
+        if "distance_cm" in spec:
+            d = spec["distance_cm"] / 100.0
+            if "schedule" in spec:
+                d = StepSchedule(d, [(t, cm / 100.0) for t, cm in spec["schedule"]])
+        else:
+            d = car if opts.world else 1.0
+        sonars.append(SimHCSR04(board, spec["trig"], spec["echo"], distance=d,
                                 fault=spec.get("fault"), noise_m=spec.get("noise_cm", 0.0) / 100.0,
                                 seed=spec.get("seed")))
-    for spec in opts.l298n:
-        if not {"ena", "in1", "in2"} <= set(spec):
-            raise SystemExit("--l298n needs ena, in1 and in2")
-        bridges.append(SimL298N(board, **spec))
+    return sonars, bridges, car, line
+
+
+def report(sonars, bridges, car, line):
+    """The ``--report`` lines (a list of str)."""
+    out = []
+    for s in sonars:
+        out.append(f"hcsr04 trig={s.trig} echo={s.echo}: {len(s.pings)} pings"
+                   + (f", last {s.pings[-1][1] * 100:.1f} cm" if s.pings else ""))
+    for b in bridges:
+        out += [m.describe() for m in (b.a, b.b) if m is not None]
+    if car is not None:
+        car.sync()
+        if line is not None:
+            f = car.world
+            out.append(f"line pin={line.pin} track={f.track}: {f.travelled_m:.2f} m along the line "
+                       f"({f.travelled_m / f.length_m:.2f} laps), sensor at most "
+                       f"{f.max_off_m * 100:.1f} cm off it")
+        else:
+            out.append(f"world car: {car.steps} steps, {len(car.crashes)} crashes")
+    return out
+
+
+def main(argv=None):
+    opts = build_parser().parse_args(argv)
+    board = Board(clock=VirtualClock() if opts.virtual_clock else None)
+    state = opts.state or default_state_file()
+    if not opts.reset_state:
+        try:
+            board.load_state(state)
+        except ValueError as e:
+            raise SystemExit(str(e))
+    devices = build_devices(opts, board)
     for w in opts.wire:
         a, _, b = w.partition("=")
         board.connect(int(a), int(b))
+    if opts.virtual_clock:
+        reasons = vtime.check_script(opts.script)
+        if reasons:
+            raise SystemExit("--virtual-clock cannot run this script (run it without the flag):\n  "
+                             + "\n  ".join(reasons))
     install(board)
     sys.argv = [opts.script] + opts.args
     sys.path.insert(0, os.path.dirname(os.path.abspath(opts.script)))
     try:
         runpy.run_path(opts.script, run_name="__main__")
     finally:
+        if opts.virtual_clock:
+            board.clock.detach()      # threads still running finish in virtual time without us
+        board.save_state(state)
         if opts.report:
-            for s in sonars:
-                print(f"hcsr04 trig={s.trig} echo={s.echo}: {len(s.pings)} pings", file=sys.stderr)
-            for b in bridges:
-                for m in (b.a, b.b):
-                    if m is not None:
-                        print(f"motor en={m.en}: {m.mode()} speed={m.speed():+.2f}", file=sys.stderr)
+            print("\n".join(report(*devices)), file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,9 @@ the pin's watchers (devices), then ``after_change`` hooks.
 ``trace`` records ``(t_s, bcm, level)`` for every output write and ``pwm_trace`` records
 ``(t_s, bcm, frequency_hz, duty_percent)`` for every PWM change (duty ``None`` = PWM stopped).
 """
+import json
 import math
+import os
 import threading
 
 from ..clock import REAL
@@ -115,6 +117,14 @@ class Board:
                 return self._drivers[n].next_change(t)
         return math.inf
 
+    def wave(self, bcm):
+        """``(t_start_s, frequency_hz, duty_percent)`` of the PWM on the output driving ``bcm``'s net, or None."""
+        for n in self._net[bcm]:
+            pin = self.pins[n]
+            if pin.function == OUT:
+                return pin.pwm
+        return None
+
     def duty(self, bcm, t=None):
         """Mean level of the net's driving output in 0..1 (PWM duty, or the latch level)."""
         for n in self._net[bcm]:
@@ -182,6 +192,47 @@ class Board:
         self._change(bcm, apply,
                      lambda t: self.pwm_trace.append((t, bcm, frequency_hz, duty_percent)))
 
+    # -- what outlives a run ------------------------------------------------------------------
+    def save_state(self, path):
+        """Write the pins not in their power-on state (function, latch, pull) to the JSON file ``path``.
+
+        A real Pi keeps its pin functions and output levels after a process exits; the CLI saves
+        them after each run and loads them before the next, which is how a script that skipped
+        ``cleanup()`` makes the next run warn "This channel is already in use".
+        """
+        pins = {str(p.bcm): [p.function, p.latch, p.pull] for p in self.pins
+                if p.function != IN or p.pull != (PULL_UP if p.bcm <= 8 else PULL_DOWN)}
+        tmp = f"{path}.tmp{os.getpid()}"
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump({"format": "qavoid-pi-sim-board", "version": 1, "pins": pins}, f)
+        os.replace(tmp, path)      # atomic: a run killed mid-write never leaves half a file
+
+    def load_state(self, path):
+        """Set the pins from a file written by :meth:`save_state`; a missing file means power-on state.
+
+        Raises ValueError naming the file if it is not such a state file.
+        """
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = json.load(f)
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError) as e:
+            raise ValueError(f"board state file {path!r} is unreadable ({e}); "
+                             "delete it or pass --reset-state") from None
+        try:
+            if data.get("format") != "qavoid-pi-sim-board":
+                raise ValueError("not a qavoid-pi-sim-board file")
+            for key, (function, latch, pull) in data["pins"].items():
+                pin = self.pins[int(key)]
+                if function not in (IN, OUT) and not 2 <= function <= 7 or latch not in (0, 1) \
+                        or pull not in (PULL_OFF, PULL_DOWN, PULL_UP):
+                    raise ValueError(f"pin {key}: {[function, latch, pull]!r}")
+                pin.function, pin.latch, pin.pull = function, latch, pull
+        except (AttributeError, KeyError, TypeError, ValueError, IndexError) as e:
+            raise ValueError(f"board state file {path!r} is not a qavoid-pi-sim-board state "
+                             f"({e}); delete it or pass --reset-state") from None
+
     def levels_at(self, bcm, times):
         """Levels of ``bcm`` at each time in ``times`` (a list of ints), for inspecting waves."""
         return [self.level(bcm, t) for t in times]
@@ -202,5 +253,10 @@ def _pwm_next_change(pwm, t):
         return math.inf
     period = 1.0 / f
     k = math.floor((t - t_start) / period)
-    on_end = t_start + k * period + period * duty / 100.0
-    return on_end if on_end > t else t_start + (k + 1) * period
+    while True:     # rounding may put t a hair past the edge floor() placed it before: step on
+        on_end = t_start + k * period + period * duty / 100.0
+        if on_end > t:
+            return on_end
+        k += 1
+        if t_start + k * period > t:
+            return t_start + k * period

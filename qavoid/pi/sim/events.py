@@ -1,17 +1,32 @@
-"""Edge detection for the simulated RPi.GPIO: finds edges at their timestamps, debounces, runs callbacks.
+"""Edge detection for the simulated RPi.GPIO, with one record per line kept as event_gpio.c keeps it.
 
-Like event_gpio.c, with the board's timestamps in place of sysfs and epoll:
+The record of a line (``gpios`` in event_gpio.c) holds ``edge``, ``bouncetime`` (-666 = none),
+``lastcall`` (time of the last accepted edge) and whether ``add_event_detect`` put the line on the
+event thread (``thread_added``). ``add_event_detect`` and ``wait_for_edge`` both create it or reuse
+it, and it survives until ``remove_event_detect`` or ``cleanup``, so:
 
-* Edges come from two places: output writes (the board announces them, with ``before_change``
-  so that edges computed up to that moment are found first) and lines whose level changes by
-  itself (a device such as the HC-SR04's ECHO, or a PWM wave), found with ``Board.next_change``
-  whenever time has passed: on any GPIO call, on every virtual-clock advance, or, in real time,
-  by the callback thread waking at the next known change.
-* Debounce is timestamp based: an edge within ``bouncetime`` ms of the last *reported* edge is
-  dropped. The level present at registration is not an edge (no spurious first event).
-* ``event_detected`` is a latch, one flag per line. Callbacks run one after another on a single
-  daemon thread (never on the thread that made the edge); an exception in a callback is printed
-  with its traceback and swallowed.
+* a debounced ``wait_for_edge`` remembers the time of its edge: a second debounced wait ignores a
+  bounce that comes within ``bouncetime`` of the first edge;
+* ``wait_for_edge`` on a line whose record has the same edge and a bouncetime other than -666
+  and other than the one asked for, or on a line with callbacks, raises "Conflicting edge
+  detection events already exist for this GPIO channel";
+* ``add_event_detect`` on a line already on the event thread, or whose record has another edge,
+  or the same edge with another bouncetime, raises "Conflicting edge detection already enabled
+  for this GPIO channel";
+* ``wait_for_edge`` for another edge than the record's switches the record to that edge.
+
+An edge is accepted when there is no bouncetime, or it comes more than ``bouncetime`` ms after
+``lastcall``, or there was no accepted edge yet; then ``lastcall`` becomes its time. One test
+serves the event thread and a running ``wait_for_edge`` (in C both epoll sets see the edge and
+the first to test it wins; here they share the result). The level present when detection starts
+is not an edge (C ignores the first epoll wakeup).
+
+Edges are found at their timestamps, with the board's levels in place of sysfs: output writes are
+announced by the board (``before_change`` first, so edges computed up to that moment come first),
+and lines whose level changes by itself (a device such as the HC-SR04's ECHO, or a PWM wave) are
+found with ``Board.next_change`` whenever time has passed. ``event_detected`` is a latch, one flag
+per line. Callbacks run one after another on a single daemon thread; an exception in a callback
+is printed with its traceback and swallowed.
 """
 import math
 import threading
@@ -20,15 +35,23 @@ import traceback
 RISING, FALLING, BOTH = 31, 32, 33      # RPi.GPIO edge constants (30 + 1/2/3)
 NO_BOUNCE = -666                 # the C library's "bouncetime not given"
 _MAX_EDGES_PER_SCAN = 100_000    # a bound for PWM waves over long virtual jumps
+MSG_CONFLICT_ADD = "Conflicting edge detection already enabled for this GPIO channel"
+MSG_CONFLICT_WAIT = "Conflicting edge detection events already exist for this GPIO channel"
 
 
-class Detect:
-    """Edge detection on one BCM line: what to report, the latch flag, the callbacks."""
+class Record:
+    """The edge-detection record of one BCM line (event_gpio.c's ``struct gpios``)."""
 
-    def __init__(self, bcm, edge, bouncetime, level, t):
+    def __init__(self, bcm, edge, bouncetime):
         self.bcm, self.edge, self.bouncetime = bcm, edge, bouncetime
-        self.level, self.scan_t, self.last_report_t = level, t, None
-        self.callbacks, self.flag, self.hits = [], False, 0
+        self.lastcall = None            # board time (s) of the last accepted edge; None = never
+        self.thread_added = False       # on the event thread (add_event_detect)
+        self.callbacks, self.flag = [], False
+        self.waits = []                 # [hit count] of running wait_for_edge calls
+        self.level = self.scan_t = None
+
+    def watched(self):
+        return self.thread_added or bool(self.waits)
 
 
 class EdgeEngine:
@@ -40,8 +63,7 @@ class EdgeEngine:
 
     def __init__(self, board, channel_of):
         self.board, self.channel_of = board, channel_of
-        self.detects = {}          # bcm -> Detect from add_event_detect
-        self._waits = []           # temporary Detect of running wait_for_edge calls
+        self.records = {}          # bcm -> Record
         self._queue = []           # (callback, bcm) for the callback thread
         self._cond = threading.Condition(board.lock)
         self._thread = None
@@ -52,84 +74,99 @@ class EdgeEngine:
 
     # -- the API behind add_event_detect & co -------------------------------------------------
     def add(self, bcm, edge, bouncetime, callback=None):
+        """``add_event_detect``: put ``bcm`` on the event thread (RuntimeError on a conflict)."""
         with self.board.lock:
-            if bcm in self.detects:
-                raise RuntimeError("Conflicting edge detection already enabled for this GPIO channel")
-            t = self.board.clock.now()
-            self.scan(t)
-            self.detects[bcm] = rec = Detect(bcm, edge, bouncetime, self.board.level(bcm, t), t)
+            rec = self.records.get(bcm)
+            if rec is None:
+                rec = self.records[bcm] = Record(bcm, edge, bouncetime)
+            elif rec.edge != edge or rec.thread_added or (
+                    bouncetime != NO_BOUNCE and rec.bouncetime != bouncetime):
+                raise RuntimeError(MSG_CONFLICT_ADD)
+            self._start_watching(rec)
+            rec.thread_added = True
             if callback is not None:
                 rec.callbacks.append(callback)
             if self._thread is None:       # the thread ends when nothing is detected any more
-                self._thread = threading.Thread(target=self._callback_loop, name="qavoid-gpio-events",
-                                                daemon=True)
-                self._thread.start()
+                self._thread = self.board.clock.spawn(self._callback_loop, "qavoid-gpio-events")
 
     def add_callback(self, bcm, callback):
-        """Add a callback to an existing detection; False if there is none."""
+        """Add a callback to the line's record; False if the line has none."""
         with self.board.lock:
-            if bcm not in self.detects:
+            if bcm not in self.records:
                 return False
-            self.detects[bcm].callbacks.append(callback)
+            self.records[bcm].callbacks.append(callback)
             return True
 
     def remove(self, bcm=None):
-        """Stop detecting on ``bcm`` (all lines if None)."""
+        """Delete the record of ``bcm`` (of every line if None): detection, callbacks, flag, lastcall."""
         with self.board.lock:
             if bcm is None:
-                self.detects.clear()
+                self.records.clear()
             else:
-                self.detects.pop(bcm, None)
+                self.records.pop(bcm, None)
+            self._cond.notify_all()        # a callback thread with nothing left to watch ends
 
     def take_flag(self, bcm):
         """The ``event_detected`` latch: True once per reported edge, then False."""
         with self.board.lock:
             self.scan(self.board.clock.now())
-            rec = self.detects.get(bcm)
+            rec = self.records.get(bcm)
             if rec is None or not rec.flag:
                 return False
             rec.flag = False
             return True
 
     def wait(self, bcm, edge, bouncetime, timeout_s):
-        """Block until an ``edge`` on ``bcm`` (True) or ``timeout_s`` passes (False; inf = no timeout).
+        """``wait_for_edge``: block until an accepted ``edge`` on ``bcm`` (True) or ``timeout_s`` (False).
 
-        On a virtual clock the waiting thread moves time itself, to the line's next change or the
-        deadline; if neither is known it waits (in real time) for another thread to write a pin.
+        ``timeout_s`` is seconds (``inf``: no timeout). The waiting thread sleeps (through the
+        board's clock) until the line's next known change, the deadline, or a pin write by
+        another thread, whichever comes first.
         """
         clock = self.board.clock
         with self.board.lock:
-            existing = self.detects.get(bcm)
-            if existing is not None and (existing.callbacks or (
-                    bouncetime != NO_BOUNCE and existing.bouncetime != bouncetime)):
-                raise RuntimeError("Conflicting edge detection events already exist for this GPIO channel")
+            rec = self.records.get(bcm)
+            if rec is not None and rec.callbacks:
+                raise RuntimeError(MSG_CONFLICT_WAIT)
+            if rec is None:
+                rec = self.records[bcm] = Record(bcm, edge, bouncetime)
+            elif rec.edge == edge:
+                if rec.bouncetime != NO_BOUNCE and rec.bouncetime != bouncetime:
+                    raise RuntimeError(MSG_CONFLICT_WAIT)
+            else:
+                rec.edge, rec.bouncetime = edge, bouncetime
             t = clock.now()
-            self.scan(t)
-            waiter = Detect(bcm, edge, bouncetime, self.board.level(bcm, t), t)
-            self._waits.append(waiter)
-        deadline = t + timeout_s
-        try:
-            while True:
-                with self.board.lock:
+            self._start_watching(rec, t)
+            hits = [0]
+            rec.waits.append(hits)
+            deadline = t + timeout_s
+            try:
+                while True:
                     now = clock.now()
                     self.scan(min(now, deadline))
-                    if waiter.hits:
+                    if hits[0]:
                         return True
                     if now >= deadline:
                         return False
                     wake = min(self.board.next_change(bcm, now), deadline)
-                    if clock.virtual and wake < math.inf:
-                        clock.sleep_until(wake + 1e-9)
-                    else:
-                        self._cond.wait(None if wake == math.inf else max(wake - now, 0.0) + 1e-5)
-        finally:
-            with self.board.lock:
-                self._waits.remove(waiter)
+                    clock.wait(self._cond, None if wake == math.inf else max(wake - now, 0.0) + 1e-6)
+            finally:
+                rec.waits.remove(hits)
 
     # -- finding edges ------------------------------------------------------------------------
+    def _start_watching(self, rec, t=None):
+        """Take the line's present level as the baseline (it is not an edge) unless already watched."""
+        if rec.watched():
+            return
+        t = self.board.clock.now() if t is None else t
+        self.scan(t)
+        rec.level, rec.scan_t = self.board.level(rec.bcm, t), t
+
     def scan(self, t_end):
-        """Find every edge on detected lines up to ``t_end``: computed ones, then output-driven ones."""
-        for rec in list(self.detects.values()) + self._waits:
+        """Find every edge on watched lines up to ``t_end``: computed ones, then output-driven ones."""
+        for rec in list(self.records.values()):
+            if not rec.watched():
+                continue
             for _ in range(_MAX_EDGES_PER_SCAN):
                 tc = self.board.next_change(rec.bcm, rec.scan_t)
                 if tc > t_end:
@@ -141,7 +178,7 @@ class EdgeEngine:
 
     def poll(self, t):
         """Catch up to ``t`` if anything is being detected (cheap otherwise)."""
-        if self.detects or self._waits:
+        if self.records:
             self.scan(t)
 
     def _level_seen(self, rec, level, t):
@@ -150,14 +187,16 @@ class EdgeEngine:
         rec.level = level
         if not (rec.edge == BOTH or (rec.edge == RISING) == (level == 1)):
             return
-        if (rec.bouncetime != NO_BOUNCE and rec.last_report_t is not None
-                and (t - rec.last_report_t) * 1000.0 <= rec.bouncetime):
+        if (rec.bouncetime != NO_BOUNCE and rec.lastcall is not None and rec.lastcall <= t
+                and (t - rec.lastcall) * 1000.0 <= rec.bouncetime):
             return
-        rec.last_report_t = t
-        rec.flag = True
-        rec.hits += 1
-        for cb in rec.callbacks:
-            self._queue.append((cb, rec.bcm))
+        rec.lastcall = t
+        for hits in rec.waits:
+            hits[0] += 1
+        if rec.thread_added:
+            rec.flag = True
+            for cb in rec.callbacks:
+                self._queue.append((cb, rec.bcm))
         self._cond.notify_all()
 
     def _after_change(self, t):
@@ -165,26 +204,24 @@ class EdgeEngine:
         self._cond.notify_all()
 
     def _on_advance(self, t):
-        if self.detects or self._waits:
-            with self.board.lock:
-                self.scan(t)
+        if self.records:
+            self.scan(t)
 
     def _callback_loop(self):
         clock = self.board.clock
         while True:
             with self.board.lock:
                 while not self._queue:
-                    if not self.detects:
+                    threaded = [r for r in self.records.values() if r.thread_added]
+                    if not threaded:
                         self._thread = None
                         return
-                    if clock.virtual:
-                        self._cond.wait(0.05)
-                    else:       # real time: wake at the next change a device or PWM will make
-                        now = clock.now()
-                        wake = min(self.board.next_change(r.bcm, now) for r in self.detects.values())
-                        self._cond.wait(min(max(wake - now, 0.0) + 1e-5, 0.05))
-                    if not clock.virtual and self.detects:
-                        self.scan(clock.now())
+                    # wake at the next change a device or PWM will make (or on a pin write)
+                    now = clock.peek()
+                    wake = min(self.board.next_change(r.bcm, now) for r in threaded)
+                    timeout = max(wake - now, 0.0) + 1e-6
+                    clock.wait(self._cond, timeout if clock.virtual else min(timeout, 0.05))
+                    self.scan(clock.peek())
                 batch, self._queue = self._queue, []
             for cb, bcm in batch:     # outside the lock: callbacks may call GPIO functions
                 try:

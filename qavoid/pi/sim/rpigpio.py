@@ -174,8 +174,8 @@ class SimGPIO:
         return f if f in (IN, OUT, SERIAL, SPI, I2C, HARD_PWM) else UNKNOWN
 
     # -- cleanup ----------------------------------------------------------------------------------
-    def cleanup(self, channel=None):
-        if channel is None:
+    def cleanup(self, channel=_MISSING):
+        if channel is _MISSING:        # only "not passed" means all: cleanup(None) is a ValueError in C
             chans = None
         elif isinstance(channel, int):
             chans = [channel]
