@@ -1,10 +1,13 @@
 """Test-wide settings: headless rendering and plotting, no display needed."""
 import os
+import tempfile
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+# the simulated Pi's between-runs pin state: never the user's file (see _pi_sim_state_file)
+os.environ.setdefault("QAVOID_PI_STATE", os.path.join(tempfile.mkdtemp(prefix="qavoid-pi-"), "state.json"))
 
 # CI runs the same hypothesis examples every time (derandomize), so that a landing never
 # depends on the luck of a draw; local runs keep exploring new examples.

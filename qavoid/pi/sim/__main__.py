@@ -209,14 +209,18 @@ def main(argv=None):
     install(board)
     sys.argv = [opts.script] + opts.args
     sys.path.insert(0, os.path.dirname(os.path.abspath(opts.script)))
+    script_globals = None
     try:
-        runpy.run_path(opts.script, run_name="__main__")
+        # holding the globals keeps the script's PWM objects alive for the report (freeing one
+        # stops its PWM, as in RPi.GPIO)
+        script_globals = runpy.run_path(opts.script, run_name="__main__")
     finally:
         if opts.virtual_clock:
             board.clock.detach()      # threads still running finish in virtual time without us
         board.save_state(state)
         if opts.report:
             print("\n".join(report(*devices)), file=sys.stderr)
+        del script_globals
 
 
 if __name__ == "__main__":
