@@ -90,3 +90,17 @@ def test_virtual_clock_refuses_a_script_whose_waits_it_cannot_virtualise(tmp_pat
     assert out.returncode != 0
     assert "uses_asyncio.py:1: imports asyncio" in out.stderr and "signal.alarm" in out.stderr
     assert run_sim(path).returncode == 0          # in real time it runs
+
+
+def test_the_commands_shown_in_chapter_06_print_what_it_shows():
+    root = pathlib.Path(__file__).resolve().parent.parent
+    text = (root / "docs" / "06-raspberry-pi.md").read_text()
+    block = re.search(r"### Your kit's scripts, unmodified.*?```console\n(.*?)```", text, re.S).group(1)
+    runs = re.findall(r"^\$ python -m qavoid\.pi\.sim (.*)\n((?:(?!\$ ).*\n)*)", block, re.M)
+    assert len(runs) == 3
+    for args, shown in runs:
+        out = subprocess.run([sys.executable, "-m", "qavoid.pi.sim", *args.split()], cwd=root,
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr
+        for line in shown.splitlines():
+            assert line in out.stderr.splitlines(), (args, line, out.stderr)
