@@ -24,12 +24,14 @@ import types
 
 from ..clock import RealClock, VirtualClock
 from .board import Board
-from .devices import Corridor, SimCar, SimHCSR04, SimL298N, SimMotor
+from .devices import Corridor, SimCar, SimHCSR04, SimL298N, SimMotor, StepSchedule
+from .floor import Floor, SimLineSensor
 from .rpigpio import make_gpio
 from . import vtime
 
 __all__ = ["install", "uninstall", "installed", "make_gpio", "Board", "RealClock",
-           "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar", "Corridor"]
+           "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar", "Corridor", "StepSchedule",
+           "Floor", "SimLineSensor"]
 
 _saved = None        # previous sys.modules entries while installed
 
