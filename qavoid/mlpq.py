@@ -54,7 +54,7 @@ class MLPQConfig:
         100, "Transitions per minibatch (paper, Table 1: 40, 100 or 400; Table 2 uses 100).")
     buffer_size: int = _field(
         50_000, "Replay buffer capacity in transitions (paper, Table 1: 10,000 or 50,000).")
-    lr: float = _field(1e-3, "Optimiser learning rate (the paper's 0.9 is not a workable Adam step size).")
+    lr: float = _field(5e-4, "Optimiser step size (the paper's 0.9 diverges; 1e-3 drives worse, chapter 07).")
     gamma: float = _field(0.95, "Discount factor: 0.95 looks about 20 steps (20 m at 10 m/s) ahead.")
     loss: str = _field(
         "huber", "TD loss on Q(s, a) - td_target: 'huber', 'mse' or 'l1' (the paper's equation 2).")

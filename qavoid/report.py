@@ -184,8 +184,8 @@ def drive_study_lines(results, rows, config, checks):
     if not progress and not baseline_rows(rows):
         return []
     out = ["## The drive study: the paper's reward beside the progress reward", "",
-           "Table 2's cells trained again with `reward=\"progress\"` (+5 for a step straight on, -5 for a "
-           "step back, 0 for a full-lock turn, -500 for a crash: rocking and circling earn nothing; "
+           "Table 2's cells trained again with `reward=\"progress\"` (+5 for a step straight on, -20 for a "
+           "step back, 0 for a full-lock turn, -500 for a crash: rocking loses, circling earns nothing; "
            "chapter 07), beside the same cells under the paper's reward and the hand-written baselines, "
            f"all scored by the same evaluation ({config.eval_steps:,} greedy steps on "
            f"`{config.test_layout}`, seed {config.eval_seed}; mean ± std over seeds). *Net km* is "

@@ -58,26 +58,34 @@ REWARD_CRASH = -500.0   # a crash into an obstacle or the road border; ends the 
 REWARDS = ("paper", "progress")
 
 
+#: under reward "progress", a metre driven backwards costs this many metres of forward progress
+REVERSE_COST = 4.0
+
+
 def step_reward(reward, v, w, dt, speed, turn_rate, reward_reverse=REWARD_STEP):
     """The reward of a crash-free step at forward speed ``v`` (m/s) and yaw rate ``w`` (rad/s).
 
     ``"paper"``: +5 whatever the car did (``reward_reverse`` when it drove backwards).
 
-    ``"progress"``: +5 per step's worth of *progress*, the distance driven forwards minus the
-    distance a turn of the same angle takes at the tightest turning radius ``speed / turn_rate``::
+    ``"progress"``: +5 per step's worth of *progress*: the metres driven forwards, minus
+    ``REVERSE_COST`` (4) times the metres driven backwards, minus the distance a turn of the
+    same angle takes at the tightest turning radius ``speed / turn_rate``::
 
-        progress_m = v * dt - (speed / turn_rate) * |w| * dt
+        progress_m = max(v, 0) * dt - REVERSE_COST * max(-v, 0) * dt - (speed / turn_rate) * |w| * dt
         reward     = 5 * progress_m / (speed * dt)
 
-    FORWARD earns +5, REVERSE -5 (so rocking forward-back earns exactly 0), a full-lock LEFT
-    or RIGHT earns 0 (so circling in place earns 0), standing still earns 0. Only driving on
-    along the roads pays. Works on arrays (the batched step uses it once per action).
+    FORWARD earns +5, REVERSE -20 (so a forward-back pair loses 15: rocking is worse than doing
+    nothing), a full-lock LEFT or RIGHT earns 0 (so circling in place earns 0), standing still
+    earns 0. Only driving on along the roads pays; reversing still beats a crash (-500), so the
+    car backs away when it must. Works on arrays (the batched step uses it once per action).
     """
     if reward == "paper":
         return np.where(np.asarray(v) < 0, reward_reverse, REWARD_STEP)
-    # progress_m / (speed * dt), simplified so that a full-lock turn gives exactly 0.0
+    v = np.asarray(v, dtype=np.float64)
+    moved = np.where(v < 0, REVERSE_COST * v, v) / speed   # forward metres, reverse at 4x, per speed * dt
     turned = np.abs(w) / turn_rate if turn_rate > 0 else 0.0   # with no turning, w is always 0
-    return REWARD_STEP * (np.asarray(v) / speed - turned)
+    return REWARD_STEP * (moved - turned)
+
 
 # collision codes in BatchWorld's info["collision"]
 NO_CRASH, CRASH_OBSTACLE, CRASH_BORDER = 0, 1, 2
@@ -324,8 +332,8 @@ class World(_Town):
     section 3); option ``reward_reverse`` sets the reward of a crash-free step backwards
     (default +5, the paper's). With the paper's reward, shuttling forwards and backwards on the
     spot never crashes and earns as much as driving, and agents find that out (chapter 05).
-    ``"progress"``: +5 for a step driven straight ahead, -5 for a step backwards, 0 for a
-    full-lock turn, -500 for a crash: only driving on pays (chapter 07).
+    ``"progress"``: +5 for a step driven straight ahead, -20 for a step backwards (a metre back
+    costs four forward), 0 for a full-lock turn, -500 for a crash: only driving on pays (chapter 07).
 
     **Starting state.** A random valid spot on a road, within 1 m of its centre line,
     heading along it (either way) with 8 m clear ahead, drawn with the World's seeded

@@ -64,19 +64,21 @@ def test_every_baseline_acts_on_a_batch_as_on_single_observations(name):
         assert batch.tolist() == [twin.act(o) for o in obs]
 
 
-def test_progress_reward_pays_forward_costs_reverse_and_nothing_for_a_full_lock_turn():
-    # by hand: 5 * (v / speed - |w| / turn_rate) for the four actions at 10 m/s, 1.5 rad/s
+def test_progress_reward_pays_forward_costs_reverse_four_times_and_nothing_for_a_full_lock_turn():
+    # by hand: 5 * (v / speed - |w| / turn_rate), a reverse metre counted 4 times, at 10 m/s, 1.5 rad/s
     v = np.array([10.0, -10.0, 10.0, 10.0])
     w = np.array([0.0, 0.0, 1.5, -1.5])
-    assert step_reward("progress", v, w, 0.1, 10.0, 1.5).tolist() == [5.0, -5.0, 0.0, 0.0]
+    assert step_reward("progress", v, w, 0.1, 10.0, 1.5).tolist() == [5.0, -20.0, 0.0, 0.0]
     assert step_reward("paper", v, w, 0.1, 10.0, 1.5, reward_reverse=2.0).tolist() == [5.0, 2.0, 5.0, 5.0]
     # half speed straight on is half the progress; half lock at full speed, half of it
     assert float(step_reward("progress", 5.0, 0.0, 0.1, 10.0, 1.5)) == 2.5
     assert float(step_reward("progress", 10.0, 0.75, 0.1, 10.0, 1.5)) == 2.5
+    assert float(step_reward("progress", -5.0, 0.0, 0.1, 10.0, 1.5)) == -10.0  # half speed back: 4 x -2.5
 
 
-def test_rocking_on_the_spot_earns_nothing_under_progress_and_everything_under_paper():
-    for reward, per_step in (("progress", 0.0), ("paper", 5.0)):
+def test_rocking_on_the_spot_loses_under_progress_and_earns_everything_under_paper():
+    # 50 forward-back pairs: progress 50 * (5 - 20) = -750, paper 100 * 5
+    for reward, per_step in (("progress", -7.5), ("paper", 5.0)):
         world = World(layout="train", sensors=7, seed=3, reward=reward)
         world.reset()
         total = sum(world.step(a)[1] for a in [Action.FORWARD, Action.REVERSE] * 50)
