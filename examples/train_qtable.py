@@ -15,6 +15,7 @@ import numpy as np
 
 from qavoid import BatchWorld, QTable, World, evaluate
 from qavoid import train
+from qavoid.qtable import DEFAULT_EDGES_M
 
 
 def plot_td_error(history, path, window=1000):
@@ -40,8 +41,8 @@ def plot_td_error(history, path, window=1000):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sensors", type=int, default=7, choices=[3, 5, 7])
-    parser.add_argument("--bins", type=float, nargs="+", default=[2.0, 5.0, 10.0],
-                        help="distance bin edges in metres, shared by all sensors (default: 2 5 10)")
+    parser.add_argument("--bins", type=float, nargs="+", default=list(DEFAULT_EDGES_M),
+                        help="distance bin edges in metres, shared by all sensors (default: 3 8)")
     parser.add_argument("--iterations", type=int, default=100_000, help="car transitions (paper: 100,000)")
     parser.add_argument("--alpha", type=float, default=0.1, help="learning rate (paper, Algorithm 1: 0.1)")
     parser.add_argument("--gamma", type=float, default=0.9, help="discount factor")

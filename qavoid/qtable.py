@@ -25,9 +25,12 @@ from qavoid.world import Action
 
 ACTION_NAMES = tuple(a.name for a in Action)  # the paper's order
 
-#: Default bin edges in metres (shared by every sensor): 4 bins per sensor,
-#: [0, 2) "about to hit", [2, 5) "close", [5, 10) "near", [10, max_range] "clear".
-DEFAULT_EDGES_M = (2.0, 5.0, 10.0)
+#: Default bin edges in metres (shared by every sensor): 3 bins per sensor, [0, 3) "close",
+#: [3, 8) "near", [8, max_range] "clear" (27, 243 and 2,187 states for 3, 5 and 7 sensors).
+#: The first round's (2, 5, 10) made 4**7 = 16,384 states, too many to learn to drive in
+#: 100,000 steps: under reward "progress" QTable-5 drove 2.9 km net with them, 14.8 km with
+#: these (chapter 07).
+DEFAULT_EDGES_M = (3.0, 8.0)
 
 #: State indices are int64: a discretiser with more states than this cannot number them.
 MAX_STATES = np.iinfo(np.int64).max

@@ -225,5 +225,5 @@ def test_train_qtable_example_runs_fast_and_writes_its_files(tmp_path):
         runpy.run_path(str(script), run_name="__main__")
     finally:
         sys.argv = argv
-    assert QTable.load(tmp_path / "qtable.npz").q.shape == (4 ** 7, 4)
+    assert QTable.load(tmp_path / "qtable.npz").q.shape == (3 ** 7, 4)  # default edges (3, 8): 3 bins per sensor
     assert (tmp_path / "loss.png").stat().st_size > 1000 and (tmp_path / "history.npz").exists()
