@@ -14,6 +14,7 @@ import numpy as np
 
 from qavoid import MLPQ, BatchWorld, World, evaluate
 from qavoid import train
+from qavoid.world import REWARDS
 
 
 def plot_loss(history, path, window=1000):
@@ -40,6 +41,8 @@ def plot_loss(history, path, window=1000):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sensors", type=int, default=7, choices=[3, 5, 7])
+    parser.add_argument("--reward", choices=REWARDS, default="paper",
+                        help="the World's reward: 'paper' (+5 a crash-free step) or 'progress' (chapter 07)")
     parser.add_argument("--iterations", type=int, default=100_000, help="car transitions (paper: 100,000)")
     parser.add_argument("--batch-size", type=int, default=100, help="minibatch (paper, Table 1: 40, 100, 400)")
     parser.add_argument("--buffer-size", type=int, default=50_000, help="replay capacity (10,000 or 50,000)")
@@ -54,7 +57,8 @@ def main(argv=None):
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    world = BatchWorld(layout="train", sensors=args.sensors, n_cars=args.n_cars, seed=args.seed)
+    world = BatchWorld(layout="train", sensors=args.sensors, n_cars=args.n_cars, seed=args.seed,
+                       reward=args.reward)
     agent = MLPQ.for_world(world, batch_size=args.batch_size, buffer_size=args.buffer_size, seed=args.seed,
                            **({"learning_starts": 500, "epsilon_decay_steps": 2_000} if args.fast else {}))
     history = train(agent, world, args.iterations, seed=args.seed)
@@ -65,7 +69,7 @@ def main(argv=None):
     plot_loss(history, out / "loss.png")
     print(f"trained {args.iterations:,} iterations: {history.crashes.sum():,} crashes while training")
     print(f"test town, {args.test_steps:,} greedy steps: TP {report.tp}  FP {report.fp}  FN {report.fn}  "
-          f"F1 {report.f1:.4f}")
+          f"{report.summary()}")
     print(f"wrote {out / 'mlpq.npz'}, {out / 'history.npz'}, {out / 'loss.png'}")
 
 

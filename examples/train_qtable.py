@@ -15,6 +15,7 @@ import numpy as np
 
 from qavoid import BatchWorld, QTable, World, evaluate
 from qavoid import train
+from qavoid.world import REWARDS
 from qavoid.qtable import DEFAULT_EDGES_M
 
 
@@ -43,6 +44,8 @@ def main(argv=None):
     parser.add_argument("--sensors", type=int, default=7, choices=[3, 5, 7])
     parser.add_argument("--bins", type=float, nargs="+", default=list(DEFAULT_EDGES_M),
                         help="distance bin edges in metres, shared by all sensors (default: 3 8)")
+    parser.add_argument("--reward", choices=REWARDS, default="paper",
+                        help="the World's reward: 'paper' (+5 a crash-free step) or 'progress' (chapter 07)")
     parser.add_argument("--iterations", type=int, default=100_000, help="car transitions (paper: 100,000)")
     parser.add_argument("--alpha", type=float, default=0.1, help="learning rate (paper, Algorithm 1: 0.1)")
     parser.add_argument("--gamma", type=float, default=0.9, help="discount factor")
@@ -57,7 +60,8 @@ def main(argv=None):
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    world = BatchWorld(layout="train", sensors=args.sensors, n_cars=args.n_cars, seed=args.seed)
+    world = BatchWorld(layout="train", sensors=args.sensors, n_cars=args.n_cars, seed=args.seed,
+                       reward=args.reward)
     agent = QTable.for_world(world, bins=args.bins, alpha=args.alpha, gamma=args.gamma, seed=args.seed,
                              epsilon_decay_steps=min(20_000, args.iterations // 2))
     history = train(agent, world, args.iterations, seed=args.seed)
@@ -70,7 +74,7 @@ def main(argv=None):
     print(f"trained {args.iterations:,} iterations: {visited:,} of {agent.n_states:,} states visited, "
           f"{history.crashes.sum():,} crashes while training")
     print(f"test town, {args.test_steps:,} greedy steps: TP {report.tp}  FP {report.fp}  FN {report.fn}  "
-          f"F1 {report.f1:.4f}")
+          f"{report.summary()}")
     print("most visited part of the policy (sensor bins, right to left, in metres):")
     print(agent.policy_text(top=8))
     print(f"wrote {out / 'qtable.npz'}, {out / 'history.npz'}, {out / 'loss.png'}")
