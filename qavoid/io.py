@@ -21,6 +21,7 @@ pickle, written by something else, another kind of model, an unknown version, ar
 the wrong shape) raises a :class:`ValueError` that names the file and the problem.
 """
 import json
+import math
 import os
 import stat
 import tempfile
@@ -81,6 +82,19 @@ def save_npz(path, kind, version, arrays, config):
     payload[VERSION_KEY] = np.array(str(int(version)))
     payload[CONFIG_KEY] = np.array(json.dumps(config, sort_keys=True))
 
+    atomic_write(path, lambda f: np.savez(f, **payload))
+
+
+def atomic_write(path, write):
+    """Write a file atomically: ``write(f)`` fills a temporary binary file, which then replaces ``path``.
+
+    The temporary file lives beside ``path`` (``.<name>.<pid>.<random>.tmp``), gets the old
+    file's permission bits (or a new file's), is flushed to disk and renamed over ``path``, so
+    readers see the old file or the whole new one. An exception or Ctrl-C removes it; one left
+    by a killed process is removed by the next write of the same path. :func:`save_npz` and the
+    experiment cache's JSON records are written this way.
+    """
+    path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
     prefix = f".{os.path.basename(path)}."
     _remove_stale_temps(directory, prefix)
@@ -88,7 +102,7 @@ def save_npz(path, kind, version, arrays, config):
     try:
         os.chmod(tmp, _mode_for(path))
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **payload)
+            write(f)
             f.flush()
             os.fsync(f.fileno())  # the bytes are on disk before the rename makes them visible
         os.replace(tmp, path)  # atomic on POSIX and Windows
@@ -230,12 +244,41 @@ def _check_expanded_size(path, max_bytes):
     """
     try:
         with zipfile.ZipFile(path) as archive:
-            total = sum(info.file_size for info in archive.infolist())
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+            infos = archive.infolist()
+            total = sum(info.file_size for info in infos)
+            if total > max_bytes:
+                raise ValueError(f"file {path!r} would expand to {total:,} bytes, more than the {max_bytes:,} "
+                                 "a qavoid load accepts (max_bytes); it is not a model qavoid wrote")
+            for info in infos:
+                _check_array_header(path, archive, info)
+    except (zipfile.BadZipFile, OSError, EOFError, zlib.error) as exc:
         raise ValueError(f"file {path!r} is corrupt or truncated: {exc}") from exc
-    if total > max_bytes:
-        raise ValueError(f"file {path!r} would expand to {total:,} bytes, more than the {max_bytes:,} "
-                         "a qavoid load accepts (max_bytes); it is not a model qavoid wrote")
+
+
+def _check_array_header(path, archive, info):
+    """Refuse a member whose ``.npy`` header declares more array bytes than the member holds.
+
+    numpy allocates the array its header declares before reading the data, so a 200-byte
+    member claiming shape ``(10**12,)`` would ask for 7 TiB: the header is checked first.
+    """
+    if not info.filename.endswith(".npy"):
+        return
+    with archive.open(info) as f:
+        try:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+            else:
+                shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+        except ValueError as exc:
+            raise ValueError(f"file {path!r}: member {info.filename!r} is not a readable array: {exc}") from exc
+        header = f.tell()
+    if dtype.hasobject:
+        return  # a pickled array: the load refuses it, saying so
+    declared = math.prod(shape) * dtype.itemsize
+    if declared > info.file_size - header:
+        raise ValueError(f"file {path!r} is corrupt: array {info.filename[:-4]!r} declares shape {shape} "
+                         f"({declared:,} bytes) but holds {info.file_size - header:,} bytes")
 
 
 def require_array(arrays, name, shape, path, dtype=None):

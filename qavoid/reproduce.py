@@ -340,10 +340,11 @@ def run_one(spec, runs_dir):
 
 
 def _write_json(path, data):
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=1, sort_keys=True)
-    os.replace(tmp, path)  # atomic: a half-written result never looks cached
+    """Write ``data`` as JSON atomically (:func:`qavoid.io.atomic_write`): a half-written result never looks cached."""
+    from qavoid.io import atomic_write
+
+    text = json.dumps(data, indent=1, sort_keys=True)
+    atomic_write(path, lambda f: f.write(text.encode()))
 
 
 #: what every cached result holds (a record without them was cut short or written by hand)

@@ -144,3 +144,102 @@ def test_resume_refuses_a_world_of_another_layout_sensors_or_options(tmp_path, c
     with pytest.raises(ValueError, match=f"belongs to another World: .*{message}"):
         train(agent, other, 400, progress=False, resume=ckpt)
     assert agent.steps == 0  # nothing was restored
+
+
+# A child process that is SIGKILLed in the middle of a save: it has written the temporary
+# file and waits inside fsync (patched to block), so the kill lands mid-save every time.
+_KILLED_SAVE = """
+import os, sys, time
+import qavoid.io
+from qavoid.qtable import QTable
+from qavoid.training import train
+from qavoid.world import World
+
+def blocked(fd):
+    print("saving", flush=True)
+    time.sleep(60)
+
+what, path = sys.argv[1], sys.argv[2]
+if what == "model":
+    os.fsync = blocked
+    QTable(50_000, 4).save(path)
+else:  # a checkpoint: the first one goes through, the second is killed mid-save
+    real, calls = os.fsync, []
+    def second(fd):
+        calls.append(fd)
+        return real(fd) if len(calls) <= 2 else blocked(fd)  # 2 calls per save: file, folder
+    os.fsync = second
+    world = World(sensors=3, seed=0, max_steps=50)
+    train(QTable.for_world(world, seed=0), world, 300, seed=0, progress=False, checkpoint_every=100,
+          checkpoint_path=path)
+"""
+
+
+def _kill_mid_save(what, path):
+    import signal
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", _KILLED_SAVE, what, str(path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline() == "saving\n"
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=30)
+    assert child.returncode == -signal.SIGKILL
+
+
+def test_saves_killed_with_sigkill_leave_one_temp_file_at_most_and_the_next_save_removes_it(tmp_path):
+    path = tmp_path / "m.npz"
+    QTable(3, 2).save(path)
+    for _ in range(3):
+        _kill_mid_save("model", path)
+        left = tmp_files(tmp_path)  # each save removes the dead saves' temp files: at most one is left
+        assert len(left) == 1 and (tmp_path / left[0]).stat().st_size > 1_000_000
+    assert QTable.load(path).n_states == 3  # the old file, whole
+    QTable(4, 2).save(path)
+    assert tmp_files(tmp_path) == [] and QTable.load(path).n_states == 4
+
+
+def test_a_checkpoint_killed_mid_save_leaves_the_last_one_and_the_next_run_cleans_up(tmp_path):
+    ckpt = tmp_path / "ckpt.npz"
+    _kill_mid_save("checkpoint", ckpt)
+    assert len(tmp_files(tmp_path)) == 1
+    world = World(sensors=3, seed=0, max_steps=50)
+    agent = QTable.for_world(world, seed=0)
+    train(agent, world, 300, progress=False, resume=ckpt, checkpoint_every=100, checkpoint_path=ckpt)
+    assert agent.steps == 300 and sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.npz"]
+
+
+def test_an_array_header_declaring_more_than_its_member_holds_is_refused_before_allocating(tmp_path):
+    import io as bytes_io
+
+    path = tmp_path / "lie.npz"
+    QTable(3, 2).save(path)
+    with zipfile.ZipFile(path) as archive:
+        members = {info.filename: archive.read(info) for info in archive.infolist()}
+    header = bytes_io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (10 ** 12,)})
+    members["q.npy"] = header.getvalue() + members["q.npy"][-48:]  # 8 TB declared, 48 bytes held
+    with zipfile.ZipFile(path, "w") as archive:
+        for name, data in members.items():
+            archive.writestr(name, data)
+    with pytest.raises(ValueError, match=r"array 'q' declares shape \(1000000000000,\) \(8,000,000,000,000 bytes\) "
+                                         r"but holds 48 bytes"):
+        QTable.load(path)
+
+
+def test_an_interrupted_cache_record_write_removes_its_temp_file(tmp_path, monkeypatch):
+    import json
+
+    from qavoid import reproduce
+
+    record = tmp_path / "run.json"
+    reproduce._write_json(record, {"a": 1})
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(os, "replace", killed)  # Ctrl-C with the new record written, not yet renamed
+    with pytest.raises(KeyboardInterrupt):
+        reproduce._write_json(record, {"a": 2})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"] and json.loads(record.read_text()) == {"a": 1}
