@@ -328,8 +328,9 @@ def build_parser():
             p.add_argument("--world-option", dest="world_options", action="append", default=None,
                            metavar="NAME=VALUE", help=f"{f.metadata['help']}; repeat for several")
             continue
-        if f.name == "reward":
-            p.add_argument("--reward", dest="reward", choices=_rewards(), default=None,
+        if f.name in ("reward", "train_layout", "test_layout"):
+            p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None,
+                           choices=_rewards() if f.name == "reward" else layouts,
                            help=f"{f.metadata['help']} (default: {f.default})")
             continue
         if isinstance(f.default, bool):

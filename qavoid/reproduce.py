@@ -61,29 +61,40 @@ class ReproduceConfig:
         "help": "greedy driving checks during each training run (the learning curves; 0: none)"})
 
     def __post_init__(self):
-        ints = ("iterations", "seeds", "eval_steps", "gif_steps", "table2_batch_size", "table2_buffer_size")
-        for name in ints:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
-        for name in ("sensors", "hidden", "batch_sizes", "buffer_sizes"):  # world_options: below
-            v = tuple(getattr(self, name))
-            if not v or any(isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < 1 for x in v):
-                raise ValueError(f"{name} must be a non-empty sequence of integers >= 1, got {v!r}")
-            object.__setattr__(self, name, tuple(int(x) for x in v))
-        object.__setattr__(self, "world_options", parse_world_options(self.world_options))
-        if any(name == "reward" for name, _ in self.world_options):
-            raise ValueError("set the reward with ReproduceConfig.reward (--reward), not as a world option")
+        from qavoid import checks
+        from qavoid.layouts import LAYOUT_NAMES
         from qavoid.world import REWARDS
+        from qavoid.world import _check_options as check_world_options
 
+        def put(name, value):
+            object.__setattr__(self, name, value)  # the dataclass is frozen
+
+        for name in ("iterations", "seeds", "eval_steps", "gif_steps", "table2_batch_size", "table2_buffer_size"):
+            put(name, checks.integer(name, getattr(self, name), 1))
+        put("eval_seed", checks.integer("eval_seed", self.eval_seed, 0))
+        for name in ("sensors", "hidden", "batch_sizes", "buffer_sizes"):
+            put(name, checks.int_sequence(name, getattr(self, name), 1, allow_empty=False))
+        for name in ("train_layout", "test_layout"):
+            if getattr(self, name) not in LAYOUT_NAMES:
+                raise ValueError(f"{name} must be one of {LAYOUT_NAMES}, got {getattr(self, name)!r}")
         if self.reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
         if not isinstance(self.drive_study, (bool, np.bool_)):
             raise ValueError(f"drive_study must be True or False, got {self.drive_study!r}")
-        if isinstance(self.curve_points, bool) or not isinstance(self.curve_points, (int, np.integer)) \
-                or not 0 <= self.curve_points <= self.iterations:
-            raise ValueError(f"curve_points must be an integer in 0..iterations ({self.iterations}), "
-                             f"got {self.curve_points!r}")
+        put("drive_study", bool(self.drive_study))
+        put("curve_points", checks.integer("curve_points", self.curve_points, 0, self.iterations))
+        put("world_options", parse_world_options(self.world_options))
+        if any(name == "reward" for name, _ in self.world_options):
+            raise ValueError("set the reward with ReproduceConfig.reward (--reward), not as a world option")
+        # every World the runs build, checked now rather than in each worker after hours of training
+        study = ("progress",) if self.drive_study and self.reward != "progress" else ()
+        for reward in (self.reward,) + study:
+            try:
+                check_world_options(dict(self.world_options, reward=reward))
+            except ValueError as exc:
+                study = " in the drive study (drive_study=False leaves it out)" if reward != self.reward else ""
+                raise ValueError(f"world_options {dict(self.world_options)} with reward {reward!r}{study}: "
+                                 f"{exc}") from None
         bad = [s for s in self.sensors if s not in (3, 5, 7)]
         if bad:
             raise ValueError(f"sensors must be chosen from 3, 5, 7, got {self.sensors!r}")

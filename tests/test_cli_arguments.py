@@ -73,3 +73,49 @@ def test_reproduce_retrains_an_unreadable_cache_entry_with_a_warning(tmp_path, d
     assert json.loads(record.read_text())["key"] == key and len(results) == 2
     if damage != "record without its model":
         assert any(f"warning: cached run {key} is unreadable" in line for line in lines), lines
+
+
+@pytest.mark.parametrize("kind", ["mlpq", "qtable"])
+def test_eval_of_a_nan_model_fails_naming_the_weights(tmp_path, kind):
+    # before: a NaN network acted as action 0 and 'qavoid eval' scored it F1 0.9882
+    import numpy as np
+
+    from qavoid.mlpq import MLPQ
+    from qavoid.qtable import QTable
+    from qavoid.world import World
+
+    world = World(sensors=3, seed=0)
+    agent = MLPQ.for_world(world, hidden=(8,), seed=0) if kind == "mlpq" else QTable.for_world(world, seed=0)
+    weights = agent.online.params[0] if kind == "mlpq" else agent.q
+    weights[0, 0] = np.nan
+    path = tmp_path / "nan.npz"
+    agent.save(path)
+    result, _ = run("eval", path, "--steps", 100)
+    assert result.returncode == 1 and "F1" not in result.stdout, result.stdout
+    [line] = result.stderr.strip().splitlines()
+    what = "weights 'online.0'" if kind == "mlpq" else "state['q']"
+    assert line == (f"qavoid eval: error: file {str(path)!r}: {what} must be finite, got nan at flat index 0 "
+                    "(1 non-finite value(s))"), line
+
+
+# 10 million iterations x 3 seeds would take days: an answer within seconds means nothing was trained
+@pytest.mark.parametrize("args, code, message", [
+    (("--reward", "speed"), 2, "argument --reward: invalid choice: 'speed' (choose from 'paper', 'progress')"),
+    (("--curve-points", "-1"), 1, "curve_points must be an integer in 0..10000000, got -1"),
+    (("--curve-points", "x"), 2, "argument --curve-points: invalid int value: 'x'"),
+    (("--drive-study", "maybe"), 2, "argument --drive-study: expected true or false, got 'maybe'"),
+    (("--world-option", "reward=progress"), 1, "set the reward with ReproduceConfig.reward (--reward)"),
+    (("--world-option", "reward_reverse=0"), 1, "with reward 'progress' in the drive study"),
+    (("--world-option", "max_steps=0"), 1, "option max_steps must be an integer >= 1, got 0"),
+    (("--train-layout", "town"), 2, "argument --train-layout: invalid choice: 'town'"),
+])
+def test_reproduce_refuses_bad_drive_study_settings_before_training(tmp_path, args, code, message):
+    result, seconds = run("reproduce", "--iterations", 10_000_000, "--out", tmp_path / "r", *args)
+    assert result.returncode == code and message in result.stderr, result.stderr
+    assert seconds < 30 and not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("command", [("train", "--out", "m.npz"), ("eval", "m.npz"), ("render", "--policy", "random")])
+def test_every_command_refuses_an_unknown_reward_as_a_usage_error(command):
+    result, _ = run(*command, "--reward", "speed")
+    assert result.returncode == 2 and "argument --reward: invalid choice: 'speed'" in result.stderr, result.stderr

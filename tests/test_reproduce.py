@@ -86,10 +86,33 @@ def test_cache_key_includes_the_agents_full_default_hyperparameters():
     assert {"alpha", "gamma", "epsilon", "bins"} <= set(q)
 
 
-@pytest.mark.parametrize("bad", [dict(sensors=(4,)), dict(iterations=0), dict(batch_sizes=()),
-                                 dict(table2_batch_size=64)])
-def test_config_rejects_bad_settings(bad):
-    with pytest.raises(ValueError):
+@pytest.mark.parametrize("bad, message", [
+    (dict(sensors=(4,)), r"sensors must be chosen from 3, 5, 7, got \(4,\)"),
+    (dict(iterations=0), "iterations must be an integer >= 1, got 0"),
+    (dict(seeds=True), "seeds must be an integer >= 1, got True"),
+    (dict(batch_sizes=()), r"batch_sizes must be a non-empty sequence of integers >= 1, got \(\)"),
+    (dict(hidden=(256, 0)), r"hidden\[1\] must be an integer >= 1, got 0"),
+    (dict(table2_batch_size=64), "table2_batch_size 64 and table2_buffer_size 50000 must be in"),
+    (dict(eval_seed=-1), "eval_seed must be an integer >= 0, got -1"),
+    (dict(train_layout="town"), r"train_layout must be one of \('train', 'test', 'random'\), got 'town'"),
+    (dict(test_layout=None), "test_layout must be one of"),
+    (dict(reward="Paper"), r"reward must be one of \('paper', 'progress'\), got 'Paper'"),
+    (dict(drive_study="no"), "drive_study must be True or False, got 'no'"),
+    (dict(curve_points=-1), r"curve_points must be an integer in 0\.\.100000, got -1"),
+    (dict(iterations=10, curve_points=11), r"curve_points must be an integer in 0\.\.10, got 11"),
+    (dict(curve_points=2.5), "curve_points must be an integer in 0..100000, got float 2.5"),
+    (dict(world_options=("max_steps=-5",)), "world_options {'max_steps': -5} with reward 'paper': option "
+                                             "max_steps must be an integer >= 1, got -5"),
+    (dict(world_options=("max_steps=10",), reward="progress"), None),  # the same options, fine
+    (dict(world_options=("reward_reverse=0",)), "with reward 'progress' in the drive study "
+                                                 r"\(drive_study=False leaves it out\): option reward_reverse"),
+    (dict(world_options=("reward_reverse=0",), drive_study=False), None),
+])
+def test_config_rejects_bad_settings_naming_the_field(bad, message):
+    if message is None:
+        rp.ReproduceConfig(**bad)
+        return
+    with pytest.raises(ValueError, match=message):
         rp.ReproduceConfig(**bad)
 
 
