@@ -75,10 +75,7 @@ class Report:
 
     def __post_init__(self):
         for name in ("steps", "tp", "fp", "fn", "reverse_steps", "truncations", "cells_visited"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise ValueError(f"Report.{name} must be an integer >= 0, got {v!r}")
-            setattr(self, name, int(v))
+            setattr(self, name, checks.integer(f"Report.{name}", getattr(self, name), 0))
         if self.tp + self.fp + self.fn != self.steps:
             raise ValueError(f"Report counts must add up: tp + fp + fn = {self.tp} + {self.fp} + "
                              f"{self.fn} = {self.tp + self.fp + self.fn}, but steps = {self.steps}")

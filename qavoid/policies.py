@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from qavoid import checks
 from qavoid.world import Action
 
 
@@ -36,11 +37,8 @@ class _SensorPolicy:
         if angles.ndim != 1 or len(angles) == 0 or not np.all(np.isfinite(angles)):
             raise ValueError(f"sensor_angles must be a non-empty 1-D sequence of finite angles in radians, "
                              f"got {sensor_angles!r}")
-        if isinstance(max_range, bool) or not isinstance(max_range, (int, float, np.integer, np.floating)) \
-                or not math.isfinite(max_range) or max_range <= 0:
-            raise ValueError(f"max_range must be a positive number of metres, got {max_range!r}")
         self.sensor_angles = angles
-        self.max_range = float(max_range)
+        self.max_range = checks.positive("max_range", max_range)  # metres
         self.obs_dim = len(angles)
 
     @classmethod

@@ -411,9 +411,9 @@ def run_grid(config, out_dir, jobs=None, log=print):
     receives one progress line per finished run. ``stats`` holds ``total``, ``cached``,
     ``trained``, ``failed`` (a list of messages) and ``wall_s``.
     """
-    jobs = (os.cpu_count() or 1) if jobs is None else jobs
-    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
-        raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
+    from qavoid import checks
+
+    jobs = checks.integer("jobs", (os.cpu_count() or 1) if jobs is None else jobs, 1)
     runs_dir = os.path.join(out_dir, "runs")
     os.makedirs(runs_dir, exist_ok=True)
     specs = config.runs()

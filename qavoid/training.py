@@ -175,8 +175,8 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     if progress is None:
         progress = iterations >= 20_000
     if curve_every is not None:
-        if isinstance(curve_every, bool) or not isinstance(curve_every, (int, np.integer)) or curve_every < 1 \
-                or curve_every % n_cars:
+        curve_every = checks.integer("curve_every", curve_every, 1)
+        if curve_every % n_cars:
             raise ValueError(f"curve_every must be None or a positive multiple of n_cars={n_cars}, "
                              f"got {curve_every!r}")
         if curve_world is None or hasattr(curve_world, "n_cars") or not hasattr(curve_world, "step"):
