@@ -197,6 +197,10 @@ def cmd_render(args):
         _check_display()
     if args.gif:
         _check_output_file(args.gif, "--gif")
+    if args.png_dir:
+        if os.path.exists(args.png_dir) and not os.path.isdir(args.png_dir):
+            raise ValueError(f"--png-dir {args.png_dir!r} is a file; give a directory to write the frames into")
+        os.makedirs(args.png_dir, exist_ok=True)
     if args.model is not None:
         agent = load_agent(args.model)
         sensors = model_sensors(agent)
@@ -226,7 +230,6 @@ def cmd_render(args):
             save_gif(frames, args.gif, fps=args.fps)
             print(f"wrote {args.gif} ({len(frames)} frames)")
         if args.png_dir:
-            os.makedirs(args.png_dir, exist_ok=True)
             for i, frame in enumerate(frames):
                 save_png(frame, os.path.join(args.png_dir, f"frame_{i:04d}.png"))
             print(f"wrote {len(frames)} PNG frames to {args.png_dir}")

@@ -52,7 +52,8 @@ def test_render_window_without_a_display_fails_before_driving():
 
 def _tiny_grid():
     return rp.ReproduceConfig(iterations=200, seeds=1, sensors=(3,), batch_sizes=(40,), buffer_sizes=(10_000,),
-                              table2_batch_size=40, table2_buffer_size=10_000, eval_steps=50, gif_steps=5)
+                              table2_batch_size=40, table2_buffer_size=10_000, eval_steps=50, gif_steps=5,
+                              drive_study=False, curve_points=0)
 
 
 @pytest.mark.parametrize("damage", ["corrupt model", "empty record", "record without its model"])
@@ -119,3 +120,11 @@ def test_reproduce_refuses_bad_drive_study_settings_before_training(tmp_path, ar
 def test_every_command_refuses_an_unknown_reward_as_a_usage_error(command):
     result, _ = run(*command, "--reward", "speed")
     assert result.returncode == 2 and "argument --reward: invalid choice: 'speed'" in result.stderr, result.stderr
+
+
+def test_render_refuses_a_png_dir_that_is_a_file_before_driving(tmp_path):
+    taken = tmp_path / "frames"
+    taken.write_text("not a directory")
+    result, seconds = run("render", "--policy", "random", "--steps", 1_000_000, "--png-dir", taken)
+    assert result.returncode == 1 and "--png-dir" in result.stderr and "is a file" in result.stderr, result.stderr
+    assert seconds < 30 and taken.read_text() == "not a directory"
