@@ -112,7 +112,7 @@ def observation(name, value, obs_dim, batch=False):
     if x.dtype.kind not in "fiub" or x.ndim != len(want) or x.shape[-1] != obs_dim:
         raise ValueError(f"{name} must be a number array of shape {_shape_text(want)}, got "
                          f"dtype {x.dtype} with shape {x.shape}")
-    if x.dtype.kind == "f" and not np.isfinite(x).all():
+    if x.dtype.kind == "f" and not _all_finite(x):
         raise ValueError(f"{name} must be finite, got {_first_bad(x)} in {name}")
     return x
 
@@ -123,9 +123,21 @@ def finite_numbers(name, value, shape=None):
     if x.dtype.kind not in "fiub" or (shape is not None and x.shape != tuple(shape)):
         want = "numbers" + ("" if shape is None else f" of shape {tuple(shape)}")
         raise ValueError(f"{name} must be {want}, got dtype {x.dtype} with shape {x.shape}")
-    if x.dtype.kind == "f" and not np.isfinite(x).all():
+    if x.dtype.kind == "f" and not _all_finite(x):
         raise ValueError(f"{name} must be finite, got {_first_bad(x)}")
     return x
+
+
+def _all_finite(x):
+    """True when every entry of the float array ``x`` is finite.
+
+    The sum of squares is finite exactly when every entry is, unless the squares overflow
+    (entries beyond about 1e19 in float32, where numpy also warns of the overflow): one dot
+    product (about 1 us, a third of ``np.isfinite(x).all()`` on an observation) decides the
+    common case, ``np.isfinite`` the rare rest.
+    """
+    flat = x.reshape(-1)
+    return math.isfinite(float(flat.dot(flat))) or bool(np.isfinite(flat).all())
 
 
 def int_sequence(name, value, low=1, allow_empty=True):

@@ -171,3 +171,21 @@ def test_checks_name_the_argument_the_value_and_what_is_accepted():
     assert checks.integer("n", np.int32(3), 1) == 3 and type(checks.integer("n", np.int32(3))) is int
     assert checks.int_sequence("hidden", [4, np.int64(8)]) == (4, 8)
     assert checks.action("a", np.array(3), 4) == 3
+
+
+def test_the_fast_finite_check_agrees_with_isfinite_on_every_kind_of_entry():
+    # checks.observation tests finiteness with one dot product; brute force: np.isfinite
+    rng = np.random.default_rng(0)
+    specials = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-300, 1e200, -1e200, 3e38, 1.0])
+    for dtype in (np.float16, np.float32, np.float64):
+        for _ in range(300):
+            x = rng.choice(specials, size=int(rng.integers(1, 9))).astype(dtype) if rng.random() < 0.7 else \
+                rng.standard_normal(int(rng.integers(1, 9))).astype(dtype)
+            with np.errstate(over="ignore"):  # squares of 1e200 overflow; the check then asks isfinite
+                expect = bool(np.isfinite(x).all())
+                try:
+                    checks.observation("obs", x, len(x))
+                    got = True
+                except ValueError:
+                    got = False
+            assert got == expect, x
