@@ -109,19 +109,28 @@ def fig4(results, config, path, window_bins=20):
     return path
 
 
-def drive_frames(agent, world, steps, seed=None):
+def drive_frames(agent, world, steps, seed=None, hud=False):
     """Frames of ``agent``'s greedy policy driving ``world`` (render_mode "rgb_array") for ``steps`` steps.
 
     The car restarts after a crash or truncation, as in evaluation. Returns a list of
-    ``steps + 1`` (H, W, 3) uint8 frames (the start, then one per step).
+    ``steps + 1`` (H, W, 3) uint8 frames (the start, then one per step). ``hud=True`` writes a
+    :class:`qavoid.render.Hud` (step, action, reward, return, crashes, readings) on each frame.
     """
+    from qavoid.render import Hud
+
+    board = Hud() if hud else None
     obs, _ = world.reset(seed=seed)
-    frames = [world.render()]
+    frames = [world.render(hud=board)]
     for _ in range(steps):
-        obs, _, terminated, truncated, _ = world.step(agent.act(obs, explore=False))
-        frames.append(world.render())
+        action = agent.act(obs, explore=False)
+        obs, reward, terminated, truncated, _ = world.step(action)
+        if board is not None:
+            board.record(action, reward, terminated)
+        frames.append(world.render(hud=board))
         if terminated or truncated:
             obs, _ = world.reset()
+            if board is not None:
+                board.new_episode()
     return frames
 
 
@@ -151,24 +160,32 @@ def model_sensors(agent):
     return int(agent.obs_dim)
 
 
+# The GIF's camera: a 60 m square around the car at 6 px/m (360 x 360 px), where the 4.5 m car
+# is 27 px long; the whole test town at that scale would be 1,120 px wide.
+GIF_VIEW_M, GIF_PX_PER_M = 60.0, 6.0
+
+
 def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
     """GIF and ``n_png`` PNG frames of the run ``best`` (a cached result) driving the test layout.
 
-    Returns the list of PNG paths written. The GIF holds every other step at half size to
-    stay small; the PNGs are full size.
+    Returns the list of PNG paths written. The frames follow the car (``GIF_VIEW_M``) and carry
+    the HUD. The GIF keeps every step's frame at 10 frames/s, the World's real time: a GIF of
+    every k-th step would hide any motion that repeats every k steps (a car rocking
+    FORWARD-REVERSE repeats every 2, and looked parked in a GIF of every other step).
     """
     from qavoid.render import save_gif, save_png
     from qavoid.world import World
 
     agent = load_agent(os.path.join(out_dir, "runs", best["model"]))
     spec = best["spec"]
+    options = dict(dict(spec.get("world_options", {})), view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M)
     world = World(layout=spec["test_layout"], sensors=spec["sensors"], seed=spec["eval_seed"],
-                  render_mode="rgb_array", **spec.get("world_options", {}))
+                  render_mode="rgb_array", **options)
     try:
-        frames = drive_frames(agent, world, config.gif_steps)
+        frames = drive_frames(agent, world, config.gif_steps, hud=True)
     finally:
         world.close()
-    save_gif([f[::2, ::2] for f in frames[::2]], gif_path, fps=5)
+    save_gif(frames, gif_path, fps=10)
     os.makedirs(frames_dir, exist_ok=True)
     for old in os.listdir(frames_dir):
         if old.startswith("frame_") and old.endswith(".png"):

@@ -4,9 +4,17 @@ The colours are the paper's (Figs. 3 and 5): a blue car, red static obstacles, a
 roundabout and black road borders; the sensor rays are drawn in orange, ending where they
 hit. Drawing happens on a plain ``pygame.Surface``, which needs no display; only
 ``window=True`` (the World's ``render_mode="human"``) opens one.
+
+Two things make a frame readable at a glance. A :class:`Hud` (heads-up display) writes the
+step, the action, the reward, the return so far, the crashes so far and the sensor readings
+in metres onto the frame (the readings also at the end of each ray). A follow camera
+(``view_m``) shows a square of the town around the car, at a scale where car and rays are
+big enough to see, instead of the whole town.
 """
 
+import math
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -17,6 +25,65 @@ OBSTACLE = (220, 30, 30)       # parked cars, bins
 ROUNDABOUT = (40, 170, 60)     # the island
 CAR = (30, 80, 230)            # the learning car
 RAY = (255, 150, 0)
+HUD_TEXT = (0, 0, 0)
+HUD_BOX = (255, 255, 255, 200)  # white, slightly see-through, so the town shows under it
+RAY_LABEL = (150, 75, 0)       # a darker orange than the rays, readable on white
+
+ACTION_NAMES = ("FORWARD", "REVERSE", "LEFT", "RIGHT")  # qavoid.world.Action, by value
+
+
+def check_view_m(view_m):
+    """``view_m`` as a float (or None): the follow camera's view width in metres, > 0."""
+    if view_m is None:
+        return None
+    if isinstance(view_m, bool) or not isinstance(view_m, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(view_m) or view_m <= 0:
+        raise ValueError(f"option view_m must be None (the whole town) or a positive number of metres, "
+                         f"got {view_m!r}")
+    return float(view_m)
+
+
+@dataclass
+class Hud:
+    """What the heads-up display shows; the drive loop keeps it up to date.
+
+    ``step``: steps driven since the start (all episodes); ``episode``: 1 for the first;
+    ``action``: the last action (int, None before the first step); ``reward``: its reward;
+    ``episode_return``: sum of this episode's rewards; ``crashes``: crashes since the start;
+    ``title``: an optional first line (a model's name, "paused", ...).
+    """
+
+    step: int = 0
+    episode: int = 1
+    action: int = None
+    reward: float = None
+    episode_return: float = 0.0
+    crashes: int = 0
+    title: str = ""
+
+    def record(self, action, reward, terminated):
+        """Count one step: its action (int), reward and whether it crashed (``terminated``)."""
+        self.step += 1
+        self.action = int(action)
+        self.reward = float(reward)
+        self.episode_return += float(reward)
+        self.crashes += bool(terminated)
+
+    def new_episode(self):
+        """The car restarted (after a crash or a truncation): the return starts again from 0."""
+        self.episode += 1
+        self.episode_return = 0.0
+
+    def lines(self, distances_m):
+        """The HUD's text lines for sensor readings ``distances_m`` (S,) in metres."""
+        action = "-" if self.action is None else ACTION_NAMES[self.action]
+        reward = "-" if self.reward is None else f"{self.reward:+g}"
+        readings = " ".join(f"{d:.1f}" for d in distances_m)
+        out = [self.title] if self.title else []
+        return out + [f"step {self.step}   episode {self.episode}",
+                      f"action {action}   reward {reward}",
+                      f"return {self.episode_return:g}   crashes {self.crashes}",
+                      f"sensors (m, right to left): {readings}"]
 
 
 def _pygame():
@@ -33,24 +100,37 @@ class Renderer:
 
     ``draw(poses (N, 3), sensor_angles (S,), distances (N, S), car_length, car_width)``
     returns an (H, W, 3) uint8 array, or None with ``window=True`` (it shows the frame).
+
+    ``view_m``: None draws the whole town; a number of metres makes a follow camera, a
+    ``view_m`` x ``view_m`` square of the town around the first car (``size`` is then the
+    view's; past the town's edge it shows block grey). The camera moves only when the car leaves the middle third of the view, so a car
+    that rocks on the spot visibly rocks, and a car that drives is kept in sight.
     """
 
-    def __init__(self, layout, px_per_m=4.0, window=False, fps=10, margin_m=3.0):
+    def __init__(self, layout, px_per_m=4.0, window=False, fps=10, margin_m=3.0, view_m=None):
         self.pygame = pg = _pygame()
         self.layout = layout
         self.scale = float(px_per_m)
         x0, y0, x1, y1 = layout.bounds
         self.origin = (x0 - margin_m, y1 + margin_m)  # world point at the top-left pixel
-        self.size = (int(round((x1 - x0 + 2 * margin_m) * self.scale)),
-                     int(round((y1 - y0 + 2 * margin_m) * self.scale)))
+        self.town_size = (int(round((x1 - x0 + 2 * margin_m) * self.scale)),
+                          int(round((y1 - y0 + 2 * margin_m) * self.scale)))
+        view_m = check_view_m(view_m)
+        side = self.town_size if view_m is None else (max(1, int(round(view_m * self.scale))),) * 2
+        self.size = tuple(side)
+        self.camera = None  # top-left pixel of the view in the town surface; set by the first draw
         self.window = window
         self.fps = fps
+        pg.font.init()  # pygame's own default font ships with pygame: no system font needed
+        self.font = pg.font.Font(None, 18)
+        self.small_font = pg.font.Font(None, 15)
         if window:
             pg.display.init()
             self.screen = pg.display.set_mode(self.size)
             pg.display.set_caption(f"qavoid - {layout.name}")
             self.clock = pg.time.Clock()
-        self.surface = pg.Surface(self.size)
+        self.surface = pg.Surface(self.town_size)
+        self.view = None if view_m is None else pg.Surface(self.size)
         self.background = self._static()
 
     def px(self, points):
@@ -64,7 +144,7 @@ class Renderer:
     def _static(self):
         """The town without cars, drawn once."""
         pg = self.pygame
-        surf = pg.Surface(self.size)
+        surf = pg.Surface(self.town_size)
         surf.fill(BACKGROUND)
         width = max(1, int(round(0.25 * self.scale)))
         for block in self.layout.blocks:
@@ -94,51 +174,107 @@ class Renderer:
                                max(2, int(round(r * self.scale))))
         return surf
 
-    def draw(self, poses, sensor_angles, distances, car_length, car_width):
+    def draw(self, poses, sensor_angles, distances, car_length, car_width, hud=None):
         """Draw the town with N cars and their sensor rays; return the frame, or show it.
 
         ``poses`` (N, 3) float: ``x_m, y_m, heading_rad`` of each car's centre.
         ``sensor_angles`` (S,) float array: ray angles in radians relative to the heading.
         ``distances`` (N, S) float: length in metres of each ray, measured from the middle of the
         car's front bumper (where the rays are drawn from). ``car_length`` and ``car_width`` are
-        in metres.
+        in metres. ``hud``: a :class:`Hud` to write on the frame (about the first car), or None.
 
         Returns an (H, W, 3) uint8 RGB array (``(W, H) == self.size``), or None when the renderer
         has a window: then the frame is shown and the call waits to keep to ``fps`` frames/s.
         """
         pg = self.pygame
+        view = self.draw_surface(poses, sensor_angles, distances, car_length, car_width, hud)
+        if self.window:
+            self.screen.blit(view, (0, 0))
+            pg.event.pump()
+            pg.display.flip()
+            self.clock.tick(self.fps)
+            return None
+        return surface_to_array(pg, view)
+
+    def draw_surface(self, poses, sensor_angles, distances, car_length, car_width, hud=None):
+        """As :meth:`draw`, but return the frame as a ``pygame.Surface`` of ``self.size`` (valid
+        until the next call), for a caller that puts it in a window of its own."""
+        pg = self.pygame
         surf = self.surface
         surf.blit(self.background, (0, 0))
+        poses = np.asarray(poses, dtype=np.float64)
+        distances = np.asarray(distances, dtype=np.float64)
         hl, hw = car_length / 2, car_width / 2
         local = np.array([[hl, hw], [-hl, hw], [-hl, -hw], [hl, -hw]])
-        for (x, y, h), dist in zip(poses, distances):
+        for i, ((x, y, h), dist) in enumerate(zip(poses, distances)):
             c, s = np.cos(h), np.sin(h)
             corners = local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
             front = np.array([x + hl * c, y + hl * s])
             ends = front + dist[:, None] * np.stack([np.cos(h + sensor_angles),
                                                      np.sin(h + sensor_angles)], axis=1)
             f = tuple(self.px(front))
+            width = 2 if self.scale >= 6 else 1
             for e in self.px(ends):
-                pg.draw.line(surf, RAY, f, tuple(e), 1)
-                pg.draw.circle(surf, RAY, tuple(e), 2)
+                pg.draw.line(surf, RAY, f, tuple(e), width)
+                pg.draw.circle(surf, RAY, tuple(e), width + 1)
+            if hud is not None and i == 0:
+                for d, e in zip(dist, self.px(ends)):
+                    label = self.small_font.render(f"{d:.1f}", True, RAY_LABEL)
+                    surf.blit(label, (e[0] + 3, e[1] - label.get_height() // 2))
             pg.draw.polygon(surf, CAR, [tuple(p) for p in self.px(corners)])
             # a white windscreen mark shows which way the car faces
             pg.draw.line(surf, BACKGROUND, tuple(self.px(front - 1.2 * np.array([c, s]) + hw * 0.7 * np.array([-s, c]))),
                          tuple(self.px(front - 1.2 * np.array([c, s]) - hw * 0.7 * np.array([-s, c]))), 2)
-        if self.window:
-            self.screen.blit(surf, (0, 0))
-            pg.event.pump()
-            pg.display.flip()
-            self.clock.tick(self.fps)
-            return None
-        # surfarray gives (W, H, 3); frames are (H, W, 3)
-        return np.ascontiguousarray(pg.surfarray.array3d(surf).transpose(1, 0, 2))
+        if self.view is None:
+            view = surf
+        else:
+            # the view may reach past the town's edge: what lies outside is drawn as a block
+            view = self.view
+            view.fill(BLOCK_FILL)
+            cx, cy = self._follow(poses[0, :2])
+            view.blit(surf, (-cx, -cy))
+        if hud is not None:
+            self._draw_hud(view, hud.lines(distances[0]))
+        return view
+
+    def _follow(self, xy):
+        """Top-left pixel of the follow camera's view for a car at ``xy`` metres (moves the camera)."""
+        car = self.px(xy)
+        size = np.array(self.size)
+        if self.camera is None:
+            cam = car - size // 2
+        else:
+            # a dead zone: the camera keeps still while the car is in the middle third of the view
+            lo, hi = self.camera + size // 3, self.camera + size - size // 3
+            cam = self.camera + np.minimum(car - lo, 0) + np.maximum(car - hi, 0)
+        self.camera = cam
+        return int(cam[0]), int(cam[1])
+
+    def _draw_hud(self, surf, lines):
+        """Write ``lines`` in a box at the top-left corner of ``surf``."""
+        pg = self.pygame
+        texts = [self.font.render(t, True, HUD_TEXT) for t in lines]
+        pad, gap = 4, 2
+        w = max(t.get_width() for t in texts) + 2 * pad
+        h = sum(t.get_height() + gap for t in texts) + 2 * pad - gap
+        box = pg.Surface((w, h), pg.SRCALPHA)
+        box.fill(HUD_BOX)
+        surf.blit(box, (0, 0))
+        y = pad
+        for t in texts:
+            surf.blit(t, (pad, y))
+            y += t.get_height() + gap
 
     def close(self):
         """Close the window if one is open (later ``draw`` calls return arrays); safe to call twice."""
         if self.window:
             self.pygame.display.quit()
             self.window = False
+
+
+def surface_to_array(pg, surf):
+    """A pygame Surface as an (H, W, 3) uint8 RGB array (surfarray gives (W, H, 3))."""
+    return np.ascontiguousarray(pg.surfarray.array3d(surf).transpose(1, 0, 2))
 
 
 def save_png(frame, path):
@@ -152,7 +288,13 @@ def save_png(frame, path):
 
 
 def save_gif(frames, path, fps=10):
-    """Write a list of (H, W, 3) uint8 frames to an animated GIF (Pillow, which matplotlib brings)."""
+    """Write a list of (H, W, 3) uint8 frames to an animated GIF (Pillow, which matplotlib brings).
+
+    Every frame given is kept, each shown for ``1 / fps`` s. To show motion truthfully, pass
+    every step's frame (at the World's 10 steps/s, ``fps=10`` is real time): keeping only every
+    k-th step hides any motion that repeats every k steps, so a car that rocks FORWARD-REVERSE
+    (period 2) looks frozen in a GIF of every other step.
+    """
     try:
         from PIL import Image
     except ImportError as exc:  # pragma: no cover

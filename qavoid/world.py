@@ -48,6 +48,7 @@ DEFAULT_OPTIONS = {
     "car_width": 1.8,       # m
     "layout_seed": None,    # seed of the town for layout="random"
     "px_per_m": 4.0,        # rendering scale
+    "view_m": None,         # rendering: None draws the whole town, a width in m follows the car
 }
 
 REWARD_STEP = 5.0       # every step without a crash (paper, section 3)
@@ -116,6 +117,9 @@ def _check_options(options):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ValueError(f"option {name} must be an integer >= 1, got {v!r}")
         opts[name] = int(v)
+    from qavoid.render import check_view_m  # numpy only: render imports pygame lazily
+
+    opts["view_m"] = check_view_m(opts["view_m"])
     return opts
 
 
@@ -235,15 +239,15 @@ class _Town:
             raise TypeError(f"seed must be None or a non-negative int, got {seed!r}")
 
     # -- drawing --------------------------------------------------------------------------
-    def _draw(self, poses, distances):
+    def _draw(self, poses, distances, hud=None):
         from qavoid.render import Renderer
 
         if self._renderer is None:
             self._renderer = Renderer(self.layout, self.options["px_per_m"],
                                       window=self.render_mode == "human",
-                                      fps=self.metadata["render_fps"])
+                                      fps=self.metadata["render_fps"], view_m=self.options["view_m"])
         return self._renderer.draw(poses, self.sensor_angles, distances,
-                                   self.car_length, self.car_width)
+                                   self.car_length, self.car_width, hud=hud)
 
     def close(self):
         """Release the renderer (and close its window in "human" mode)."""
@@ -455,17 +459,19 @@ class World(_Town):
         cone = h + np.radians([[-7.5, 0.0, 7.5]])
         return float(self.scene.cast(origin, cone).min())
 
-    def render(self):
+    def render(self, hud=None):
         """Draw the town, the car and its sensor rays.
 
         ``render_mode="rgb_array"``: returns an (H, W, 3) uint8 frame, drawn off-screen (no
         display needed). ``"human"``: shows it in a pygame window and returns None.
+        ``hud``: a :class:`qavoid.render.Hud` to write on the frame (step, action, reward,
+        return, crashes, the readings in metres), or None for none.
         """
         if self.render_mode is None:
             raise RuntimeError('render() needs render_mode="rgb_array" or "human" when the World is made')
         if self._pose is None:
             raise RuntimeError("call reset() before render()")
-        return self._draw(np.array([self._pose]), self._distances[None, :])
+        return self._draw(np.array([self._pose]), self._distances[None, :], hud)
 
 
 class BatchWorld(_Town):

@@ -1,0 +1,117 @@
+"""The heads-up display, the follow camera and GIFs that show motion (off-screen, pygame dummy driver)."""
+import numpy as np
+import pytest
+
+from qavoid.figures import drive_frames
+from qavoid.render import Hud, Renderer, save_gif
+from qavoid.world import Action, World
+
+
+class Rocking:
+    """FORWARD, REVERSE, FORWARD, ...: the paper reward's hack, a motion of period 2."""
+
+    def __init__(self):
+        self.n = 0
+
+    def act(self, obs, explore=False):
+        self.n += 1
+        return int(Action.FORWARD if self.n % 2 else Action.REVERSE)
+
+
+def car_centroid(frame):
+    """Mean (row, col) of the car's blue pixels (CAR = (30, 80, 230), after GIF quantisation)."""
+    f = frame.astype(int)
+    blue = (f[..., 2] > 170) & (f[..., 0] < 90) & (f[..., 1] < 140)
+    assert blue.sum() > 20, "no car in the frame"
+    rows, cols = np.nonzero(blue)
+    return np.array([rows.mean(), cols.mean()])
+
+
+def read_gif(path):
+    from PIL import Image, ImageSequence
+
+    with Image.open(path) as im:
+        return [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]
+
+
+def test_hud_lines_count_steps_return_and_crashes_as_recorded():
+    hud = Hud(title="agent")
+    hud.record(Action.FORWARD, 5.0, False)
+    hud.record(Action.LEFT, -500.0, True)
+    hud.new_episode()
+    hud.record(Action.REVERSE, 5.0, False)
+    assert hud.lines([1.25, 30.0, 0.04]) == [
+        "agent",
+        "step 3   episode 2",
+        "action REVERSE   reward +5",
+        "return 5   crashes 1",
+        "sensors (m, right to left): 1.2 30.0 0.0",
+    ]
+    assert Hud().lines([2.0])[1] == "action -   reward -"
+
+
+def test_rocking_gif_moves_the_car_and_changes_the_hud_on_every_frame(tmp_path):
+    world = World(layout="test", sensors=5, seed=1, render_mode="rgb_array")
+    frames = drive_frames(Rocking(), world, 6, hud=True)
+    save_gif(frames, tmp_path / "rock.gif", fps=10)
+    gif = read_gif(tmp_path / "rock.gif")
+    # every step is a frame: rocking (period 2) is not sampled away
+    assert len(gif) == 7
+    centres = [car_centroid(f) for f in gif]
+    for a, b in zip(centres, centres[1:]):
+        # the car moves 1 m = 4 px a step at 4 px/m: forward, back, forward, ...
+        assert 2.0 < np.hypot(*(a - b)) < 6.0
+    # the car comes back: frames 1 and 3 (both after a FORWARD) show it in the same place
+    assert np.hypot(*(centres[1] - centres[3])) < 1.0
+    hud_box = (slice(0, 60), slice(0, 200))  # the HUD's top-left box (step and return lines)
+    for a, b in zip(gif, gif[1:]):
+        assert np.any(a[hud_box] != b[hud_box])
+
+
+def test_follow_camera_keeps_a_driving_car_in_view_and_shows_rocking_as_motion():
+    world = World(layout="test", sensors=7, seed=1, render_mode="rgb_array", view_m=60, px_per_m=6)
+    frames = drive_frames(Rocking(), world, 4)
+    assert frames[0].shape == (360, 360, 3)
+    centres = [car_centroid(f) for f in frames]
+    # the camera's dead zone holds it still, so the car itself moves 6 px a step in the picture
+    for a, b in zip(centres, centres[1:]):
+        assert 4.0 < np.hypot(*(a - b)) < 8.0
+    world.close()
+
+    world = World(layout="test", sensors=7, seed=1, render_mode="rgb_array", view_m=60, px_per_m=6)
+    world.reset()
+    x0, y0, _ = world.pose
+    for _ in range(40):  # 40 m, down the road and round a corner, with the camera following
+        _, _, terminated, _, _ = world.step(Action.FORWARD if world.front_distance_m() > 8 else Action.LEFT)
+        frame = world.render()
+        r, c = car_centroid(frame)
+        assert 360 / 3 - 15 <= r <= 2 * 360 / 3 + 15 and 360 / 3 - 15 <= c <= 2 * 360 / 3 + 15
+        if terminated:
+            break
+    assert np.hypot(world.pose[0] - x0, world.pose[1] - y0) > 20  # it went well past one view third
+    world.close()
+
+
+def test_renderer_draws_the_same_town_with_and_without_hud_outside_its_box():
+    world = World(layout="train", sensors=3, seed=0, render_mode="rgb_array")
+    world.reset()
+    plain, with_hud = world.render(), world.render(hud=Hud())
+    assert plain.shape == with_hud.shape
+    differs = np.any(plain != with_hud, axis=2)
+    # mostly the HUD box at the top-left; the rest are the three ray labels by the ray ends
+    assert differs.sum() > 1000
+    assert differs[:70, :260].sum() > 0.7 * differs.sum()
+
+
+@pytest.mark.parametrize("bad", [0, -5.0, float("nan"), "60", True])
+def test_view_m_must_be_none_or_a_positive_number(bad):
+    with pytest.raises(ValueError, match="view_m"):
+        World(layout="test", view_m=bad)
+
+
+def test_renderer_view_size_is_view_m_times_scale():
+    world = World(layout="test", sensors=3, seed=0)
+    r = Renderer(world.layout, px_per_m=5, view_m=30)
+    assert r.size == (150, 150)
+    # the whole test town, (-3.5, -3.5)-(183.5, 113.5) m, with a 3 m margin each side
+    assert Renderer(world.layout, px_per_m=4).size == (round(193 * 4), round(123 * 4))
