@@ -1,10 +1,12 @@
-"""The ``qavoid`` command line: train, eval, render and reproduce.
+"""The ``qavoid`` command line: train, eval, render, play, watch and reproduce.
 
 ::
 
     qavoid train --agent mlpq --sensors 7 --iterations 100000 --out car.npz
     qavoid eval car.npz                       # Table 2's counts on the test layout
     qavoid render car.npz --gif car.gif       # or --png-dir DIR, or --window
+    qavoid play [--layout test] [--sensors 5] # drive it yourself with the arrow keys
+    qavoid watch car.npz                      # the agent drives, its Q-values beside the town
     qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
 
 Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
@@ -186,6 +188,26 @@ def cmd_render(args):
     return 0
 
 
+def cmd_play(args):
+    from qavoid.play import play
+    from qavoid.world import World
+
+    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed)
+    print(f"qavoid play: {play(world, seed=args.seed, record=args.record)}")
+    return 0
+
+
+def cmd_watch(args):
+    from qavoid.figures import load_agent, model_sensors
+    from qavoid.play import watch
+    from qavoid.world import World
+
+    agent = load_agent(args.model)
+    world = World(layout=args.layout, sensors=model_sensors(agent), seed=args.seed)
+    print(f"qavoid watch: {watch(agent, world, seed=args.seed, record=args.record, speed=args.speed)}")
+    return 0
+
+
 def cmd_reproduce(args):
     from qavoid.reproduce import ReproduceConfig, log_stderr, reproduce
 
@@ -261,6 +283,30 @@ def build_parser():
     p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
     p.add_argument("--window", action="store_true", help="show a pygame window")
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("play", help="drive the car yourself in a window (arrow keys)",
+                       description="Drive the car with the arrow keys: Up FORWARD, Down REVERSE, Left LEFT, "
+                                   "Right RIGHT. A press is one step, a held key one step every 0.1 s; with no "
+                                   "key held the World waits. R restarts, Esc quits.")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--sensors", type=int, choices=(3, 5, 7), default=7, help="number of sensors (default: 7)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the World's start positions (default: random)")
+    p.add_argument("--record", metavar="GIF", help="write every step's frame to this GIF (10 frames/s)")
+    p.set_defaults(func=cmd_play)
+
+    from qavoid.play import SPEEDS, WATCH_SPEED
+
+    p = sub.add_parser("watch", help="watch a saved model drive, its Q-values beside the town",
+                       description="A window with the model's greedy policy driving and its Q-values for the "
+                                   "four actions, the chosen one highlighted. Space pauses, N (or Right) "
+                                   "steps while paused, + and - change the speed, R restarts, Esc quits.")
+    p.add_argument("model", help="model file written by 'qavoid train' (or a reproduce run)")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--seed", type=int, default=1, help="seed of the World (default: 1)")
+    p.add_argument("--speed", type=int, choices=SPEEDS, default=WATCH_SPEED,
+                   help=f"steps per second to start with (default: {WATCH_SPEED})")
+    p.add_argument("--record", metavar="GIF", help="write every step's frame to this GIF (10 frames/s)")
+    p.set_defaults(func=cmd_watch)
 
     p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",
                        description="Train and evaluate Table 1's grid in worker processes (cached), and write "

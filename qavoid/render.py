@@ -14,6 +14,7 @@ big enough to see, instead of the whole town.
 
 import math
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -86,6 +87,21 @@ class Hud:
                       f"sensors (m, right to left): {readings}"]
 
 
+def require_display():
+    """Raise ``RuntimeError`` (a one-line message) when no window can be shown.
+
+    With no ``SDL_VIDEODRIVER`` chosen, SDL falls back to its "offscreen" driver when there is
+    no screen, and a window would be drawn to nowhere without a word; so on Linux a window
+    needs ``DISPLAY`` (X11) or ``WAYLAND_DISPLAY``. A driver chosen by hand (``dummy`` in tests,
+    ``x11``, ...) is trusted.
+    """
+    if os.environ.get("SDL_VIDEODRIVER"):
+        return
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise RuntimeError("no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset): "
+                           "write a GIF instead (--gif PATH), or run on a desktop or under Xvfb")
+
+
 def _pygame():
     try:
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
@@ -125,6 +141,7 @@ class Renderer:
         self.font = pg.font.Font(None, 18)
         self.small_font = pg.font.Font(None, 15)
         if window:
+            require_display()
             pg.display.init()
             self.screen = pg.display.set_mode(self.size)
             pg.display.set_caption(f"qavoid - {layout.name}")
