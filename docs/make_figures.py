@@ -12,6 +12,8 @@ world_train        world-train.png             the train town (the paper's Fig. 
 world_test         world-test.png              the test town (Fig. 5): more, and varied, obstacles
 sensor_fan         sensor-fan.png              close-up: 7 sensors, each a cone of 3 rays
 drive_reflex       drive-reflex.gif            the hand-written reflex of examples/drive.py driving
+hud_frame          hud-frame.png               a follow-camera frame with the heads-up display
+watch_frame        watch-frame.png             what ``qavoid watch`` shows: a Q-table's values
 =================  ==========================  ==============================================
 
 The trained car's GIF and Fig. 4 come from ``qavoid reproduce`` (see
@@ -109,7 +111,46 @@ def drive_reflex(out=FIGURES, steps=120, every=2):
     return path
 
 
-FIGURE_FUNCTIONS = {f.__name__: f for f in (world_train, world_test, sensor_fan, drive_reflex)}
+class _Reflex:
+    """The reflex as an agent (``act(obs)``): observations are readings / max_range."""
+
+    def __init__(self, world):
+        self.world, self.reflex = world, _reflex()
+
+    def act(self, obs, explore=False):
+        return self.reflex(np.asarray(obs) * self.world.max_range, self.world.sensor_angles)
+
+
+def hud_frame(out=FIGURES, steps=25):
+    """The reflex after ``steps`` steps on the test town: follow camera (60 m at 8 px/m) and HUD."""
+    from qavoid.figures import drive_frames
+
+    world = World(layout="test", sensors=7, seed=1, render_mode="rgb_array", view_m=60, px_per_m=8)
+    frame = drive_frames(_Reflex(world), world, steps, seed=1, hud=True)[-1]
+    world.close()
+    path = out / "hud-frame.png"
+    save_png(frame, path)
+    return path
+
+
+def watch_frame(out=FIGURES, iterations=10_000, steps=30):
+    """A Q-table (3 sensors) trained for ``iterations`` on the train town, then driving the test
+    town for ``steps`` steps, drawn as ``qavoid watch`` shows it (town, HUD, Q-value bars)."""
+    from qavoid.play import watch_frames
+    from qavoid.qtable import QTable
+    from qavoid.training import train
+
+    train_world = World(layout="train", sensors=3, seed=0)
+    agent = QTable.for_world(train_world, epsilon_decay_steps=iterations // 2, seed=0)
+    train(agent, train_world, iterations, seed=0, progress=False)
+    frame = watch_frames(agent, World(layout="test", sensors=3, seed=1), steps, seed=1)[-1]
+    path = out / "watch-frame.png"
+    save_png(frame, path)
+    return path
+
+
+FIGURE_FUNCTIONS = {f.__name__: f for f in (world_train, world_test, sensor_fan, drive_reflex, hud_frame,
+                                            watch_frame)}
 
 
 def main(argv=None):

@@ -36,15 +36,19 @@ PANEL_BG = (240, 240, 240)
 class _Session:
     """A World, its window and HUD, the drive loop's state and the recorded frames."""
 
-    def __init__(self, world, seed, title, panel_w, record, view_m, px_per_m):
+    def __init__(self, world, seed, title, panel_w, record, view_m, px_per_m, window=True):
         pg = self.pg = _pygame()
-        require_display()
         self.world = world
         self.renderer = Renderer(world.layout, px_per_m, view_m=view_m)
         w, h = self.renderer.size
-        pg.display.init()
-        self.screen = pg.display.set_mode((w + panel_w, h))
-        pg.display.set_caption(title)
+        self.window = window
+        if window:
+            require_display()
+            pg.display.init()
+            self.screen = pg.display.set_mode((w + panel_w, h))
+            pg.display.set_caption(title)
+        else:  # off-screen: the same pictures, for GIFs and the docs
+            self.screen = pg.Surface((w + panel_w, h))
         self.record = record
         self.frames = []
         self.hud = Hud()
@@ -82,7 +86,8 @@ class _Session:
         self.screen.blit(view, (0, 0))
         if draw_panel is not None:
             draw_panel(self.screen, view.get_width())
-        self.pg.display.flip()
+        if self.window:
+            self.pg.display.flip()
         if self.record and keep:
             self.frames.append(surface_to_array(self.pg, self.screen))
 
@@ -90,7 +95,8 @@ class _Session:
         """Write the recording (if any), close the window; returns a one-line summary."""
         h = self.hud
         line = f"{h.step} steps, {h.crashes} crashes, {h.episode} episodes"
-        self.pg.display.quit()
+        if self.window:
+            self.pg.display.quit()
         if self.record and self.frames:
             save_gif(self.frames, self.record, fps=round(1 / STEP_S))
             line += f"; wrote {self.record} ({len(self.frames)} frames)"
@@ -186,6 +192,27 @@ def _wrap(text, width):
         else:
             lines[-1] = f"{lines[-1]} {w}".strip()
     return lines
+
+
+def watch_frames(agent, world, steps, seed=None, view_m=VIEW_M, px_per_m=PX_PER_M):
+    """What ``qavoid watch`` shows, drawn off-screen: ``steps + 1`` (H, W, 3) uint8 frames.
+
+    Each frame is the town with the HUD and, on the right (``PANEL_W`` px), the agent's
+    Q-values for the observation it sees, the action it takes next highlighted. As in the
+    window, the step after a crash shows the next episode's start.
+    """
+    session = _Session(world, seed, None, PANEL_W, None, view_m, px_per_m, window=False)
+    pg = session.pg
+    session.hud.title = agent.kind
+    frames = []
+    for t in range(steps + 1):
+        q, where = q_row(agent, session.obs)
+        chosen = int(agent.act(session.obs, explore=False))
+        session.show(lambda screen, x0: _draw_q_panel(pg, screen, x0, q, chosen, where, []))
+        frames.append(surface_to_array(pg, session.screen))
+        if t < steps:
+            session.new_episode() if session.done else session.step(chosen)
+    return frames
 
 
 def watch(agent, world, seed=None, record=None, speed=WATCH_SPEED, view_m=VIEW_M, px_per_m=PX_PER_M):

@@ -119,8 +119,9 @@ class Renderer:
 
     ``view_m``: None draws the whole town; a number of metres makes a follow camera, a
     ``view_m`` x ``view_m`` square of the town around the first car (``size`` is then the
-    view's; past the town's edge it shows block grey). The camera moves only when the car leaves the middle third of the view, so a car
-    that rocks on the spot visibly rocks, and a car that drives is kept in sight.
+    view's; past the town's edge it shows block grey). The camera aims a quarter of the view
+    ahead of the car and moves only when that point leaves the middle third of the view, so a
+    car that rocks on the spot visibly rocks, and a car that drives sees the road ahead.
     """
 
     def __init__(self, layout, px_per_m=4.0, window=False, fps=10, margin_m=3.0, view_m=None):
@@ -235,9 +236,13 @@ class Renderer:
                 pg.draw.line(surf, RAY, f, tuple(e), width)
                 pg.draw.circle(surf, RAY, tuple(e), width + 1)
             if hud is not None and i == 0:
+                placed = []  # short rays end close together: a label that would overlap one is left out
                 for d, e in zip(dist, self.px(ends)):
-                    label = self.small_font.render(f"{d:.1f}", True, RAY_LABEL)
-                    surf.blit(label, (e[0] + 3, e[1] - label.get_height() // 2))
+                    label = self.small_font.render(f"{d:.1f}", True, RAY_LABEL, BACKGROUND)
+                    rect = label.get_rect(midleft=(int(e[0]) + 3, int(e[1])))
+                    if rect.inflate(4, 2).collidelist(placed) < 0:
+                        surf.blit(label, rect)
+                        placed.append(rect)
             pg.draw.polygon(surf, CAR, [tuple(p) for p in self.px(corners)])
             # a white windscreen mark shows which way the car faces
             pg.draw.line(surf, BACKGROUND, tuple(self.px(front - 1.2 * np.array([c, s]) + hw * 0.7 * np.array([-s, c]))),
@@ -248,22 +253,28 @@ class Renderer:
             # the view may reach past the town's edge: what lies outside is drawn as a block
             view = self.view
             view.fill(BLOCK_FILL)
-            cx, cy = self._follow(poses[0, :2])
+            cx, cy = self._follow(poses[0])
             view.blit(surf, (-cx, -cy))
         if hud is not None:
             self._draw_hud(view, hud.lines(distances[0]))
         return view
 
-    def _follow(self, xy):
-        """Top-left pixel of the follow camera's view for a car at ``xy`` metres (moves the camera)."""
-        car = self.px(xy)
+    def _follow(self, pose):
+        """Top-left pixel of the follow camera's view for a car at ``pose`` (x_m, y_m, heading_rad).
+
+        The camera aims at a point a quarter of the view ahead of the car, so that a car that
+        drives sees the road in front of it, and it moves only when that point leaves the
+        middle third of the view: a car that rocks on the spot moves in the picture.
+        """
+        x, y, h = pose
+        lead = self.size[0] / self.scale / 4
+        target = self.px([x + lead * math.cos(h), y + lead * math.sin(h)])
         size = np.array(self.size)
         if self.camera is None:
-            cam = car - size // 2
+            cam = target - size // 2
         else:
-            # a dead zone: the camera keeps still while the car is in the middle third of the view
             lo, hi = self.camera + size // 3, self.camera + size - size // 3
-            cam = self.camera + np.minimum(car - lo, 0) + np.maximum(car - hi, 0)
+            cam = self.camera + np.minimum(target - lo, 0) + np.maximum(target - hi, 0)
         self.camera = cam
         return int(cam[0]), int(cam[1])
 

@@ -136,7 +136,8 @@ def test_make_figures_remakes_every_figure_it_owns(tmp_path):
                             capture_output=True, text=True, env=env, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     made = sorted(p.name for p in tmp_path.iterdir())
-    assert made == ["drive-reflex.gif", "sensor-fan.png", "world-test.png", "world-train.png"], made
+    assert made == ["drive-reflex.gif", "hud-frame.png", "sensor-fan.png", "watch-frame.png", "world-test.png",
+                    "world-train.png"], made
     for name in made:
         assert (tmp_path / name).stat().st_size <= MAX_FIGURE_BYTES, name
         assert (DOCS / "figures" / name).exists(), f"docs/figures/{name} is not committed"

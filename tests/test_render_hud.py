@@ -84,8 +84,9 @@ def test_follow_camera_keeps_a_driving_car_in_view_and_shows_rocking_as_motion()
     for _ in range(40):  # 40 m, down the road and round a corner, with the camera following
         _, _, terminated, _, _ = world.step(Action.FORWARD if world.front_distance_m() > 8 else Action.LEFT)
         frame = world.render()
+        # the camera's aim, 15 m (90 px) ahead of the car, stays in the middle third (120-240 px)
         r, c = car_centroid(frame)
-        assert 360 / 3 - 15 <= r <= 2 * 360 / 3 + 15 and 360 / 3 - 15 <= c <= 2 * 360 / 3 + 15
+        assert 120 - 90 - 15 <= r <= 240 + 90 + 15 and 120 - 90 - 15 <= c <= 240 + 90 + 15
         if terminated:
             break
     assert np.hypot(world.pose[0] - x0, world.pose[1] - y0) > 20  # it went well past one view third
