@@ -170,11 +170,14 @@ def cmd_render(args):
         finally:
             world.close()
     if args.gif or args.png_dir:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array")
+        from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M
+
+        camera = dict(view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M) if args.follow else {}
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array", **camera)
         if args.model is None:
             agent = _RandomPolicy(world.n_actions, seed=args.seed)
         try:
-            frames = drive_frames(agent, world, args.steps)
+            frames = drive_frames(agent, world, args.steps, hud=args.hud)
         finally:
             world.close()
         if args.gif:
@@ -282,6 +285,10 @@ def build_parser():
     p.add_argument("--fps", type=_positive_int, default=10, help="GIF frames per second (default: 10)")
     p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
     p.add_argument("--window", action="store_true", help="show a pygame window")
+    p.add_argument("--hud", action="store_true", help="GIF/PNG: write step, action, reward, return, crashes "
+                                                      "and readings on each frame")
+    p.add_argument("--follow", action="store_true", help="GIF/PNG: a camera following the car (60 m at 6 px/m) "
+                                                         "instead of the whole town")
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("play", help="drive the car yourself in a window (arrow keys)",

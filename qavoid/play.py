@@ -160,14 +160,20 @@ def q_row(agent, obs):
     return np.asarray(agent.q[state], dtype=np.float64), where
 
 
+_FONTS = []  # the panel's (large, small) pygame fonts
+
+
 def _draw_q_panel(pg, screen, x0, q, chosen, where, status):
     """The Q-value bars in the panel right of the town (at pixel column ``x0``)."""
-    font, small = pg.font.Font(None, 22), pg.font.Font(None, 16)
+    if not _FONTS:  # loaded once: opening a font file per frame would be most of a frame's time
+        pg.font.init()
+        _FONTS.extend([pg.font.Font(None, 22), pg.font.Font(None, 16)])
+    font, small = _FONTS
     h = screen.get_height()
     pg.draw.rect(screen, PANEL_BG, (x0, 0, PANEL_W, h))
-    screen.blit(font.render("Q-values", True, (0, 0, 0)), (x0 + 10, 10))
+    screen.blit(font.render("Q-values", False, (0, 0, 0)), (x0 + 10, 10))
     for i, text in enumerate(_wrap(where, 34)):
-        screen.blit(small.render(text, True, (60, 60, 60)), (x0 + 10, 34 + 14 * i))
+        screen.blit(small.render(text, False, (60, 60, 60)), (x0 + 10, 34 + 14 * i))
     # bars from the row's lowest value (a stub) to its highest (full width): what decides the
     # action is the order of the four values, so the bars stretch their spread over the panel
     lo, hi = float(q.min()), float(q.max())
@@ -177,11 +183,11 @@ def _draw_q_panel(pg, screen, x0, q, chosen, where, status):
         frac = 1.0 if hi == lo else (value - lo) / (hi - lo)
         colour = BAR_CHOSEN if a == chosen else BAR
         label = ("> " if a == chosen else "  ") + ACTION_NAMES[a]
-        screen.blit(font.render(label, True, colour if a == chosen else (0, 0, 0)), (x0 + 10, y))
+        screen.blit(font.render(label, False, colour if a == chosen else (0, 0, 0)), (x0 + 10, y))
         pg.draw.rect(screen, colour, (x0 + 10, y + 18, max(3, int(round(0.1 * full + 0.9 * full * frac))), 14))
-        screen.blit(small.render(f"{value:.2f}", True, (0, 0, 0)), (x0 + 14, y + 35))
+        screen.blit(small.render(f"{value:.2f}", False, (0, 0, 0)), (x0 + 14, y + 35))
     for i, text in enumerate(status):
-        screen.blit(small.render(text, True, (0, 0, 0)), (x0 + 10, h - 16 * (len(status) - i) - 6))
+        screen.blit(small.render(text, False, (0, 0, 0)), (x0 + 10, h - 16 * (len(status) - i) - 6))
 
 
 def _wrap(text, width):

@@ -138,7 +138,9 @@ class Renderer:
         self.camera = None  # top-left pixel of the view in the town surface; set by the first draw
         self.window = window
         self.fps = fps
-        pg.font.init()  # pygame's own default font ships with pygame: no system font needed
+        # pygame's own default font ships with pygame: no system font needed. Text is drawn
+        # without antialiasing: as crisp at these sizes, and it halves a GIF (fewer colours)
+        pg.font.init()
         self.font = pg.font.Font(None, 18)
         self.small_font = pg.font.Font(None, 15)
         if window:
@@ -238,7 +240,7 @@ class Renderer:
             if hud is not None and i == 0:
                 placed = []  # short rays end close together: a label that would overlap one is left out
                 for d, e in zip(dist, self.px(ends)):
-                    label = self.small_font.render(f"{d:.1f}", True, RAY_LABEL, BACKGROUND)
+                    label = self.small_font.render(f"{d:.1f}", False, RAY_LABEL, BACKGROUND)
                     rect = label.get_rect(midleft=(int(e[0]) + 3, int(e[1])))
                     if rect.inflate(4, 2).collidelist(placed) < 0:
                         surf.blit(label, rect)
@@ -281,7 +283,7 @@ class Renderer:
     def _draw_hud(self, surf, lines):
         """Write ``lines`` in a box at the top-left corner of ``surf``."""
         pg = self.pygame
-        texts = [self.font.render(t, True, HUD_TEXT) for t in lines]
+        texts = [self.font.render(t, False, HUD_TEXT) for t in lines]
         pad, gap = 4, 2
         w = max(t.get_width() for t in texts) + 2 * pad
         h = sum(t.get_height() + gap for t in texts) + 2 * pad - gap

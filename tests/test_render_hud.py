@@ -116,3 +116,24 @@ def test_renderer_view_size_is_view_m_times_scale():
     assert r.size == (150, 150)
     # the whole test town, (-3.5, -3.5)-(183.5, 113.5) m, with a 3 m margin each side
     assert Renderer(world.layout, px_per_m=4).size == (round(193 * 4), round(123 * 4))
+
+
+def test_watch_frames_show_the_q_row_of_the_state_read_and_highlight_its_best_action():
+    from qavoid.play import PANEL_W, q_row, watch_frames
+    from qavoid.qtable import QTable
+
+    world = World(layout="test", sensors=3, seed=1)
+    agent = QTable.for_world(world)
+    agent.q[:, Action.LEFT] = 3.0  # every state prefers LEFT, then FORWARD
+    agent.q[:, Action.FORWARD] = 1.0
+    obs, _ = world.reset(seed=1)
+    q, where = q_row(agent, obs)
+    state = int(np.ravel_multi_index(tuple(agent.discretiser.bins(obs)), tuple(agent.discretiser.n_bins)))
+    assert where.startswith(f"state {state}: ")
+    assert q.tolist() == [1.0, 0.0, 3.0, 0.0]
+    frames = watch_frames(agent, world, 3, seed=1)
+    assert len(frames) == 4 and frames[0].shape == (480, 480 + PANEL_W, 3)
+    panel = frames[0][:, 480:].astype(int)
+    chosen = np.all(np.abs(panel - (30, 80, 230)) < 12, axis=2)  # the car's blue marks the chosen bar
+    bar_rows = [chosen[90 + 52 * a + 18: 90 + 52 * a + 32].sum() for a in range(4)]
+    assert bar_rows[Action.LEFT] > 100 and bar_rows[Action.FORWARD] == bar_rows[Action.REVERSE] == 0
