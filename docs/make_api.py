@@ -44,6 +44,7 @@ SECTIONS = [
     ("qavoid.reproduce", "Reproducing the experiment grid"),
     ("qavoid.report", "The reproduction report"),
     ("qavoid.render", "Rendering"),
+    ("qavoid.play", "Driving it yourself and watching an agent: the windows"),
     ("qavoid.io", "Saved models (.npz)"),
     ("qavoid.pi", "Raspberry Pi"),
     ("qavoid.pi.sim", "Simulated Raspberry Pi hardware"),

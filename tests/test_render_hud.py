@@ -137,3 +137,23 @@ def test_watch_frames_show_the_q_row_of_the_state_read_and_highlight_its_best_ac
     chosen = np.all(np.abs(panel - (30, 80, 230)) < 12, axis=2)  # the car's blue marks the chosen bar
     bar_rows = [chosen[90 + 52 * a + 18: 90 + 52 * a + 32].sum() for a in range(4)]
     assert bar_rows[Action.LEFT] > 100 and bar_rows[Action.FORWARD] == bar_rows[Action.REVERSE] == 0
+
+
+def test_best_agent_gif_keeps_every_step_with_the_follow_camera(tmp_path):
+    from types import SimpleNamespace
+
+    from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M, best_agent_animation
+    from qavoid.qtable import QTable
+
+    (tmp_path / "runs").mkdir()
+    agent = QTable.for_world(World(sensors=3))
+    agent.q[:, Action.FORWARD] = 1.0
+    agent.save(tmp_path / "runs" / "car.npz")
+    best = {"model": "car.npz", "spec": {"test_layout": "test", "sensors": 3, "eval_seed": 1}}
+    pngs = best_agent_animation(best, SimpleNamespace(gif_steps=6), str(tmp_path), tmp_path / "car.gif",
+                                tmp_path / "frames", n_png=3)
+    gif = read_gif(tmp_path / "car.gif")
+    side = round(GIF_VIEW_M * GIF_PX_PER_M)
+    assert len(gif) == 7 and gif[0].shape == (side, side, 3) and len(pngs) == 3
+    for a, b in zip(gif, gif[1:]):  # each step its own frame: the HUD's step count changes every time
+        assert np.any(a[:60, :200] != b[:60, :200])
