@@ -3,19 +3,9 @@ import numpy as np
 import pytest
 
 from qavoid.figures import drive_frames
+from qavoid.policies import Rocking  # FORWARD, REVERSE, ...: the paper reward's hack, a motion of period 2
 from qavoid.render import Hud, Renderer, save_gif
 from qavoid.world import Action, World
-
-
-class Rocking:
-    """FORWARD, REVERSE, FORWARD, ...: the paper reward's hack, a motion of period 2."""
-
-    def __init__(self):
-        self.n = 0
-
-    def act(self, obs, explore=False):
-        self.n += 1
-        return int(Action.FORWARD if self.n % 2 else Action.REVERSE)
 
 
 def car_centroid(frame):
@@ -52,7 +42,7 @@ def test_hud_lines_count_steps_return_and_crashes_as_recorded():
 
 def test_rocking_gif_moves_the_car_and_changes_the_hud_on_every_frame(tmp_path):
     world = World(layout="test", sensors=5, seed=1, render_mode="rgb_array")
-    frames = drive_frames(Rocking(), world, 6, hud=True)
+    frames = drive_frames(Rocking.for_world(world), world, 6, hud=True)
     save_gif(frames, tmp_path / "rock.gif", fps=10)
     gif = read_gif(tmp_path / "rock.gif")
     # every step is a frame: rocking (period 2) is not sampled away
@@ -70,7 +60,7 @@ def test_rocking_gif_moves_the_car_and_changes_the_hud_on_every_frame(tmp_path):
 
 def test_follow_camera_keeps_a_driving_car_in_view_and_shows_rocking_as_motion():
     world = World(layout="test", sensors=7, seed=1, render_mode="rgb_array", view_m=60, px_per_m=6)
-    frames = drive_frames(Rocking(), world, 4)
+    frames = drive_frames(Rocking.for_world(world), world, 4)
     assert frames[0].shape == (360, 360, 3)
     centres = [car_centroid(f) for f in frames]
     # the camera's dead zone holds it still, so the car itself moves 6 px a step in the picture
