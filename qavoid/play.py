@@ -21,7 +21,8 @@ import time
 
 import numpy as np
 
-from qavoid.render import ACTION_NAMES, Hud, Renderer, _pygame, require_display, save_gif, surface_to_array
+from qavoid.render import Hud, Renderer, _pygame, require_display, save_gif, surface_to_array
+from qavoid.world import Action
 
 STEP_S = 0.1                       # one step per 0.1 s of held key: the World's dt, real time
 SPEEDS = (1, 2, 5, 10, 20, 50)     # watch: steps per second that + and - choose from
@@ -94,7 +95,7 @@ class _Session:
     def close(self):
         """Write the recording (if any), close the window; returns a one-line summary."""
         h = self.hud
-        line = f"{h.step} steps, {h.crashes} crashes, {h.episode} episodes"
+        line = f"{h.step} steps, {h.crashes} crashes, ended in episode {h.episode}"
         if self.window:
             self.pg.display.quit()
         if self.record and self.frames:
@@ -107,7 +108,7 @@ def play(world, seed=None, record=None, view_m=VIEW_M, px_per_m=PX_PER_M):
     """Drive ``world`` (a :class:`qavoid.world.World`) with the arrow keys until Esc; returns a summary line."""
     session = _Session(world, seed, f"qavoid play - {world.layout.name}", 0, record, view_m, px_per_m)
     pg = session.pg
-    keys = {pg.K_UP: 0, pg.K_DOWN: 1, pg.K_LEFT: 2, pg.K_RIGHT: 3}  # Action values
+    keys = {pg.K_UP: Action.FORWARD, pg.K_DOWN: Action.REVERSE, pg.K_LEFT: Action.LEFT, pg.K_RIGHT: Action.RIGHT}
     help_line = "arrows drive   R restart   Esc quit"
     held, next_step = [], 0.0  # arrow keys down, the last pressed last; when a held key steps again
     clock = pg.time.Clock()
@@ -182,7 +183,7 @@ def _draw_q_panel(pg, screen, x0, q, chosen, where, status):
         y = 90 + 52 * a
         frac = 1.0 if hi == lo else (value - lo) / (hi - lo)
         colour = BAR_CHOSEN if a == chosen else BAR
-        label = ("> " if a == chosen else "  ") + ACTION_NAMES[a]
+        label = ("> " if a == chosen else "  ") + Action(a).name
         screen.blit(font.render(label, False, colour if a == chosen else (0, 0, 0)), (x0 + 10, y))
         pg.draw.rect(screen, colour, (x0 + 10, y + 18, max(3, int(round(0.1 * full + 0.9 * full * frac))), 14))
         screen.blit(small.render(f"{value:.2f}", False, (0, 0, 0)), (x0 + 14, y + 35))

@@ -30,8 +30,6 @@ HUD_TEXT = (0, 0, 0)
 HUD_BOX = (255, 255, 255, 200)  # white, slightly see-through, so the town shows under it
 RAY_LABEL = (150, 75, 0)       # a darker orange than the rays, readable on white
 
-ACTION_NAMES = ("FORWARD", "REVERSE", "LEFT", "RIGHT")  # qavoid.world.Action, by value
-
 
 def check_view_m(view_m):
     """``view_m`` as a float (or None): the follow camera's view width in metres, > 0."""
@@ -77,13 +75,15 @@ class Hud:
 
     def lines(self, distances_m):
         """The HUD's text lines for sensor readings ``distances_m`` (S,) in metres."""
-        action = "-" if self.action is None else ACTION_NAMES[self.action]
-        reward = "-" if self.reward is None else f"{self.reward:+g}"
+        from qavoid.world import Action  # here: qavoid.world imports this module
+
+        action = "-" if self.action is None else Action(self.action).name
+        reward = "-" if self.reward is None else f"{self.reward:+.3g}"  # +5, -500, or a progress reward's +0.87
         readings = " ".join(f"{d:.1f}" for d in distances_m)
         out = [self.title] if self.title else []
         return out + [f"step {self.step}   episode {self.episode}",
                       f"action {action}   reward {reward}",
-                      f"return {self.episode_return:g}   crashes {self.crashes}",
+                      f"return {self.episode_return:.1f}   crashes {self.crashes}",
                       f"sensors (m, right to left): {readings}"]
 
 

@@ -29,12 +29,12 @@ def test_hud_lines_count_steps_return_and_crashes_as_recorded():
     hud.record(Action.FORWARD, 5.0, False)
     hud.record(Action.LEFT, -500.0, True)
     hud.new_episode()
-    hud.record(Action.REVERSE, 5.0, False)
+    hud.record(Action.REVERSE, 0.875, False)
     assert hud.lines([1.25, 30.0, 0.04]) == [
         "agent",
         "step 3   episode 2",
-        "action REVERSE   reward +5",
-        "return 5   crashes 1",
+        "action REVERSE   reward +0.875",
+        "return 0.9   crashes 1",
         "sensors (m, right to left): 1.2 30.0 0.0",
     ]
     assert Hud().lines([2.0])[1] == "action -   reward -"
