@@ -47,6 +47,8 @@ SECTIONS = [
     ("qavoid.render", "Rendering"),
     ("qavoid.play", "Driving it yourself and watching an agent: the windows"),
     ("qavoid.io", "Saved models (.npz)"),
+    ("qavoid.models", "Loading a saved model"),
+    ("qavoid.checks", "Argument checks"),
     ("qavoid.pi", "Raspberry Pi"),
     ("qavoid.pi.sim", "Simulated Raspberry Pi hardware"),
 ]

@@ -52,7 +52,7 @@ def loss_curves(results, config):
         chosen = {}
         for r in results:
             s = r["spec"]
-            if s["agent"] != agent:
+            if s["agent"] != agent or run_reward(r) != config.reward:
                 continue
             if table2_only and (s["batch_size"] != config.table2_batch_size
                                 or s["buffer_size"] != config.table2_buffer_size):
@@ -74,6 +74,58 @@ def loss_curves(results, config):
         bin_size = rs[0]["loss_bin"]
         curves[sensors] = ((np.arange(length) + 1) * bin_size, mean)
     return curves, agent
+
+
+def run_reward(result):
+    """The reward (``"paper"`` or ``"progress"``) a cached run was trained with."""
+    return dict(result["spec"].get("world_options", {})).get("reward", "paper")
+
+
+def drive_curves(results, config, path, sensors=7):
+    """Write the driving learning curves to ``path`` (PNG): greedy checks during training.
+
+    Three panels against training iterations: crashes per km, net forward km per 1,000 steps
+    and the reverse share of the greedy policy, mean over seeds, for Table 2's cells
+    (QTable; MLPQ at the Table 2 batch and buffer) with ``sensors`` sensors under each reward.
+    Runs without a ``drive_curve`` are left out; returns the path, or None if none had one.
+    """
+    groups = {}
+    for r in results:
+        s, curve = r["spec"], r.get("drive_curve") or {}
+        if s["sensors"] != sensors or not curve.get("iteration") or s["agent"] not in ("qtable", "mlpq"):
+            continue
+        if s["agent"] == "mlpq" and (s["batch_size"] != config.table2_batch_size
+                                     or s["buffer_size"] != config.table2_buffer_size):
+            continue
+        groups.setdefault((s["agent"], run_reward(r)), []).append(curve)
+    if not groups:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    panels = (("crashes_per_km", "crashes per km"), ("net_km_per_1000", "net forward km per 1,000 steps"),
+              ("reverse_share", "reverse share"))
+    for (agent, reward), curves in sorted(groups.items()):
+        n = min(len(c["iteration"]) for c in curves)
+        x = np.array(curves[0]["iteration"][:n])
+        style = dict(color="tab:blue" if agent == "mlpq" else "tab:orange",
+                     ls="-" if reward == "progress" else "--", lw=1.5,
+                     label=f"{'MLPQ' if agent == 'mlpq' else 'Q-table'}, {reward} reward")
+        for ax, (name, _) in zip(axes, panels):
+            y = np.mean([np.asarray(c[name][:n], dtype=float) for c in curves], axis=0)
+            ax.plot(x, y, **style)
+    for ax, (_, title) in zip(axes, panels):
+        ax.set_xlabel("training iteration")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].axhline(1.0, color="grey", lw=0.8, ls=":")
+    axes[2].axhline(0.5, color="grey", lw=0.8, ls=":")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Does it drive? Greedy checks during training, {sensors} sensors, mean over seeds "
+                 "(1.0 km per 1,000 steps = always forward; reverse share 0.5 = rocking)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def fig4(results, config, path, window_bins=20):
@@ -109,60 +161,97 @@ def fig4(results, config, path, window_bins=20):
     return path
 
 
+def drive_with_hud(agent, world, steps, hud=None, seed=None):
+    """Reset ``world`` (with ``seed``) and drive ``agent`` greedily for ``steps`` steps, keeping ``hud`` up to date.
+
+    A generator of the moments to draw a frame: it yields once before the first step and once
+    after each step (``steps + 1`` times), when ``hud`` (a :class:`qavoid.render.Hud`, or None)
+    holds that step's action, reward and counts and the World still shows the step, also the
+    one that ended an episode. The loop is :func:`qavoid.evaluation.drive`'s: the car restarts
+    after a crash or truncation, as in evaluation.
+    """
+    from qavoid.evaluation import drive
+
+    obs, _ = world.reset(seed=seed)
+    yield
+    for action, reward, terminated, truncated, _ in drive(agent, world, obs, steps):
+        if hud is not None:
+            hud.record(action, reward, terminated)
+        yield
+        if hud is not None and (terminated or truncated):
+            hud.new_episode()
+
+
 def drive_frames(agent, world, steps, seed=None, hud=False):
     """Frames of ``agent``'s greedy policy driving ``world`` (render_mode "rgb_array") for ``steps`` steps.
 
-    The car restarts after a crash or truncation, as in evaluation. Returns a list of
-    ``steps + 1`` (H, W, 3) uint8 frames (the start, then one per step). ``hud=True`` writes a
-    :class:`qavoid.render.Hud` (step, action, reward, return, crashes, readings) on each frame.
+    The car restarts after a crash or truncation, as in evaluation (:func:`drive_with_hud`).
+    Returns a list of ``steps + 1`` (H, W, 3) uint8 frames (the start, then one per step).
+    ``hud=True`` writes a :class:`qavoid.render.Hud` (step, action, reward, return, crashes,
+    readings) on each frame; a :class:`~qavoid.render.Hud` instance is used as given (its
+    ``title`` is the first line).
     """
     from qavoid.render import Hud
 
-    board = Hud() if hud else None
-    obs, _ = world.reset(seed=seed)
-    frames = [world.render(hud=board)]
-    for _ in range(steps):
-        action = agent.act(obs, explore=False)
-        obs, reward, terminated, truncated, _ = world.step(action)
-        if board is not None:
-            board.record(action, reward, terminated)
-        frames.append(world.render(hud=board))
-        if terminated or truncated:
-            obs, _ = world.reset()
-            if board is not None:
-                board.new_episode()
-    return frames
-
-
-def load_agent(path):
-    """Load a QTable or MLPQ model file, whichever kind it holds (``ValueError``/``OSError`` if bad)."""
-    from qavoid.io import KIND_KEY
-    from qavoid.mlpq import MLPQ
-    from qavoid.qtable import QTable
-
-    kinds = {"qtable": QTable, "mlpq": MLPQ}
-    kind = None
-    try:
-        with np.load(os.fspath(path), allow_pickle=False) as npz:
-            kind = str(npz[KIND_KEY][()])
-    except Exception:  # not readable: QTable.load below raises the precise, named error
-        kind = None
-    if kind is not None and kind not in kinds:
-        raise ValueError(f"model file {os.fspath(path)!r} holds a {kind!r}; qavoid reads 'qtable' and 'mlpq' models")
-    return kinds.get(kind, QTable).load(path)
-
-
-def model_sensors(agent):
-    """Number of sensors an agent was trained with (its observation size)."""
-    discretiser = getattr(agent, "discretiser", None)
-    if discretiser is not None:
-        return discretiser.n_sensors
-    return int(agent.obs_dim)
+    board = hud if isinstance(hud, Hud) else (Hud() if hud else None)
+    return [world.render(hud=board) for _ in drive_with_hud(agent, world, steps, board, seed)]
 
 
 # The GIF's camera: a 60 m square around the car at 6 px/m (360 x 360 px), where the 4.5 m car
-# is 27 px long; the whole test town at that scale would be 1,120 px wide.
+# is 27 px long and one step (1 m) moves it 6 px; the whole test town at that scale would be
+# 1,120 px wide.
 GIF_VIEW_M, GIF_PX_PER_M = 60.0, 6.0
+GIF_FPS = 10  # every step's frame at the World's 10 steps/s: real time
+
+
+def agent_frames(agent, layout="test", sensors=None, seed=1, steps=300, title="", hud=True, follow=True,
+                 **world_options):
+    """Frames of ``agent`` driving greedily a fresh World: what a GIF of an agent shows.
+
+    The World is ``World(layout, sensors, seed, render_mode="rgb_array", **world_options)``
+    (``sensors`` None: the agent's own; ``reward="progress"`` and other World options pass
+    through), closed afterwards. ``follow``: the GIF camera (:data:`GIF_VIEW_M` m at
+    :data:`GIF_PX_PER_M` px/m) instead of the whole town at the World's scale; ``hud``: the
+    heads-up display on every frame, ``title`` its first line (a caption such as "paper
+    reward: it rocks"). Returns ``steps + 1`` (H, W, 3) uint8 frames, one per step: keep them
+    all (:func:`write_gif` does), since a car rocking FORWARD-REVERSE repeats every 2 steps
+    and a GIF of every other step shows it parked.
+    """
+    from qavoid.models import check_fits, model_sensors
+    from qavoid.render import Hud
+    from qavoid.world import World
+
+    if title and not hud:
+        raise ValueError(f"title {title!r} is written on the HUD: it needs hud=True")
+    if follow:
+        world_options = dict(world_options, view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M)
+    sensors = model_sensors(agent) if sensors is None else sensors
+    world = World(layout=layout, sensors=sensors, seed=seed, render_mode="rgb_array", **world_options)
+    try:
+        check_fits(agent, world)
+        return drive_frames(agent, world, steps, hud=Hud(title=str(title)) if hud else False)
+    finally:
+        world.close()
+
+
+def write_gif(model, path, steps=300, title="", fps=GIF_FPS, layout="test", seed=1, reward="paper",
+              hud=True, follow=True, **world_options):
+    """Write a GIF of the saved model ``model`` (a file path, or an agent) driving; returns its frames.
+
+    The one way to picture an agent: ``qavoid render MODEL --gif PATH [--title TEXT]`` and the
+    reproduction's ``best_agent.gif`` go through here. ``title`` is a caption on the first HUD
+    line; ``reward`` ("paper" or "progress") is the World's, so the HUD's rewards and return are
+    the ones the agent was trained for; the rest as :func:`agent_frames`. Every step is one frame
+    shown for ``1 / fps`` s (10: real time).
+    """
+    from qavoid.models import load_agent
+    from qavoid.render import save_gif
+
+    agent = load_agent(model) if isinstance(model, (str, os.PathLike)) else model
+    frames = agent_frames(agent, layout=layout, seed=seed, steps=steps, title=title, hud=hud, follow=follow,
+                          reward=reward, **world_options)
+    save_gif(frames, path, fps=fps)
+    return frames
 
 
 def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
@@ -173,19 +262,13 @@ def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
     every k-th step would hide any motion that repeats every k steps (a car rocking
     FORWARD-REVERSE repeats every 2, and looked parked in a GIF of every other step).
     """
-    from qavoid.render import save_gif, save_png
-    from qavoid.world import World
+    from qavoid.render import save_png
 
-    agent = load_agent(os.path.join(out_dir, "runs", best["model"]))
     spec = best["spec"]
-    options = dict(dict(spec.get("world_options", {})), view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M)
-    world = World(layout=spec["test_layout"], sensors=spec["sensors"], seed=spec["eval_seed"],
-                  render_mode="rgb_array", **options)
-    try:
-        frames = drive_frames(agent, world, config.gif_steps, hud=True)
-    finally:
-        world.close()
-    save_gif(frames, gif_path, fps=10)
+    options = dict(spec.get("world_options", {}))
+    title = f"{spec['agent']}, {spec['sensors']} sensors, seed {spec['seed']}, reward {options.get('reward', 'paper')}"
+    frames = write_gif(os.path.join(out_dir, "runs", best["model"]), gif_path, steps=config.gif_steps,
+                       title=title, layout=spec["test_layout"], seed=spec["eval_seed"], **options)
     os.makedirs(frames_dir, exist_ok=True)
     for old in os.listdir(frames_dir):
         if old.startswith("frame_") and old.endswith(".png"):

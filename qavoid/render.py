@@ -99,7 +99,8 @@ def require_display():
         return
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise RuntimeError("no display to open a window on (DISPLAY and WAYLAND_DISPLAY are unset): "
-                           "write a GIF instead (--gif PATH), or run on a desktop or under Xvfb")
+                           "write a GIF instead (qavoid render MODEL --gif PATH), or run on a desktop "
+                           "or under Xvfb")
 
 
 def _pygame():

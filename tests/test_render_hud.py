@@ -139,7 +139,8 @@ def test_best_agent_gif_keeps_every_step_with_the_follow_camera(tmp_path):
     agent = QTable.for_world(World(sensors=3))
     agent.q[:, Action.FORWARD] = 1.0
     agent.save(tmp_path / "runs" / "car.npz")
-    best = {"model": "car.npz", "spec": {"test_layout": "test", "sensors": 3, "eval_seed": 1}}
+    best = {"model": "car.npz", "spec": {"agent": "qtable", "sensors": 3, "seed": 0, "test_layout": "test",
+                                          "eval_seed": 1}}
     pngs = best_agent_animation(best, SimpleNamespace(gif_steps=6), str(tmp_path), tmp_path / "car.gif",
                                 tmp_path / "frames", n_png=3)
     gif = read_gif(tmp_path / "car.gif")

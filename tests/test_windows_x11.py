@@ -31,8 +31,11 @@ def display():
         if shutil.which(tool) is None:
             pytest.skip(f"{tool} is not installed (Debian package {package}; .ci/run installs it with apt-get)")
     read_fd, write_fd = os.pipe()
-    server = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1024x768x24", "-nolisten", "tcp"],
-                              pass_fds=(write_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # -noreset: by default an X server resets when its last client leaves, and a client that
+    # connects during the reset is refused (SDL then says "x11 not available"): here the
+    # readiness probe below is such a last client, and the app connects right after it
+    server = subprocess.Popen(["Xvfb", "-displayfd", str(write_fd), "-screen", "0", "1024x768x24", "-nolisten", "tcp",
+                               "-noreset"], pass_fds=(write_fd,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     os.close(write_fd)
     try:
         ready, _, _ = select.select([read_fd], [], [], 20)
@@ -159,6 +162,23 @@ def test_play_drives_with_arrow_keys_in_a_real_window_and_records_every_step(dis
         assert im.n_frames == steps + 1  # the start and one frame per step
 
 
+def test_play_r_restarts_the_counts_and_a_progress_reward_run_records_every_frame(display, tmp_path):
+    gif = tmp_path / "restart.gif"
+    app = App(display, ["play", "--seed", "3", "--reward", "progress", "--record", str(gif)], "qavoid play - test")
+    try:
+        app.keys("Up", "Up", "Up", "r", "Up", "Up")  # 3 steps, a restart, 2 steps of the new episode
+        status, out, err = app.quit()
+    finally:
+        app.kill()
+    assert status == 0, err
+    # R sets the counts back to 0: the summary counts only the 2 steps after it
+    assert "qavoid play: 2 steps, 0 crashes, ended in episode 1" in out, out
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames == 1 + 3 + 1 + 2  # start, 3 steps, the restart, 2 steps
+
+
 def test_watch_shows_the_agent_q_values_pauses_and_single_steps(display, tmp_path):
     from qavoid.qtable import QTable
 
@@ -179,6 +199,13 @@ def test_watch_shows_the_agent_q_values_pauses_and_single_steps(display, tmp_pat
         panel = paused[:, 480:]
         chosen = np.all(np.abs(panel.astype(int) - (30, 80, 230)) < 12, axis=2)
         assert chosen[108:122].sum() > 100 and chosen[160:174].sum() == 0
+        app.keys("plus")  # the status line at the panel's foot: "PAUSED at 5 steps/s" -> "... 10 ..."
+        status_rows = (slice(paused.shape[0] - 60, None), slice(480, None))
+        faster = app.wait_until(lambda s: np.any(s[status_rows] != paused[status_rows]), "a new speed after +")
+        town = np.ones(faster.shape[:2], bool)
+        town[:, 480:] = False
+        assert np.array_equal(faster[town], paused[town]), "+ moved the car while paused"
+        paused = faster
         app.keys("n")
         stepped = app.wait_until(lambda s: np.any(s[HUD_BOX] != paused[HUD_BOX]), "a step after N")
         town = np.ones(stepped.shape[:2], bool)
