@@ -121,6 +121,41 @@ def test_render_random_policy_writes_a_gif_and_png_frames(tmp_path):
     assert len(pngs) == 13 and pngs[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_render_draws_the_hud_and_follow_camera_and_the_reward_only_changes_the_hud(tmp_path):
+    import numpy as np
+
+    from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M
+
+    def frames(*extra):
+        out = tmp_path / f"f{len(list(tmp_path.iterdir()))}"
+        result = run("render", "--policy", "random", "--steps", 6, "--seed", 4, "--png-dir", out, *extra)
+        assert result.returncode == 0, result.stderr
+        return [pygame_png(p) for p in sorted(out.glob("frame_*.png"))]
+
+    side = round(GIF_VIEW_M * GIF_PX_PER_M)
+    paper, progress = frames("--title", "t"), frames("--title", "t", "--reward", "progress")
+    assert len(paper) == 7 and paper[0].shape == (side, side, 3)
+    # the same seeded random drive, the same pictures, except the HUD's reward and return
+    box = np.zeros((side, side), bool)
+    box[:90, :side] = True
+    for a, b in zip(paper, progress):
+        assert np.array_equal(a[~box], b[~box])
+    assert any(np.any(a[box] != b[box]) for a, b in zip(paper[1:], progress[1:]))
+    town = frames("--no-follow", "--no-hud")
+    assert town[0].shape[0] != side and town[0].shape[1] > 2 * side  # the whole town, 4 px/m
+    line = assert_one_line_error(run("render", "--policy", "random", "--gif", tmp_path / "x.gif",
+                                     "--title", "t", "--no-hud"), 1)
+    assert "--title" in line and "--no-hud" in line
+
+
+def pygame_png(path):
+    from PIL import Image
+    import numpy as np
+
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
+
+
 def test_render_a_trained_model(models, tmp_path):
     path, _ = models["qtable"]
     result = run("render", path, "--steps", 5, "--png-dir", tmp_path / "f")

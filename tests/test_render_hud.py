@@ -148,3 +148,53 @@ def test_best_agent_gif_keeps_every_step_with_the_follow_camera(tmp_path):
     assert len(gif) == 7 and gif[0].shape == (side, side, 3) and len(pngs) == 3
     for a, b in zip(gif, gif[1:]):  # each step its own frame: the HUD's step count changes every time
         assert np.any(a[:60, :200] != b[:60, :200])
+
+
+def test_write_gif_of_a_rocking_car_alternates_between_two_places_every_frame(tmp_path):
+    from qavoid.figures import GIF_PX_PER_M, write_gif
+
+    frames = write_gif(Rocking.for_world(World(sensors=5)), tmp_path / "rock.gif", steps=8, sensors=5,
+                       title="rocks")
+    gif = read_gif(tmp_path / "rock.gif")
+    assert len(gif) == len(frames) == 9
+    centres = [car_centroid(f) for f in gif[1:]]  # after each step: FORWARD, REVERSE, FORWARD, ...
+    for a, b in zip(centres, centres[1:]):
+        # each step moves the car 1 m = GIF_PX_PER_M px in the picture: forward, back, forward, ...
+        assert abs(np.hypot(*(a - b)) - GIF_PX_PER_M) < 1.5
+    for a, c in zip(centres, centres[2:]):
+        assert np.hypot(*(a - c)) < 1.0  # and back where it was two steps before
+
+
+def test_write_gif_title_is_the_huds_first_line_drawn_in_the_huds_font(tmp_path):
+    import pygame
+
+    from qavoid.figures import write_gif
+
+    agent = Rocking.for_world(World(sensors=3))
+    titled = write_gif(agent, tmp_path / "a.gif", steps=1, sensors=3, title="paper reward: it rocks")
+    agent.reset()
+    plain = write_gif(agent, tmp_path / "b.gif", steps=1, sensors=3)
+    # the title, rendered here with pygame's default font at the HUD's size, at the box's padding
+    pygame.font.init()
+    text = pygame.font.Font(None, 18).render("paper reward: it rocks", False, (0, 0, 0))
+    ink = pygame.surfarray.array3d(text).transpose(1, 0, 2).sum(axis=2) == 0
+    h, w = ink.shape
+    drawn = np.all(titled[0][4:4 + h, 4:4 + w] == 0, axis=2)
+    assert ink.sum() > 100 and np.array_equal(drawn, ink)
+    # below the HUD box the pictures are the same: the title only adds a line
+    assert np.array_equal(titled[1][120:], plain[1][120:])
+    with pytest.raises(ValueError, match="title"):
+        write_gif(agent, tmp_path / "c.gif", steps=1, sensors=3, title="x", hud=False)
+
+
+def test_write_gif_reads_a_saved_model_and_refuses_one_that_does_not_fit_the_world(tmp_path):
+    from qavoid.figures import write_gif
+    from qavoid.qtable import QTable
+
+    agent = QTable.for_world(World(sensors=3))
+    agent.q[:, Action.FORWARD] = 1.0
+    agent.save(tmp_path / "car.npz")
+    frames = write_gif(tmp_path / "car.npz", tmp_path / "car.gif", steps=3, reward="progress")
+    assert len(read_gif(tmp_path / "car.gif")) == len(frames) == 4
+    with pytest.raises(ValueError, match="sensors"):
+        write_gif(tmp_path / "car.npz", tmp_path / "x.gif", steps=1, sensors=7)
