@@ -234,14 +234,20 @@ def cmd_render(args):
     return 0
 
 
-def cmd_play(args):
-    from qavoid.play import play
+def _window_world(args, command, sensors):
+    """The World of ``play`` or ``watch``, after refusing a missing display or a bad --record path."""
     from qavoid.world import World
 
-    _check_display("play")
+    _check_display(command)
     if args.record:
         _check_output_file(args.record, "--record")
-    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed, reward=args.reward)
+    return World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward)
+
+
+def cmd_play(args):
+    from qavoid.play import play
+
+    world = _window_world(args, "play", args.sensors)
     print(f"qavoid play: {play(world, seed=args.seed, record=args.record)}")
     return 0
 
@@ -249,13 +255,10 @@ def cmd_play(args):
 def cmd_watch(args):
     from qavoid.models import check_fits, load_agent, model_sensors
     from qavoid.play import watch
-    from qavoid.world import World
 
-    _check_display("watch")
-    if args.record:
-        _check_output_file(args.record, "--record")
+    _check_display("watch")  # before reading the model: the cheaper refusal first
     agent = load_agent(args.model)
-    world = World(layout=args.layout, sensors=model_sensors(agent), seed=args.seed, reward=args.reward)
+    world = _window_world(args, "watch", model_sensors(agent))
     check_fits(agent, world)
     print(f"qavoid watch: {watch(agent, world, seed=args.seed, record=args.record, speed=args.speed)}")
     return 0
