@@ -1,10 +1,12 @@
-"""The ``qavoid`` command line: train, eval, render and reproduce.
+"""The ``qavoid`` command line: train, eval, render, play, watch and reproduce.
 
 ::
 
     qavoid train --agent mlpq --sensors 7 --iterations 100000 --out car.npz
     qavoid eval car.npz                       # Table 2's counts on the test layout
     qavoid render car.npz --gif car.gif       # or --png-dir DIR, or --window
+    qavoid play [--layout test] [--sensors 5] # drive it yourself with the arrow keys
+    qavoid watch car.npz                      # the agent drives, its Q-values beside the town
     qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
 
 Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
@@ -71,13 +73,14 @@ def _check_output_file(path, option="--out"):
         raise ValueError(f"{option} {path!r}: the directory {folder!r} is not writable")
 
 
-def _check_display():
-    """Refuse ``--window`` where no window can open (Linux without X11 or Wayland)."""
-    if not sys.platform.startswith("linux") or os.environ.get("SDL_VIDEODRIVER"):
-        return  # macOS and Windows always have a display; an explicit SDL driver is the user's choice
-    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise ValueError("--window needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set; "
-                         "write --gif PATH or --png-dir DIR instead")
+def _check_display(what):
+    """Refuse, before any work, a window where none can open (Linux without X11 or Wayland)."""
+    from qavoid.render import require_display
+
+    try:
+        require_display()
+    except RuntimeError as exc:
+        raise ValueError(f"{what} needs a display: {exc}") from None
 
 
 def _int_list(text):
@@ -183,18 +186,19 @@ def cmd_evaluate(args):
 
 
 def cmd_render(args):
-    from qavoid.evaluation import drive
-    from qavoid.figures import drive_frames
-    from qavoid.models import load_agent, model_sensors
-    from qavoid.render import save_gif, save_png
-    from qavoid.world import World
+    from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M, agent_frames, drive_with_hud
+    from qavoid.models import check_fits, load_agent, model_sensors
+    from qavoid.render import Hud, save_gif, save_png
+    from qavoid.world import Action, World
 
     if (args.model is None) == (args.policy is None):
         raise ValueError("render needs a model file or --policy random (exactly one of them)")
     if not (args.gif or args.png_dir or args.window):
         raise ValueError("render needs at least one output: --gif PATH, --png-dir DIR or --window")
+    if args.title and not args.hud:
+        raise ValueError(f"--title {args.title!r} is written on the HUD, which --no-hud turns off")
     if args.window:
-        _check_display()
+        _check_display("--window")
     if args.gif:
         _check_output_file(args.gif, "--gif")
     if args.png_dir:
@@ -206,33 +210,60 @@ def cmd_render(args):
         sensors = model_sensors(agent)
     else:
         sensors = args.sensors
+        agent = _RandomPolicy(len(Action), seed=args.seed)
     if args.window:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human", reward=args.reward)
-        if args.model is None:
-            agent = _RandomPolicy(world.n_actions, seed=args.seed)
+        camera = dict(view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M) if args.follow else {}
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human", reward=args.reward,
+                      **camera)
+        hud = Hud(title=args.title) if args.hud else None
         try:
-            obs, _ = world.reset()
-            world.render()
-            for _ in drive(agent, world, obs, args.steps):
-                world.render()
+            check_fits(agent, world)
+            for _ in drive_with_hud(agent, world, args.steps, hud):
+                world.render(hud=hud)
         finally:
             world.close()
     if args.gif or args.png_dir:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array",
-                      reward=args.reward)
         if args.model is None:
-            agent = _RandomPolicy(world.n_actions, seed=args.seed)
-        try:
-            frames = drive_frames(agent, world, args.steps)
-        finally:
-            world.close()
+            agent = _RandomPolicy(len(Action), seed=args.seed)  # the window's drive used the first one's draws
+        frames = agent_frames(agent, layout=args.layout, sensors=sensors, seed=args.seed, steps=args.steps,
+                              title=args.title, hud=args.hud, follow=args.follow, reward=args.reward)
         if args.gif:
             save_gif(frames, args.gif, fps=args.fps)
-            print(f"wrote {args.gif} ({len(frames)} frames)")
+            print(f"wrote {args.gif} ({len(frames)} frames, every step, {args.fps} frames/s)")
         if args.png_dir:
             for i, frame in enumerate(frames):
                 save_png(frame, os.path.join(args.png_dir, f"frame_{i:04d}.png"))
             print(f"wrote {len(frames)} PNG frames to {args.png_dir}")
+    return 0
+
+
+def _window_world(args, command, sensors):
+    """The World of ``play`` or ``watch``, after refusing a missing display or a bad --record path."""
+    from qavoid.world import World
+
+    _check_display(command)
+    if args.record:
+        _check_output_file(args.record, "--record")
+    return World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward)
+
+
+def cmd_play(args):
+    from qavoid.play import play
+
+    world = _window_world(args, "play", args.sensors)
+    print(f"qavoid play: {play(world, seed=args.seed, record=args.record)}")
+    return 0
+
+
+def cmd_watch(args):
+    from qavoid.models import check_fits, load_agent, model_sensors
+    from qavoid.play import watch
+
+    _check_display("watch")  # before reading the model: the cheaper refusal first
+    agent = load_agent(args.model)
+    world = _window_world(args, "watch", model_sensors(agent))
+    check_fits(agent, world)
+    print(f"qavoid watch: {watch(agent, world, seed=args.seed, record=args.record, speed=args.speed)}")
     return 0
 
 
@@ -258,6 +289,7 @@ def cmd_reproduce(args):
 
 def build_parser():
     """The argparse parser of every subcommand (the ``reproduce`` options come from ReproduceConfig)."""
+    from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M
     from qavoid.reproduce import ReproduceConfig
 
     parser = _Parser(prog="qavoid", description="Obstacle avoidance with Q-learning (Arvinda & Senthilnath 2018), "
@@ -317,8 +349,43 @@ def build_parser():
     p.add_argument("--fps", type=_positive_int, default=10, help="GIF frames per second (default: 10)")
     p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
     p.add_argument("--window", action="store_true", help="show a pygame window")
-    p.add_argument("--reward", choices=_rewards(), default="paper", help="the World's reward (default: paper)")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward, shown on the HUD (default: paper)")
+    p.add_argument("--hud", action=argparse.BooleanOptionalAction, default=True,
+                   help="write step, action, reward, return, crashes and readings on each frame (default: on)")
+    p.add_argument("--follow", action=argparse.BooleanOptionalAction, default=True,
+                   help=f"a camera following the car ({GIF_VIEW_M:g} m at {GIF_PX_PER_M:g} px/m), or with "
+                        "--no-follow the whole town (default: follow)")
+    p.add_argument("--title", default="", help="a caption on the HUD's first line (default: none)")
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("play", help="drive the car yourself in a window (arrow keys)",
+                       description="Drive the car with the arrow keys: Up FORWARD, Down REVERSE, Left LEFT, "
+                                   "Right RIGHT. A press is one step, a held key one step every 0.1 s; with no "
+                                   "key held the World waits. R restarts, Esc quits.")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--sensors", type=int, choices=(3, 5, 7), default=7, help="number of sensors (default: 7)")
+    p.add_argument("--seed", type=_seed, default=None, help="seed of the World's start positions (default: random)")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward, shown on the HUD (default: paper)")
+    p.add_argument("--record", metavar="GIF", help="write every step's frame to this GIF (10 frames/s)")
+    p.set_defaults(func=cmd_play)
+
+    from qavoid.play import SPEEDS, WATCH_SPEED
+
+    p = sub.add_parser("watch", help="watch a saved model drive, its Q-values beside the town",
+                       description="A window with the model's greedy policy driving and its Q-values for the "
+                                   "four actions, the chosen one highlighted. Space pauses, N (or Right) "
+                                   "steps while paused, + and - change the speed, R restarts, Esc quits.")
+    p.add_argument("model", help="model file written by 'qavoid train' (or a reproduce run)")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of the World (default: 1)")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward, shown on the HUD: the one the model was trained with (default: paper)")
+    p.add_argument("--speed", type=int, choices=SPEEDS, default=WATCH_SPEED,
+                   help=f"steps per second to start with (default: {WATCH_SPEED})")
+    p.add_argument("--record", metavar="GIF", help="write every step's frame to this GIF (10 frames/s)")
+    p.set_defaults(func=cmd_watch)
 
     p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",
                        description="Train and evaluate Table 1's grid in worker processes (cached), and write "

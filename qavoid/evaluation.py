@@ -219,14 +219,15 @@ def count_cells(xy):
 def drive(agent, world, obs, steps):
     """The greedy drive loop: ``steps`` steps of ``agent`` on ``world`` from observation ``obs``.
 
-    Yields ``(action, terminated, truncated, info)`` after each step, *before* the World is
-    reset after a crash or truncation, so a caller sees (or draws) the step that ended the
-    episode. Evaluation counts with it, the figures and ``qavoid render`` draw with it.
+    Yields ``(action, reward, terminated, truncated, info)`` after each step (what
+    ``World.step`` returned, the observation aside), *before* the World is reset after a crash
+    or truncation, so a caller sees (or draws) the step that ended the episode. Evaluation
+    counts with it, the figures and ``qavoid render`` draw with it (the HUD shows the reward).
     """
     for _ in range(steps):
         action = agent.act(obs, explore=False)
-        obs, _, terminated, truncated, info = world.step(action)
-        yield action, terminated, truncated, info
+        obs, reward, terminated, truncated, info = world.step(action)
+        yield action, reward, terminated, truncated, info
         if terminated or truncated:
             obs, _ = world.reset()
 
@@ -237,7 +238,7 @@ def _drive(agent, world, steps, seed):
     reverse_steps = truncations = 0
     xy = np.empty((steps, 2))
     obs, _ = world.reset(seed=seed)
-    for t, (action, terminated, truncated, info) in enumerate(drive(agent, world, obs, steps)):
+    for t, (action, _, terminated, truncated, info) in enumerate(drive(agent, world, obs, steps)):
         reverse_steps += action == REVERSE
         xy[t] = info["pose"][:2]
         counted[CODE_OF_COLLISION[info["collision"]]] += 1

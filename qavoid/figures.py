@@ -161,41 +161,114 @@ def fig4(results, config, path, window_bins=20):
     return path
 
 
-def drive_frames(agent, world, steps, seed=None):
-    """Frames of ``agent``'s greedy policy driving ``world`` (render_mode "rgb_array") for ``steps`` steps.
+def drive_with_hud(agent, world, steps, hud=None, seed=None):
+    """Reset ``world`` (with ``seed``) and drive ``agent`` greedily for ``steps`` steps, keeping ``hud`` up to date.
 
-    The car restarts after a crash or truncation, as in evaluation (the same drive loop,
-    :func:`qavoid.evaluation.drive`). Returns a list of ``steps + 1`` (H, W, 3) uint8 frames
-    (the start, then one per step).
+    A generator of the moments to draw a frame: it yields once before the first step and once
+    after each step (``steps + 1`` times), when ``hud`` (a :class:`qavoid.render.Hud`, or None)
+    holds that step's action, reward and counts and the World still shows the step, also the
+    one that ended an episode. The loop is :func:`qavoid.evaluation.drive`'s: the car restarts
+    after a crash or truncation, as in evaluation.
     """
     from qavoid.evaluation import drive
 
     obs, _ = world.reset(seed=seed)
-    frames = [world.render()]
-    for _ in drive(agent, world, obs, steps):
-        frames.append(world.render())
+    yield
+    for action, reward, terminated, truncated, _ in drive(agent, world, obs, steps):
+        if hud is not None:
+            hud.record(action, reward, terminated)
+        yield
+        if hud is not None and (terminated or truncated):
+            hud.new_episode()
+
+
+def drive_frames(agent, world, steps, seed=None, hud=False):
+    """Frames of ``agent``'s greedy policy driving ``world`` (render_mode "rgb_array") for ``steps`` steps.
+
+    The car restarts after a crash or truncation, as in evaluation (:func:`drive_with_hud`).
+    Returns a list of ``steps + 1`` (H, W, 3) uint8 frames (the start, then one per step).
+    ``hud=True`` writes a :class:`qavoid.render.Hud` (step, action, reward, return, crashes,
+    readings) on each frame; a :class:`~qavoid.render.Hud` instance is used as given (its
+    ``title`` is the first line).
+    """
+    from qavoid.render import Hud
+
+    board = hud if isinstance(hud, Hud) else (Hud() if hud else None)
+    return [world.render(hud=board) for _ in drive_with_hud(agent, world, steps, board, seed)]
+
+
+# The GIF's camera: a 60 m square around the car at 6 px/m (360 x 360 px), where the 4.5 m car
+# is 27 px long and one step (1 m) moves it 6 px; the whole test town at that scale would be
+# 1,120 px wide.
+GIF_VIEW_M, GIF_PX_PER_M = 60.0, 6.0
+GIF_FPS = 10  # every step's frame at the World's 10 steps/s: real time
+
+
+def agent_frames(agent, layout="test", sensors=None, seed=1, steps=300, title="", hud=True, follow=True,
+                 **world_options):
+    """Frames of ``agent`` driving greedily a fresh World: what a GIF of an agent shows.
+
+    The World is ``World(layout, sensors, seed, render_mode="rgb_array", **world_options)``
+    (``sensors`` None: the agent's own; ``reward="progress"`` and other World options pass
+    through), closed afterwards. ``follow``: the GIF camera (:data:`GIF_VIEW_M` m at
+    :data:`GIF_PX_PER_M` px/m) instead of the whole town at the World's scale; ``hud``: the
+    heads-up display on every frame, ``title`` its first line (a caption such as "paper
+    reward: it rocks"). Returns ``steps + 1`` (H, W, 3) uint8 frames, one per step: keep them
+    all (:func:`write_gif` does), since a car rocking FORWARD-REVERSE repeats every 2 steps
+    and a GIF of every other step shows it parked.
+    """
+    from qavoid.models import check_fits, model_sensors
+    from qavoid.render import Hud
+    from qavoid.world import World
+
+    if title and not hud:
+        raise ValueError(f"title {title!r} is written on the HUD: it needs hud=True")
+    if follow:
+        world_options = dict(world_options, view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M)
+    sensors = model_sensors(agent) if sensors is None else sensors
+    world = World(layout=layout, sensors=sensors, seed=seed, render_mode="rgb_array", **world_options)
+    try:
+        check_fits(agent, world)
+        return drive_frames(agent, world, steps, hud=Hud(title=str(title)) if hud else False)
+    finally:
+        world.close()
+
+
+def write_gif(model, path, steps=300, title="", fps=GIF_FPS, layout="test", seed=1, reward="paper",
+              hud=True, follow=True, **world_options):
+    """Write a GIF of the saved model ``model`` (a file path, or an agent) driving; returns its frames.
+
+    The one way to picture an agent: ``qavoid render MODEL --gif PATH [--title TEXT]`` and the
+    reproduction's ``best_agent.gif`` go through here. ``title`` is a caption on the first HUD
+    line; ``reward`` ("paper" or "progress") is the World's, so the HUD's rewards and return are
+    the ones the agent was trained for; the rest as :func:`agent_frames`. Every step is one frame
+    shown for ``1 / fps`` s (10: real time).
+    """
+    from qavoid.models import load_agent
+    from qavoid.render import save_gif
+
+    agent = load_agent(model) if isinstance(model, (str, os.PathLike)) else model
+    frames = agent_frames(agent, layout=layout, seed=seed, steps=steps, title=title, hud=hud, follow=follow,
+                          reward=reward, **world_options)
+    save_gif(frames, path, fps=fps)
     return frames
 
 
 def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
     """GIF and ``n_png`` PNG frames of the run ``best`` (a cached result) driving the test layout.
 
-    Returns the list of PNG paths written. The GIF holds every other step at half size to
-    stay small; the PNGs are full size.
+    Returns the list of PNG paths written. The frames follow the car (``GIF_VIEW_M``) and carry
+    the HUD. The GIF keeps every step's frame at 10 frames/s, the World's real time: a GIF of
+    every k-th step would hide any motion that repeats every k steps (a car rocking
+    FORWARD-REVERSE repeats every 2, and looked parked in a GIF of every other step).
     """
-    from qavoid.models import load_agent
-    from qavoid.render import save_gif, save_png
-    from qavoid.world import World
+    from qavoid.render import save_png
 
-    agent = load_agent(os.path.join(out_dir, "runs", best["model"]))
     spec = best["spec"]
-    world = World(layout=spec["test_layout"], sensors=spec["sensors"], seed=spec["eval_seed"],
-                  render_mode="rgb_array", **spec.get("world_options", {}))
-    try:
-        frames = drive_frames(agent, world, config.gif_steps)
-    finally:
-        world.close()
-    save_gif([f[::2, ::2] for f in frames[::2]], gif_path, fps=5)
+    options = dict(spec.get("world_options", {}))
+    title = f"{spec['agent']}, {spec['sensors']} sensors, seed {spec['seed']}, reward {options.get('reward', 'paper')}"
+    frames = write_gif(os.path.join(out_dir, "runs", best["model"]), gif_path, steps=config.gif_steps,
+                       title=title, layout=spec["test_layout"], seed=spec["eval_seed"], **options)
     os.makedirs(frames_dir, exist_ok=True)
     for old in os.listdir(frames_dir):
         if old.startswith("frame_") and old.endswith(".png"):
