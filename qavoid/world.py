@@ -14,6 +14,7 @@ import numpy as np
 
 from qavoid.layouts import BORDER, LAYOUT_NAMES, OBSTACLE, make_layout
 from qavoid.scene import Scene
+from qavoid import worldstate
 
 
 class Action(IntEnum):
@@ -234,6 +235,49 @@ class _Town:
                                  or seed < 0):
             raise TypeError(f"seed must be None or a non-negative int, got {seed!r}")
 
+    # -- plain state ----------------------------------------------------------------------
+    def _config_state(self):
+        config = {"kind": type(self).__name__, "layout": self.layout_name,
+                  "n_cars": self._n, "sensor_angles": self.sensor_angles.copy()}
+        config.update({f"option.{k}": worldstate.plain(v) for k, v in self.options.items()})
+        return config
+
+    def state_dict(self):
+        """Everything needed to continue exactly where this World is, as a plain dict.
+
+        Configuration (kind, layout, n_cars, sensor angles, every option), the generator's
+        state and the cars' poses, step counters, current readings and done flags: numpy
+        arrays, numbers and strings only, so ``np.savez(path, **state)`` saves it and
+        ``np.load(path, allow_pickle=False)`` reads it back. Keys: see
+        :mod:`qavoid.worldstate`. The arrays are copies.
+        """
+        state = self._config_state()
+        state.update(worldstate.generator_state(self._rng))
+        started, poses, steps, distances, done = self._cars()
+        state.update({"started": started, "poses": poses, "steps": steps,
+                      "distances": distances, "done": done})
+        return state
+
+    def load_state_dict(self, state):
+        """Continue from ``state`` (what :meth:`state_dict` returned, or its .npz read back).
+
+        Raises ValueError, naming what differs, if the state is of another configuration
+        (layout, sensors, n_cars or any option): loading never changes the World's set-up.
+        """
+        if not hasattr(state, "keys"):
+            raise TypeError(f"state must be a dict (or an .npz file's mapping), got "
+                            f"{type(state).__name__}")
+        state = {k: state[k] for k in state.keys()}
+        worldstate.check_config(self._config_state(), state, type(self).__name__)
+        known = set(self.state_dict())
+        unknown = sorted(set(state) - known)
+        if unknown:
+            raise ValueError(f"state has entries this {type(self).__name__} does not know: {unknown}")
+        rng = worldstate.generator_from_state(state)
+        cars = worldstate.cars_from_state(state, self._n, self.n_sensors)
+        self._rng = rng
+        self._set_cars(*cars)
+
     # -- drawing --------------------------------------------------------------------------
     def _draw(self, poses, distances):
         from qavoid.render import Renderer
@@ -442,6 +486,23 @@ class World(_Town):
         """``(x, y, heading)`` of the car, metres and radians (None before reset)."""
         return self._pose
 
+    _n = 1
+
+    def _cars(self):
+        if self._pose is None:
+            return (False, np.zeros((1, 3)), np.zeros(1, np.int64),
+                    np.full((1, self.n_sensors), self.max_range), np.zeros(1, bool))
+        return (True, np.array([self._pose]), np.array([self._steps], np.int64),
+                self._distances[None].copy(), np.array([self._done]))
+
+    def _set_cars(self, started, poses, steps, distances, done):
+        if not started:
+            self._pose, self._distances, self._steps, self._done = None, None, 0, False
+            return
+        self._pose = tuple(float(v) for v in poses[0])
+        self._distances = distances[0]
+        self._steps, self._done = int(steps[0]), bool(done[0])
+
     def front_distance_m(self):
         """Distance straight ahead from the front bumper, metres, through a 15-degree cone.
 
@@ -552,6 +613,26 @@ class BatchWorld(_Town):
 
     def _obs(self, distances):
         return np.divide(distances, self.max_range, dtype=np.float32)
+
+    @property
+    def _n(self):
+        return self.n_cars
+
+    def _cars(self):
+        if self._poses is None:
+            return (False, np.zeros((self.n_cars, 3)), self._steps.copy(),
+                    np.full((self.n_cars, self.n_sensors), self.max_range),
+                    np.zeros(self.n_cars, bool))
+        # a car that ended is reset inside step, so no car is ever left done
+        return (True, self._poses.copy(), self._steps.copy(), self._distances.copy(),
+                np.zeros(self.n_cars, bool))
+
+    def _set_cars(self, started, poses, steps, distances, done):
+        if not started:
+            self._poses, self._distances = None, None
+            self._steps[:] = 0
+            return
+        self._poses, self._steps, self._distances = poses, steps, distances
 
     @property
     def poses(self):
