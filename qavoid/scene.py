@@ -216,24 +216,8 @@ class Scene(_BoxCollisions):
         N, R = a.shape
         if N == 0 or R == 0:
             return np.full((N, R), self.max_range, dtype=_out_dtype(o.dtype, a.dtype, self._dtype))
-        if N == 1:                 # the World's per-step call: a cached block, two products
-            ((x, y),) = o.tolist()
-            cell = self._cell_of_point(x, y)
-            ws, wc, seg_ids, q = self._ray_block(cell)
-            v = self._v_rows.get(R)
-            if v is None:
-                v = self._v_rows[R] = np.ones((3, R))   # rows cos, sin, 1 (reused)
-            np.cos(a[0], out=v[0])
-            np.sin(a[0], out=v[1])
-            qp = q @ np.array([1.0, x, y, x * x + y * y])          # Q P per column
-            values = (qp.reshape(-1, 3) @ v)[:, None]
-            if wc:
-                # g = |c - p|^2 - r^2 does not depend on the ray, and the folded form
-                # (|p|^2 - 2 c.p + |c|^2 - r^2) cancels badly for an origin on a circle:
-                # compute it from c - p, as cast_rays_allpairs does
-                cx, cy, r = self.circles[self._ray_circ[cell, :wc]].T
-                values[4 * ws + wc:, 0, :] = ((cx - x) ** 2 + (cy - y) ** 2 - r * r)[:, None]
-            best = self._nearest(values, seg_ids, ws, wc, o, a)
+        if N == 1:                 # one car: a cached block, two matrix products
+            best = self._cast_one(o, a)
         else:
             a64 = a.astype(np.float64, copy=False)
             with np.errstate(invalid="ignore"):  # non-finite angles: NaN, they read max_range
@@ -254,10 +238,11 @@ class Scene(_BoxCollisions):
 
         Returns:
             (N, R) distances, as :meth:`cast` returns for the angles
-            ``headings[:, None] + offsets[None, :]``. The ray directions come from the
-            angle-addition formula (``cos(h + f) = cos h cos f - sin h sin f``), so
-            they differ from ``cos(h + f)`` in the last bit or two, and with them the
-            readings, by about 1e-15 relative.
+            ``headings[:, None] + offsets[None, :]``: exactly so for one car (N = 1,
+            which takes cast's one-origin path on those angles). For many cars the ray
+            directions come from the angle-addition formula (``cos(h + f) = cos h cos f
+            - sin h sin f``), so they differ from ``cos(h + f)`` in the last bit or two,
+            and with them the readings, by about 1e-15 relative.
 
         Faster than :meth:`cast` for many cars: the directions need no trig per ray,
         and the offsets' sorted table and its lookup grid are built once per fan.
@@ -276,6 +261,9 @@ class Scene(_BoxCollisions):
         if N == 0 or R == 0:
             return np.full((N, R), self.max_range, dtype=out_dtype)
         h = h.astype(np.float64, copy=False)
+        if N == 1:                 # one car: the angles themselves, cast's one-origin path
+            best = self._cast_one(o.astype(np.float64, copy=False), h[:, None] + f[None, :])
+            return best if out_dtype == np.float64 else best.astype(out_dtype)
         fan = self._fan_table(f.astype(np.float64, copy=False))
         ch, sh = np.cos(h)[:, None], np.sin(h)[:, None]
         cs, sn = ch * fan["cos"] - sh * fan["sin"], sh * fan["cos"] + ch * fan["sin"]
@@ -283,6 +271,31 @@ class Scene(_BoxCollisions):
         best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn,
                                  heading=np.arctan2(sh[:, 0], ch[:, 0]), fan=fan)
         return best if out_dtype == np.float64 else best.astype(out_dtype)
+
+    def _cast_one(self, o, a):
+        """Nearest hits (1, R) float64 of one origin ``o`` (1, 2) along angles ``a`` (1, R).
+
+        The one-car fast path of :meth:`cast` and :meth:`cast_fan`: the cell's cached
+        block of ``Q`` matrices, two matrix products (see the class docstring).
+        """
+        R = a.shape[1]
+        ((x, y),) = o.tolist()
+        cell = self._cell_of_point(x, y)
+        ws, wc, seg_ids, q = self._ray_block(cell)
+        v = self._v_rows.get(R)
+        if v is None:
+            v = self._v_rows[R] = np.ones((3, R))   # rows cos, sin, 1 (reused)
+        np.cos(a[0], out=v[0])
+        np.sin(a[0], out=v[1])
+        qp = q @ np.array([1.0, x, y, x * x + y * y])          # Q P per column
+        values = (qp.reshape(-1, 3) @ v)[:, None]
+        if wc:
+            # g = |c - p|^2 - r^2 does not depend on the ray, and the folded form
+            # (|p|^2 - 2 c.p + |c|^2 - r^2) cancels badly for an origin on a circle:
+            # compute it from c - p, as cast_rays_allpairs does
+            cx, cy, r = self.circles[self._ray_circ[cell, :wc]].T
+            values[4 * ws + wc:, 0, :] = ((cx - x) ** 2 + (cy - y) ** 2 - r * r)[:, None]
+        return self._nearest(values, seg_ids, ws, wc, o, a)
 
     def _fan_table(self, f):
         """The sorted table of a fan's offsets ``f`` (R,) and a lookup grid into it (cached).

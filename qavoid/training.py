@@ -28,9 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from qavoid.io import load_npz, save_npz
+from qavoid.world import CRASH_BORDER, CRASH_OBSTACLE
 
-CRASH_OBSTACLE, CRASH_BORDER = 1, 2  # BatchWorld's info["collision"] codes
-_COLLISION_CODES = {None: 0, "obstacle": CRASH_OBSTACLE, "border": CRASH_BORDER}
 
 
 @dataclass
@@ -88,31 +87,6 @@ class History:
         return cls(**values)
 
 
-class _OneCar:
-    """A World seen as a BatchWorld of one car: arrays in and out, same-step autoreset.
-
-    When the car's episode ends, the World is reset inside ``step`` and the returned obs
-    is the new start, while ``info["final_obs"]`` keeps the observation it ended with,
-    exactly as BatchWorld does. This keeps one code path in :func:`train`.
-    """
-
-    def __init__(self, world):
-        self.world, self.n_cars = world, 1
-
-    def reset(self, seed=None):
-        obs, info = self.world.reset(seed=seed)
-        return obs[None], info
-
-    def step(self, actions):
-        obs, reward, terminated, truncated, info = self.world.step(int(actions[0]))
-        final_obs = obs[None]
-        if terminated or truncated:
-            obs, _ = self.world.reset()
-        code = _COLLISION_CODES[info["collision"]]
-        return (obs[None], np.array([reward]), np.array([terminated]), np.array([truncated]),
-                {"final_obs": final_obs, "collision": np.array([code], dtype=np.int8)})
-
-
 def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None, checkpoint_every=None,
           checkpoint_path=None, resume=None):
     """Train ``agent`` on ``world`` for ``iterations`` car transitions; returns a :class:`History`.
@@ -137,8 +111,13 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     for name, value in (("iterations", iterations), ("log_every", log_every)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    env = world if hasattr(world, "n_cars") else _OneCar(world)
-    n_cars = env.n_cars
+    # a BatchWorld (or any env with n_cars) is stepped as it is; a World is a batch of one
+    # car, stepped through the same batched core (reset_batch / step_batch)
+    env = world
+    if hasattr(world, "n_cars"):
+        n_cars, env_reset, env_step = world.n_cars, world.reset, world.step
+    else:
+        n_cars, env_reset, env_step = 1, world.reset_batch, world.step_batch
     if iterations % n_cars:
         raise ValueError(f"iterations must be a multiple of the BatchWorld's n_cars={n_cars}, got {iterations}")
     if checkpoint_every and not checkpoint_path:
@@ -162,7 +141,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         it, obs, ep_return, ep_length, episodes = _restore_checkpoint(
             resume, agent, env, loss, crashes, epsilon)
     else:
-        obs, _ = env.reset(seed=seed)
+        obs, _ = env_reset(seed=seed)
 
     start_time, start_it = time.perf_counter(), it
     last_print = start_time
@@ -171,7 +150,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         actions = agent.act_batch(obs, explore=True)
 
         # 2. step every car; cars that ended are reset inside step (same-step autoreset)
-        next_obs, rewards, terminated, truncated, info = env.step(actions)
+        next_obs, rewards, terminated, truncated, info = env_step(actions)
         # the true next observation of every car, also of those just reset: learn from it,
         # never from the new start in next_obs (that transition crosses a reset)
         final_obs = info["final_obs"]
@@ -280,7 +259,7 @@ def _world_state(env):
     and numpy Generators (stored by their bit-generator state). Layout and renderer objects
     are rebuilt by the constructor and are not needed.
     """
-    world = env.world if isinstance(env, _OneCar) else env
+    world = env
     arrays, meta = {}, {}
     for name, value in vars(world).items():
         if isinstance(value, np.random.Generator):
@@ -295,7 +274,7 @@ def _world_state(env):
 
 
 def _set_world_state(env, arrays, meta):
-    world = env.world if isinstance(env, _OneCar) else env
+    world = env
     for name, value in arrays.items():
         setattr(world, name, value.copy())
     for name, entry in meta.items():

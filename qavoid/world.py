@@ -120,12 +120,42 @@ def _check_options(options):
     return opts
 
 
+def _arc_constants(v, w, dt):
+    """Chord length, half turn and whole turn of one arc of speed ``v``, yaw rate ``w``, ``dt``.
+
+    Motion is exact for constant speed and yaw rate over one step: an arc whose chord has
+    length ``v dt sinc(w dt / 2)`` and points along ``heading + w dt / 2``. Works on
+    numbers or arrays (the per-action tables).
+    """
+    return v * dt * np.sinc(w * dt / (2 * np.pi)), w * dt / 2, w * dt
+
+
+def _arc(x, y, heading, chord, half_turn, turn):
+    """The pose after one arc (see :func:`_arc_constants`), heading wrapped to [-pi, pi).
+
+    The one motion formula of World and BatchWorld: floats for one car, (N,) arrays for a
+    batch, the same operations in the same order, so the same bits either way.
+    """
+    mid = heading + half_turn
+    heading = (heading + turn + np.pi) % (2 * np.pi) - np.pi
+    return x + chord * np.cos(mid), y + chord * np.sin(mid), heading
+
+
 class _Town:
-    """What World and BatchWorld share: the town, its scene index, sensors and the car's shape."""
+    """The engine World and BatchWorld share: the town, its Scene, the car, and its cars' state.
+
+    The cars' state is the same for one car or many: ``_poses`` (N, 3) x, y, heading (None
+    before the first reset), ``_steps`` (N,) int64, ``_distances`` (N, n_sensors) metres and
+    ``_done`` (N,) bool. Motion is :func:`_arc`, sensing :meth:`_sense`, the crash test
+    :meth:`_crash_code`: one implementation each, called with (N,) arrays by the batched
+    step and by World's one-car step alike. (Moving shapes, such as other traffic, would
+    join the Scene's shapes in :meth:`_sense` and :meth:`_crash_code`.)
+    """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
 
-    def __init__(self, layout, sensors, seed, render_mode, options):
+    def __init__(self, layout, sensors, n_cars, seed, render_mode, options):
+        self._check_seed(seed)
         if not isinstance(layout, str) or layout not in LAYOUT_NAMES:
             raise ValueError(f"layout must be one of {LAYOUT_NAMES}, got {layout!r}")
         if render_mode not in (None, "rgb_array", "human"):
@@ -161,28 +191,35 @@ class _Town:
         self.scene = Scene(self.layout.segments, self.layout.circles, self.max_range,
                            segment_kind=self.layout.segment_kind,
                            circle_kind=self.layout.circle_kind)
-        # per-action forward speed (m/s) and yaw rate (rad/s)
+        # per-action forward speed (m/s), yaw rate (rad/s), the arc's constants and reward
         self._v = np.array([self.speed, -self.speed, self.speed, self.speed])
         self._w = np.array([0.0, 0.0, self.turn_rate, -self.turn_rate])
-        # Motion is exact for constant speed v and yaw rate w over one dt: an arc whose chord
-        # has length v*dt*sinc(w*dt/2) and points along heading + w*dt/2. Per action: the
-        # chord length, the half turn and the whole turn
-        self._chord = self._v * self.dt * np.sinc(self._w * self.dt / (2 * np.pi))
-        self._half_turn = self._w * self.dt / 2
-        self._turn = self._w * self.dt
+        self._chord, self._half_turn, self._turn = _arc_constants(self._v, self._w, self.dt)
         self._reward_of_action = np.where(self._v < 0, self.reward_reverse, REWARD_STEP)
+        self._arc_list = list(zip(self._chord.tolist(), self._half_turn.tolist(),
+                                  self._turn.tolist()))   # python floats: World's one-car step
+        self._reward_list = self._reward_of_action.tolist()
         self._spawn = self._spawn_pool()
         # the noise-free readings at every start pose: a reset looks them up instead of casting
         sp = self._spawn
         self._spawn_distances = self._sense(sp[:, 0], sp[:, 1], sp[:, 2], noisy=False)
         self._rng = np.random.default_rng(seed)
         self._renderer = None
+        self._n = int(n_cars)
+        self._poses = None
+        self._distances = None
+        self._steps = np.zeros(self._n, dtype=np.int64)
+        self._done = np.zeros(self._n, dtype=bool)
 
     # -- the car and its sensors --------------------------------------------------------
+    def _front(self, x, y, heading):
+        """The middle of the front bumper, where the sensors sit (numbers or arrays)."""
+        half = self.car_length / 2
+        return x + half * np.cos(heading), y + half * np.sin(heading)
+
     def _sense(self, x, y, heading, noisy=True):
         """Sensor readings in metres, (N, n_sensors) float64, for cars at (x, y, heading) (N,)."""
-        half = self.car_length / 2
-        origins = np.stack([x + half * np.cos(heading), y + half * np.sin(heading)], axis=1)
+        origins = np.stack(self._front(x, y, heading), axis=1)
         d = self.scene.cast_fan(origins, heading, self._ray_offsets)[:, self._ray_of].min(axis=2)
         return self._add_noise(d) if noisy else d
 
@@ -193,7 +230,7 @@ class _Town:
         return d
 
     def _crash_code(self, x, y, heading):
-        """0 no crash, 1 obstacle, 2 border, (N,) int8, for the car body at (x, y, heading)."""
+        """0 no crash, 1 obstacle, 2 border, (N,) int8, for the car body at (x, y, heading) (N,)."""
         kind = self.scene.collide_boxes(np.stack([x, y], axis=1), heading,
                                         self.car_length, self.car_width)
         return _CODE_OF_KIND[kind + 1]
@@ -235,6 +272,64 @@ class _Town:
                                  or seed < 0):
             raise TypeError(f"seed must be None or a non-negative int, got {seed!r}")
 
+    # -- the batched step: every car at once, ended cars restarted in the same call ----------
+    def reset_batch(self, seed=None):
+        """Start every car anew. Returns ``(obs (N, obs_dim) float32, info)``.
+
+        What :meth:`BatchWorld.reset` does; a World has it too (as a batch of one), so that
+        :func:`qavoid.training.train` drives either through the same calls.
+        """
+        self._check_seed(seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        start = self._rng.integers(len(self._spawn), size=self._n)
+        self._poses = self._spawn[start]
+        self._steps[:] = 0
+        self._done[:] = False
+        self._distances = self._add_noise(self._spawn_distances[start])
+        return self._obs(self._distances), {"distances": self._distances.copy(),
+                                            "poses": self._poses.copy()}
+
+    def step_batch(self, actions):
+        """Step every car by its action ((N,) ints); see :class:`BatchWorld` for the returns."""
+        if self._poses is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions)
+        if a.shape != (self._n,) or not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"actions must be an integer array of shape ({self._n},), "
+                             f"got {type(actions).__name__} with shape {a.shape} and dtype {a.dtype}")
+        if a.size and (a.min() < 0 or a.max() > 3):
+            bad = a[(a < 0) | (a > 3)][0]
+            raise ValueError(f"actions must be in 0..3 (FORWARD, REVERSE, LEFT, RIGHT), got {bad!r}")
+        p = self._poses
+        x, y, h = _arc(p[:, 0], p[:, 1], p[:, 2], self._chord[a], self._half_turn[a], self._turn[a])
+        p[:, 0], p[:, 1], p[:, 2] = x, y, h
+        code = self._crash_code(x, y, h)
+        distances = self._sense(x, y, h)
+        self._steps += 1
+        terminated = code != NO_CRASH
+        truncated = ~terminated & (self._steps >= self.max_steps)
+        rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
+        final_obs = self._obs(distances)
+        info = {"final_obs": final_obs, "distances": distances, "collision": code,
+                "poses": p.copy(), "steps": self._steps.copy()}
+        obs = final_obs.copy()
+        done = terminated | truncated
+        if done.any():
+            idx = np.flatnonzero(done)
+            start = self._rng.integers(len(self._spawn), size=len(idx))
+            p[idx] = self._spawn[start]
+            self._steps[idx] = 0
+            d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
+            obs[idx] = self._obs(d_new)
+            distances = distances.copy()
+            distances[idx] = d_new
+        self._distances = distances
+        return obs, rewards, terminated, truncated, info
+
+    def _obs(self, distances):
+        return np.divide(distances, self.max_range, dtype=np.float32)
+
     # -- plain state ----------------------------------------------------------------------
     def _config_state(self):
         config = {"kind": type(self).__name__, "layout": self.layout_name,
@@ -253,9 +348,14 @@ class _Town:
         """
         state = self._config_state()
         state.update(worldstate.generator_state(self._rng))
-        started, poses, steps, distances, done = self._cars()
-        state.update({"started": started, "poses": poses, "steps": steps,
-                      "distances": distances, "done": done})
+        started = self._poses is not None
+        state.update({
+            "started": started,
+            "poses": self._poses.copy() if started else np.zeros((self._n, 3)),
+            "steps": self._steps.copy(),
+            "distances": (self._distances.copy() if started
+                          else np.full((self._n, self.n_sensors), self.max_range)),
+            "done": self._done.copy()})
         return state
 
     def load_state_dict(self, state):
@@ -269,14 +369,15 @@ class _Town:
                             f"{type(state).__name__}")
         state = {k: state[k] for k in state.keys()}
         worldstate.check_config(self._config_state(), state, type(self).__name__)
-        known = set(self.state_dict())
-        unknown = sorted(set(state) - known)
+        unknown = sorted(set(state) - set(self.state_dict()))
         if unknown:
             raise ValueError(f"state has entries this {type(self).__name__} does not know: {unknown}")
         rng = worldstate.generator_from_state(state)
-        cars = worldstate.cars_from_state(state, self._n, self.n_sensors)
+        started, poses, steps, distances, done = worldstate.cars_from_state(
+            state, self._n, self.n_sensors)
         self._rng = rng
-        self._set_cars(*cars)
+        self._poses, self._distances = (poses, distances) if started else (None, None)
+        self._steps, self._done = steps, done
 
     # -- drawing --------------------------------------------------------------------------
     def _draw(self, poses, distances):
@@ -367,13 +468,7 @@ class World(_Town):
     """
 
     def __init__(self, layout="train", sensors=7, seed=None, render_mode=None, **options):
-        self._check_seed(seed)
-        super().__init__(layout, sensors, seed, render_mode, options)
-        self._v_list, self._w_list = self._v.tolist(), self._w.tolist()  # python floats: scalar maths
-        self._pose = None          # (x, y, heading) floats; None until reset
-        self._distances = None
-        self._steps = 0
-        self._done = False
+        super().__init__(layout, sensors, 1, seed, render_mode, options)
 
     def reset(self, seed=None, options=None):
         """Start a new episode. Returns ``(obs, info)``.
@@ -381,33 +476,30 @@ class World(_Town):
         ``seed`` reseeds the World's generator (as in Gymnasium). ``options`` may hold
         ``{"pose": (x, y, heading)}`` to place the car by hand (metres, radians).
         """
-        self._check_seed(seed)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
         pose = None
         if options is not None:
             if not isinstance(options, dict) or set(options) - {"pose"}:
                 raise ValueError(f"reset options must be None or a dict with key 'pose', got {options!r}")
             pose = options.get("pose")
         if pose is None:
-            i = self._rng.integers(len(self._spawn))
-            x, y, h = self._spawn[i]
-            self._distances = self._add_noise(self._spawn_distances[i].copy())
-        else:
-            p = np.asarray(pose, dtype=np.float64)
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
-                raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
-            x, y, h = p
-            self._distances = self._sense_one(float(x), float(y), float(h))
-        self._pose = (float(x), float(y), float(h))
-        self._steps = 0
-        self._done = False
-        return self._obs(), self._info(None)
+            obs, _ = self.reset_batch(seed)
+            return obs[0], self._info(NO_CRASH)
+        self._check_seed(seed)
+        p = np.asarray(pose, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._poses = p[None].copy()
+        self._distances = self._sense(self._poses[:, 0], self._poses[:, 1], self._poses[:, 2])
+        self._steps[:] = 0
+        self._done[:] = False
+        return self._obs(self._distances)[0], self._info(NO_CRASH)
 
     def step(self, action):
         """Apply one action for ``dt`` seconds. Returns ``(obs, reward, terminated, truncated, info)``."""
         a = action if type(action) is int and 0 <= action <= 3 else self._check_action(action)
-        return self._advance(self._v_list[a], self._w_list[a])
+        return self._step_arc(*self._arc_list[a], self._reward_list[a])
 
     def step_control(self, speed_fraction, turn_fraction):
         """Step with continuous commands, for hardware in the loop (the Pi's motors drive the car).
@@ -422,43 +514,28 @@ class World(_Town):
                 raise TypeError(f"{name} must be a finite number in [-1, 1], got {v!r}")
         s = min(1.0, max(-1.0, float(speed_fraction)))
         t = min(1.0, max(-1.0, float(turn_fraction)))
-        return self._advance(s * self.speed, t * self.turn_rate)
+        v, w = s * self.speed, t * self.turn_rate
+        reward = self.reward_reverse if v < 0 else REWARD_STEP
+        return self._step_arc(*_arc_constants(v, w, self.dt), reward)
 
-    def _advance(self, v, w):
-        if self._pose is None:
+    def _step_arc(self, chord, half_turn, turn, reward):
+        """One car's step: the batched step's motion, crash test and sensing on a batch of one."""
+        if self._poses is None:
             raise RuntimeError("call reset() before step()")
-        if self._done:
+        if self._done[0]:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
-        x, y, h = self._pose
-        # the arc of the per-action constants in _Town, in scalar maths (faster for one car)
-        chord = v * self.dt * (1.0 if w == 0 else math.sin(w * self.dt / 2) / (w * self.dt / 2))
-        mid = h + w * self.dt / 2
-        x, y, h = x + chord * math.cos(mid), y + chord * math.sin(mid), h + w * self.dt
-        h = (h + math.pi) % (2 * math.pi) - math.pi
-        self._pose = (x, y, h)
-        code = self._crash_one(x, y, h)
-        self._distances = self._sense_one(x, y, h)
-        self._steps += 1
+        x, y, h = self._poses[0].tolist()
+        pose = np.array(_arc(x, y, h, chord, half_turn, turn))
+        self._poses[0] = pose
+        x, y, h = pose[:, None]                   # (1,) arrays: the batched calls' shapes
+        code = int(self._crash_code(x, y, h)[0])
+        self._distances = self._sense(x, y, h)
+        self._steps[0] += 1
         terminated = code != NO_CRASH
-        truncated = (not terminated) and self._steps >= self.max_steps
-        self._done = terminated or truncated
-        reward = REWARD_CRASH if terminated else self.reward_reverse if v < 0 else REWARD_STEP
-        return self._obs(), reward, terminated, truncated, self._info(COLLISION_NAMES[code])
-
-    # One car: the same sensing and crash test as _Town._sense / _crash_code, with the
-    # per-car set-up in scalar maths (numpy calls cost ~1 us each; this is the hot path).
-    def _sense_one(self, x, y, h):
-        half = self.car_length / 2
-        origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
-        d = self.scene.cast(origin, h + self._ray_offsets[None, :])[0][self._ray_of].min(axis=1)
-        if self.noise_std > 0:
-            d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
-        return d
-
-    def _crash_one(self, x, y, h):
-        kind = int(self.scene.collide_boxes(np.array([[x, y]]), np.array([h]),
-                                            self.car_length, self.car_width)[0])
-        return int(_CODE_OF_KIND[kind + 1])
+        truncated = (not terminated) and int(self._steps[0]) >= self.max_steps
+        self._done[0] = terminated or truncated
+        reward = REWARD_CRASH if terminated else reward
+        return self._obs(self._distances)[0], reward, terminated, truncated, self._info(code)
 
     def _check_action(self, action):
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
@@ -473,46 +550,25 @@ class World(_Town):
                              f"got {action!r}")
         return int(action)
 
-    def _obs(self):
-        return np.divide(self._distances, self.max_range, dtype=np.float32)
-
-    def _info(self, collision):
-        # _distances is a fresh array every step, so handing it out needs no copy
-        return {"distances": self._distances, "collision": collision,
-                "pose": self._pose, "steps": self._steps}
+    def _info(self, code):
+        # _distances is a fresh array every step, so handing out its row needs no copy
+        return {"distances": self._distances[0], "collision": COLLISION_NAMES[code],
+                "pose": self.pose, "steps": int(self._steps[0])}
 
     @property
     def pose(self):
         """``(x, y, heading)`` of the car, metres and radians (None before reset)."""
-        return self._pose
-
-    _n = 1
-
-    def _cars(self):
-        if self._pose is None:
-            return (False, np.zeros((1, 3)), np.zeros(1, np.int64),
-                    np.full((1, self.n_sensors), self.max_range), np.zeros(1, bool))
-        return (True, np.array([self._pose]), np.array([self._steps], np.int64),
-                self._distances[None].copy(), np.array([self._done]))
-
-    def _set_cars(self, started, poses, steps, distances, done):
-        if not started:
-            self._pose, self._distances, self._steps, self._done = None, None, 0, False
-            return
-        self._pose = tuple(float(v) for v in poses[0])
-        self._distances = distances[0]
-        self._steps, self._done = int(steps[0]), bool(done[0])
+        return None if self._poses is None else tuple(self._poses[0].tolist())
 
     def front_distance_m(self):
         """Distance straight ahead from the front bumper, metres, through a 15-degree cone.
 
         What an HC-SR04 on the bonnet would measure (used by :mod:`qavoid.pi`'s simulation).
         """
-        if self._pose is None:
+        if self._poses is None:
             raise RuntimeError("call reset() before front_distance_m()")
-        x, y, h = self._pose
-        half = self.car_length / 2
-        origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
+        x, y, h = self._poses[0].tolist()
+        origin = np.array([self._front(x, y, h)])
         cone = h + np.radians([[-7.5, 0.0, 7.5]])
         return float(self.scene.cast(origin, cone).min())
 
@@ -524,9 +580,9 @@ class World(_Town):
         """
         if self.render_mode is None:
             raise RuntimeError('render() needs render_mode="rgb_array" or "human" when the World is made')
-        if self._pose is None:
+        if self._poses is None:
             raise RuntimeError("call reset() before render()")
-        return self._draw(np.array([self._pose]), self._distances[None, :])
+        return self._draw(self._poses, self._distances)
 
 
 class BatchWorld(_Town):
@@ -546,93 +602,20 @@ class BatchWorld(_Town):
     """
 
     def __init__(self, layout="train", sensors=7, n_cars=16, seed=None, render_mode=None, **options):
-        self._check_seed(seed)
         if isinstance(n_cars, bool) or not isinstance(n_cars, (int, np.integer)) or n_cars < 1:
             raise ValueError(f"n_cars must be an integer >= 1, got {n_cars!r}")
-        super().__init__(layout, sensors, seed, render_mode, options)
+        super().__init__(layout, sensors, n_cars, seed, render_mode, options)
         self.n_cars = int(n_cars)
-        self._poses = None
-        self._distances = None
-        self._steps = np.zeros(self.n_cars, dtype=np.int64)
 
     def reset(self, seed=None, options=None):
         """Start every car anew. Returns ``(obs (N, obs_dim) float32, info)``."""
-        self._check_seed(seed)
         if options is not None:
             raise ValueError(f"BatchWorld.reset takes no options, got {options!r}")
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        start = self._rng.integers(len(self._spawn), size=self.n_cars)
-        self._poses = self._spawn[start]
-        self._steps[:] = 0
-        self._distances = self._add_noise(self._spawn_distances[start])
-        return self._obs(self._distances), {"distances": self._distances.copy(),
-                                            "poses": self._poses.copy()}
+        return self.reset_batch(seed)
 
     def step(self, actions):
         """Step every car by its action. See the class docstring for what is returned."""
-        if self._poses is None:
-            raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions)
-        if a.shape != (self.n_cars,) or not np.issubdtype(a.dtype, np.integer):
-            raise ValueError(f"actions must be an integer array of shape ({self.n_cars},), "
-                             f"got {type(actions).__name__} with shape {a.shape} and dtype {a.dtype}")
-        if a.size and (a.min() < 0 or a.max() > 3):
-            bad = a[(a < 0) | (a > 3)][0]
-            raise ValueError(f"actions must be in 0..3 (FORWARD, REVERSE, LEFT, RIGHT), got {bad!r}")
-        p = self._poses
-        # the exact arc of one dt (see _Town.__init__), its per-action constants looked up
-        mid = p[:, 2] + self._half_turn[a]
-        chord = self._chord[a]
-        x = p[:, 0] + chord * np.cos(mid)
-        y = p[:, 1] + chord * np.sin(mid)
-        h = (p[:, 2] + self._turn[a] + np.pi) % (2 * np.pi) - np.pi
-        p[:, 0], p[:, 1], p[:, 2] = x, y, h
-        code = self._crash_code(x, y, h)
-        distances = self._sense(x, y, h)
-        self._steps += 1
-        terminated = code != NO_CRASH
-        truncated = ~terminated & (self._steps >= self.max_steps)
-        rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
-        final_obs = self._obs(distances)
-        info = {"final_obs": final_obs, "distances": distances, "collision": code,
-                "poses": p.copy(), "steps": self._steps.copy()}
-        obs = final_obs.copy()
-        done = terminated | truncated
-        if done.any():
-            idx = np.flatnonzero(done)
-            start = self._rng.integers(len(self._spawn), size=len(idx))
-            p[idx] = self._spawn[start]
-            self._steps[idx] = 0
-            d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
-            obs[idx] = self._obs(d_new)
-            distances = distances.copy()
-            distances[idx] = d_new
-        self._distances = distances
-        return obs, rewards, terminated, truncated, info
-
-    def _obs(self, distances):
-        return np.divide(distances, self.max_range, dtype=np.float32)
-
-    @property
-    def _n(self):
-        return self.n_cars
-
-    def _cars(self):
-        if self._poses is None:
-            return (False, np.zeros((self.n_cars, 3)), self._steps.copy(),
-                    np.full((self.n_cars, self.n_sensors), self.max_range),
-                    np.zeros(self.n_cars, bool))
-        # a car that ended is reset inside step, so no car is ever left done
-        return (True, self._poses.copy(), self._steps.copy(), self._distances.copy(),
-                np.zeros(self.n_cars, bool))
-
-    def _set_cars(self, started, poses, steps, distances, done):
-        if not started:
-            self._poses, self._distances = None, None
-            self._steps[:] = 0
-            return
-        self._poses, self._steps, self._distances = poses, steps, distances
+        return self.step_batch(actions)
 
     @property
     def poses(self):

@@ -7,46 +7,16 @@ from qavoid.qtable import QTable
 from qavoid.training import History, train
 
 
-class Corridor:
-    """A toy World: a car on a 1-D road of 10 m, sensors looking back and ahead.
+class BatchCorridor:
+    """A toy BatchWorld: n_cars cars on a 1-D road of 10 m, sensors looking back and ahead.
 
-    Same API as qavoid.World. FORWARD +1 m, REVERSE -1 m, LEFT/RIGHT stay put; leaving
-    the road (x < 0 or x > 10) is a crash (-500, terminated, "border" behind or
-    "obstacle" ahead); otherwise +5. Truncated after max_steps.
+    FORWARD +1 m, REVERSE -1 m, LEFT/RIGHT stay put; leaving the road (x < 0 or x > 10) is
+    a crash (-500, terminated, code 2 "border" behind or 1 "obstacle" ahead); otherwise +5.
+    Truncated after max_steps; BatchWorld's same-step autoreset and info.
     """
 
     max_range, n_actions, obs_dim = 10.0, 4, 2
     sensor_angles = np.array([np.pi, 0.0])
-
-    def __init__(self, seed=None, max_steps=12):
-        self.rng = np.random.default_rng(seed)
-        self.max_steps = max_steps
-        self.x, self.steps = 0.0, 0
-
-    def _obs(self):
-        return np.array([self.x, 10.0 - self.x], dtype=np.float32) / 10.0
-
-    def reset(self, seed=None):
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
-        self.x, self.steps = float(self.rng.integers(2, 9)), 0
-        return self._obs(), {}
-
-    def step(self, action):
-        self.x += {0: 1.0, 1: -1.0, 2: 0.0, 3: 0.0}[int(action)]
-        self.steps += 1
-        collision = "border" if self.x < 0 else "obstacle" if self.x > 10 else None
-        self.x = min(max(self.x, 0.0), 10.0)
-        terminated = collision is not None
-        truncated = not terminated and self.steps >= self.max_steps
-        return self._obs(), (-500.0 if terminated else 5.0), terminated, truncated, {"collision": collision}
-
-
-class BatchCorridor:
-    """n_cars Corridors stepped together as arrays, with BatchWorld's same-step autoreset and info."""
-
-    max_range, n_actions, obs_dim = 10.0, 4, 2
-    sensor_angles = Corridor.sensor_angles
 
     def __init__(self, n_cars, seed=None, max_steps=12):
         self.n_cars, self.max_steps = n_cars, max_steps
@@ -96,9 +66,9 @@ class Spy:
 
 
 def test_transitions_across_a_crash_and_a_truncation_are_learned_correctly():
-    world = Corridor(seed=0, max_steps=3)
+    world = BatchCorridor(1, seed=0, max_steps=3)      # one car, as train() steps a World
     start, _ = world.reset(seed=5)
-    x0 = start[0] * 10
+    x0 = start[0, 0] * 10
     # walk forward 3 times: a truncation after 3 steps (no crash if x0 <= 7), then a new episode
     spy = Spy([0, 0, 0, 2])
     train(spy, world, 4, seed=5, progress=False)
@@ -134,7 +104,7 @@ def make_mlpq(seed=0):
 @pytest.mark.parametrize("kind", ["qtable", "mlpq"])
 def test_same_seed_gives_the_same_history_bit_for_bit(kind, batched):
     def run():
-        world = BatchCorridor(4) if batched else Corridor()
+        world = BatchCorridor(4 if batched else 1)
         agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
         return train(agent, world, 600, seed=3, log_every=100, progress=False).to_dict()
     first, second = run(), run()
@@ -147,7 +117,7 @@ def test_same_seed_gives_the_same_history_bit_for_bit(kind, batched):
 @pytest.mark.parametrize("kind", ["qtable", "mlpq"])
 def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(kind, batched, tmp_path):
     def fresh():
-        world = BatchCorridor(4) if batched else Corridor()
+        world = BatchCorridor(4 if batched else 1)
         agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
         return agent, world
     ckpt = tmp_path / "ckpt.npz"
@@ -167,7 +137,7 @@ def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(kind, batched, tm
 
 
 def test_history_records_windows_and_round_trips_through_a_file(tmp_path):
-    world = Corridor()
+    world = BatchCorridor(1)
     agent = QTable.for_world(world, bins=(2.0, 5.0), seed=0)
     history = train(agent, world, 1000, seed=0, log_every=300, progress=False)
     assert history.loss.shape == (1000,) and history.crashes.shape == (4,) and history.epsilon.shape == (4,)
@@ -180,7 +150,7 @@ def test_history_records_windows_and_round_trips_through_a_file(tmp_path):
 
 
 def test_progress_line_goes_to_stderr(capsys):
-    train(QTable.for_world(Corridor(), bins=(5.0,), seed=0), Corridor(), 200, seed=0, progress=True)
+    train(QTable.for_world(BatchCorridor(1), bins=(5.0,), seed=0), BatchCorridor(1), 200, seed=0, progress=True)
     err = capsys.readouterr().err
     assert "200/200 it" in err and "it/s" in err and "epsilon" in err and "crashes" in err
 
@@ -189,9 +159,9 @@ def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match="multiple of"):
         train(make_mlpq(), BatchCorridor(4), 10, progress=False)
     with pytest.raises(ValueError, match="iterations must be an integer >= 1"):
-        train(make_mlpq(), Corridor(), 0, progress=False)
+        train(make_mlpq(), BatchCorridor(1), 0, progress=False)
     with pytest.raises(ValueError, match="checkpoint_path"):
-        train(make_mlpq(), Corridor(), 10, checkpoint_every=5, progress=False)
+        train(make_mlpq(), BatchCorridor(1), 10, checkpoint_every=5, progress=False)
 
 
 def test_qtable_learns_to_stop_driving_into_the_wall():

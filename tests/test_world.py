@@ -167,17 +167,17 @@ def test_batch_world_matches_single_worlds_car_by_car():
         singles.append(w)
         np.testing.assert_allclose(o, obs[len(singles) - 1], atol=1e-6)
     rng = np.random.default_rng(0)
+    live = [True] * n              # a car the batch has restarted is no longer compared
     for _ in range(40):
         actions = rng.integers(0, 4, size=n)
         obs, rewards, term, trunc, info = batch.step(actions)
         for i, w in enumerate(singles):
-            if w.pose is None:
+            if not live[i]:
                 continue
             o, r, t, tr, inf = w.step(int(actions[i]))
             np.testing.assert_allclose(o, info["final_obs"][i], atol=1e-5)
             assert r == rewards[i] and t == term[i] and tr == trunc[i]
-            if t or tr:
-                w._pose = None  # this car was reset by the batch: stop comparing it
+            live[i] = not (t or tr)
 
 
 def test_batch_world_autoresets_crashed_cars_and_keeps_final_obs():
@@ -332,3 +332,31 @@ def test_each_reading_is_the_nearest_of_its_own_cone_rays(sensors, rays):
         ref = cast_rays_allpairs(front, angles, layout.segments, layout.circles, 30.0)
         np.testing.assert_allclose(info["distances"], ref.reshape(sensors, rays).min(axis=1),
                                    rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("layout, options", [("train", {"max_steps": 60}),
+                                             ("test", {"noise_std": 0.4, "max_steps": 200}),
+                                             ("random", {"layout_seed": 11, "max_steps": 90})])
+def test_world_and_batch_of_one_agree_exactly_over_thousands_of_random_steps(layout, options):
+    world = World(layout=layout, sensors=7, seed=4, **options)
+    batch = BatchWorld(layout=layout, sensors=7, n_cars=1, seed=4, **options)
+    obs, info = world.reset()
+    b_obs, b_info = batch.reset()
+    np.testing.assert_array_equal(obs, b_obs[0])
+    names = {0: None, 1: "obstacle", 2: "border"}
+    ends = 0
+    for a in np.random.default_rng(7).integers(0, 4, 2500).tolist():
+        obs, reward, terminated, truncated, info = world.step(a)
+        b_obs, b_reward, b_term, b_trunc, b_info = batch.step(np.array([a]))
+        np.testing.assert_array_equal(obs, b_info["final_obs"][0])
+        np.testing.assert_array_equal(info["distances"], b_info["distances"][0])
+        assert info["pose"] == tuple(b_info["poses"][0].tolist())
+        assert (reward, terminated, truncated) == (b_reward[0], b_term[0], b_trunc[0])
+        assert info["collision"] == names[int(b_info["collision"][0])]
+        assert info["steps"] == b_info["steps"][0]
+        if terminated or truncated:
+            ends += 1
+            obs, info = world.reset()
+            np.testing.assert_array_equal(obs, b_obs[0])
+            assert info["pose"] == tuple(batch.poses[0].tolist())
+    assert ends >= 10                      # crashes and truncations were both compared
