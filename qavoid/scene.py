@@ -139,6 +139,7 @@ class Scene(_BoxCollisions):
         self._ray_blocks = {}
         self._v_rows = {}
         self._fan_tables = {}
+        self._checked_fans = set()                # offsets (as bytes) known finite, 1-D
         self._box_cache = {}
 
     @staticmethod
@@ -249,6 +250,12 @@ class Scene(_BoxCollisions):
         """
         o, h = _poses_arrays("origins", origins, headings)
         f = np.asarray(offsets)
+        if len(h) == 1 and f.ndim == 1 and f.dtype == o.dtype == h.dtype == self._dtype == np.float64 \
+                and f.tobytes() in self._checked_fans:
+            # one car with offsets already checked (a World's sensors, every step)
+            if not math.isfinite(h[0]):
+                raise ValueError(f"headings must be finite, got {h[0]}")
+            return self._cast_one(o, h[:, None] + f[None, :])
         if f.ndim != 1:
             raise ValueError(f"offsets must have shape (R,), got shape {f.shape}")
         out_dtype = _out_dtype(o.dtype, h.dtype, f.dtype, self._dtype)
@@ -261,6 +268,8 @@ class Scene(_BoxCollisions):
         if N == 0 or R == 0:
             return np.full((N, R), self.max_range, dtype=out_dtype)
         h = h.astype(np.float64, copy=False)
+        if f.ndim == 1 and len(self._checked_fans) < 8:
+            self._checked_fans.add(f.astype(np.float64).tobytes())
         if N == 1:                 # one car: the angles themselves, cast's one-origin path
             best = self._cast_one(o.astype(np.float64, copy=False), h[:, None] + f[None, :])
             return best if out_dtype == np.float64 else best.astype(out_dtype)

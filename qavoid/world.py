@@ -202,7 +202,8 @@ class _Town:
         self._spawn = self._spawn_pool()
         # the noise-free readings at every start pose: a reset looks them up instead of casting
         sp = self._spawn
-        self._spawn_distances = self._sense(sp[:, 0], sp[:, 1], sp[:, 2], noisy=False)
+        self._spawn_distances = self._sense(np.stack(self._front(sp[:, 0], sp[:, 1], sp[:, 2]),
+                                                     axis=1), sp[:, 2], noisy=False)
         self._rng = np.random.default_rng(seed)
         self._renderer = None
         self._n = int(n_cars)
@@ -217,10 +218,10 @@ class _Town:
         half = self.car_length / 2
         return x + half * np.cos(heading), y + half * np.sin(heading)
 
-    def _sense(self, x, y, heading, noisy=True):
-        """Sensor readings in metres, (N, n_sensors) float64, for cars at (x, y, heading) (N,)."""
-        origins = np.stack(self._front(x, y, heading), axis=1)
-        d = self.scene.cast_fan(origins, heading, self._ray_offsets)[:, self._ray_of].min(axis=2)
+    def _sense(self, origins, headings, noisy=True):
+        """Sensor readings in metres, (N, n_sensors) float64, of cars whose front bumpers
+        are at ``origins`` (N, 2) (see :meth:`_front`), heading ``headings`` (N,)."""
+        d = self.scene.cast_fan(origins, headings, self._ray_offsets)[:, self._ray_of].min(axis=2)
         return self._add_noise(d) if noisy else d
 
     def _add_noise(self, d):
@@ -229,10 +230,10 @@ class _Town:
             d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
         return d
 
-    def _crash_code(self, x, y, heading):
-        """0 no crash, 1 obstacle, 2 border, (N,) int8, for the car body at (x, y, heading) (N,)."""
-        kind = self.scene.collide_boxes(np.stack([x, y], axis=1), heading,
-                                        self.car_length, self.car_width)
+    def _crash_code(self, centres, headings):
+        """0 no crash, 1 obstacle, 2 border, (N,) int8, for car bodies at ``centres`` (N, 2)
+        heading ``headings`` (N,)."""
+        kind = self.scene.collide_boxes(centres, headings, self.car_length, self.car_width)
         return _CODE_OF_KIND[kind + 1]
 
     def _spawn_pool(self):
@@ -257,9 +258,7 @@ class _Town:
         heading = (heading + np.pi) % (2 * np.pi) - np.pi
         free = self.scene.collide_boxes(np.stack([x, y], axis=1), heading,
                                         self.car_length + 1.0, self.car_width + 1.0) < 0
-        half = self.car_length / 2
-        ahead = self.scene.cast(np.stack([x + half * np.cos(heading),
-                                          y + half * np.sin(heading)], axis=1),
+        ahead = self.scene.cast(np.stack(self._front(x, y, heading), axis=1),
                                 heading[:, None] + np.array([[-0.2, 0.0, 0.2]]))
         ok = free & (ahead.min(axis=1) > 8.0)
         pool = np.stack([x, y, heading], axis=1)[ok][:_SPAWN_POOL]
@@ -304,8 +303,8 @@ class _Town:
         p = self._poses
         x, y, h = _arc(p[:, 0], p[:, 1], p[:, 2], self._chord[a], self._half_turn[a], self._turn[a])
         p[:, 0], p[:, 1], p[:, 2] = x, y, h
-        code = self._crash_code(x, y, h)
-        distances = self._sense(x, y, h)
+        code = self._crash_code(np.stack([x, y], axis=1), h)
+        distances = self._sense(np.stack(self._front(x, y, h), axis=1), h)
         self._steps += 1
         terminated = code != NO_CRASH
         truncated = ~terminated & (self._steps >= self.max_steps)
@@ -491,7 +490,8 @@ class World(_Town):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self._poses = p[None].copy()
-        self._distances = self._sense(self._poses[:, 0], self._poses[:, 1], self._poses[:, 2])
+        x, y, h = p.tolist()
+        self._distances = self._sense(np.array([self._front(x, y, h)]), p[2:])
         self._steps[:] = 0
         self._done[:] = False
         return self._obs(self._distances)[0], self._info(NO_CRASH)
@@ -524,12 +524,12 @@ class World(_Town):
             raise RuntimeError("call reset() before step()")
         if self._done[0]:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
-        x, y, h = self._poses[0].tolist()
-        pose = np.array(_arc(x, y, h, chord, half_turn, turn))
-        self._poses[0] = pose
-        x, y, h = pose[:, None]                   # (1,) arrays: the batched calls' shapes
-        code = int(self._crash_code(x, y, h)[0])
-        self._distances = self._sense(x, y, h)
+        # the batched step's motion (on floats), crash test and sensing (on arrays of one)
+        x, y, h = _arc(*self._poses[0].tolist(), chord, half_turn, turn)
+        self._poses[0] = x, y, h
+        headings = np.array([h])
+        code = int(self._crash_code(np.array([[x, y]]), headings)[0])
+        self._distances = self._sense(np.array([self._front(x, y, h)]), headings)
         self._steps[0] += 1
         terminated = code != NO_CRASH
         truncated = (not terminated) and int(self._steps[0]) >= self.max_steps
