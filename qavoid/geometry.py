@@ -110,6 +110,22 @@ def _out_dtype(*dtypes):
     return np.result_type(np.float32, *dtypes)
 
 
+def point_in_polygon(x, y, outline):
+    """Whether the point ``(x, y)`` lies inside the closed polygon ``outline`` (K, 2).
+
+    The even-odd rule: a ray from the point towards +x crosses the polygon's edges (the
+    last vertex joins the first) an odd number of times iff the point is inside. An edge
+    counts when it straddles the ray's line, ``y`` in ``[y_a, y_b)`` either way, and the
+    crossing ``x`` lies beyond the point; points on the boundary may go either way.
+    """
+    ax, ay = outline[:, 0], outline[:, 1]
+    bx, by = np.roll(ax, -1), np.roll(ay, -1)
+    straddles = (ay > y) != (by > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross_x = ax + (y - ay) * (bx - ax) / (by - ay)
+    return bool(np.count_nonzero(straddles & (cross_x > x)) % 2)
+
+
 # ----------------------------------------------------------------------------------
 # the clear, all-pairs version
 # ----------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from enum import IntEnum
 import numpy as np
 
 from qavoid.layouts import BORDER, LAYOUT_NAMES, OBSTACLE, make_layout
+from qavoid.geometry import point_in_polygon
 from qavoid.scene import Scene
 from qavoid import worldstate
 
@@ -88,6 +89,14 @@ _CODE_OF_KIND = np.zeros(max(BORDER, OBSTACLE) + 2, dtype=np.int8)
 _CODE_OF_KIND[BORDER + 1], _CODE_OF_KIND[OBSTACLE + 1] = CRASH_BORDER, CRASH_OBSTACLE
 
 _SPAWN_POOL = 4096  # valid start poses drawn once per town; reset picks one at random
+
+# A step is cut into equal pieces, each tested for a crash, so that the car cannot pass
+# through a wall (a segment has no thickness) between two tests: a piece moves the car at
+# most half its length (two bodies half a length apart overlap, so together they cover
+# every point the body swept between them, up to the corners' turn) and turns it at most
+# _MAX_PIECE_TURN radians (then a corner's arc strays < 2 cm outside the two bodies). At the
+# default speed and dt (1 m and 0.15 rad a step) a step is one piece.
+_MAX_PIECE_TURN = 0.25
 
 
 def _check_sensors(sensors):
@@ -226,11 +235,13 @@ class _Town:
         # per-action forward speed (m/s), yaw rate (rad/s), the arc's constants and reward
         self._v = np.array([self.speed, -self.speed, self.speed, self.speed])
         self._w = np.array([0.0, 0.0, self.turn_rate, -self.turn_rate])
-        self._chord, self._half_turn, self._turn = _arc_constants(self._v, self._w, self.dt)
+        self._pieces = self._pieces_of(self._v, self._w)
+        self._chord, self._half_turn, self._turn = _arc_constants(self._v, self._w,
+                                                                  self.dt / self._pieces)
         self._reward_of_action = step_reward(self.reward, self._v, self._w, self.dt, self.speed,
                                              self.turn_rate, self.reward_reverse)
         self._arc_list = list(zip(self._chord.tolist(), self._half_turn.tolist(),
-                                  self._turn.tolist()))   # python floats: World's one-car step
+                                  self._turn.tolist(), self._pieces.tolist()))  # World's floats
         self._reward_list = self._reward_of_action.tolist()
         self._spawn = self._spawn_pool()
         # the noise-free readings at every start pose: a reset looks them up instead of casting
@@ -268,6 +279,50 @@ class _Town:
         heading ``headings`` (N,)."""
         kind = self.scene.collide_boxes(centres, headings, self.car_length, self.car_width)
         return _CODE_OF_KIND[kind + 1]
+
+    def _pieces_of(self, v, w):
+        """How many pieces a step at speed ``v`` (m/s), yaw rate ``w`` (rad/s) is cut into."""
+        travel = np.maximum(np.abs(v) * self.dt / (self.car_length / 2),
+                            np.abs(w) * self.dt / _MAX_PIECE_TURN)
+        return np.maximum(np.ceil(travel), 1).astype(np.int64)
+
+    def _drive(self, poses, chord, half_turn, turn, pieces):
+        """Move cars along their arcs, each stopped at the first piece whose body hits.
+
+        ``poses`` (N, 3) is updated in place; ``chord``, ``half_turn``, ``turn`` (N,) are
+        one piece's arc constants and ``pieces`` (N,) ints how many pieces make the step.
+        Returns the (N,) int8 crash codes (see :meth:`_crash_code`).
+        """
+        if pieces.max() == 1:                     # one piece each: the whole step at once
+            x, y, h = _arc(poses[:, 0], poses[:, 1], poses[:, 2], chord, half_turn, turn)
+            poses[:, 0], poses[:, 1], poses[:, 2] = x, y, h
+            return self._crash_code(np.stack([x, y], axis=1), h)
+        code = np.zeros(len(poses), dtype=np.int8)
+        for piece in range(int(pieces.max())):
+            i = np.flatnonzero((piece < pieces) & (code == NO_CRASH))
+            x, y, h = _arc(poses[i, 0], poses[i, 1], poses[i, 2], chord[i], half_turn[i], turn[i])
+            poses[i, 0], poses[i, 1], poses[i, 2] = x, y, h
+            code[i] = self._crash_code(np.stack([x, y], axis=1), h)
+        return code
+
+    def _check_drivable(self, pose):
+        """Refuse (ValueError) a start pose off the roads: in a block, an obstacle, or out of town."""
+        x, y, h = pose.tolist()
+        x0, y0, x1, y1 = self.layout.bounds
+        inside = [outline for outline in self.layout.blocks + self.layout.obstacles
+                  if point_in_polygon(x, y, outline)]
+        cx, cy, r = self.layout.circles.T if len(self.layout.circles) else np.zeros((3, 0))
+        code = int(self._crash_code(pose[None, :2], pose[2:])[0])
+        if not (x0 < x < x1 and y0 < y < y1):
+            where = f"outside the town {self.layout.bounds}"
+        elif inside or np.any(np.hypot(cx - x, cy - y) < r):
+            where = "inside a city block or an obstacle"
+        elif code != NO_CRASH:
+            where = f"touching the {COLLISION_NAMES[code]}"
+        else:
+            return
+        raise ValueError(f"options['pose'] {tuple(pose.tolist())} is {where}: a start pose "
+                         f"must put the car's body on the road, touching nothing")
 
     def _spawn_pool(self):
         """Valid start poses (M, 3): on a road centre line, heading along it, clear ahead.
@@ -334,9 +389,8 @@ class _Town:
             bad = a[(a < 0) | (a > 3)][0]
             raise ValueError(f"actions must be in 0..3 (FORWARD, REVERSE, LEFT, RIGHT), got {bad!r}")
         p = self._poses
-        x, y, h = _arc(p[:, 0], p[:, 1], p[:, 2], self._chord[a], self._half_turn[a], self._turn[a])
-        p[:, 0], p[:, 1], p[:, 2] = x, y, h
-        code = self._crash_code(np.stack([x, y], axis=1), h)
+        code = self._drive(p, self._chord[a], self._half_turn[a], self._turn[a], self._pieces[a])
+        x, y, h = p[:, 0], p[:, 1], p[:, 2]
         distances = self._sense(np.stack(self._front(x, y, h), axis=1), h)
         self._steps += 1
         terminated = code != NO_CRASH
@@ -522,6 +576,7 @@ class World(_Town):
         p = np.asarray(pose, dtype=np.float64)
         if p.shape != (3,) or not np.all(np.isfinite(p)):
             raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
+        self._check_drivable(p)
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         self._poses = p[None].copy()
@@ -552,19 +607,26 @@ class World(_Town):
         v, w = s * self.speed, t * self.turn_rate
         reward = float(step_reward(self.reward, v, w, self.dt, self.speed, self.turn_rate,
                                    self.reward_reverse))
-        return self._step_arc(*_arc_constants(v, w, self.dt), reward)
+        pieces = int(self._pieces_of(v, w))
+        return self._step_arc(*_arc_constants(v, w, self.dt / pieces), pieces, reward)
 
-    def _step_arc(self, chord, half_turn, turn, reward):
+    def _step_arc(self, chord, half_turn, turn, pieces, reward):
         """One car's step: the batched step's motion, crash test and sensing on a batch of one."""
         if self._poses is None:
             raise RuntimeError("call reset() before step()")
         if self._done[0]:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
-        # the batched step's motion (on floats), crash test and sensing (on arrays of one)
-        x, y, h = _arc(*self._poses[0].tolist(), chord, half_turn, turn)
-        self._poses[0] = x, y, h
-        headings = np.array([h])
-        code = int(self._crash_code(np.array([[x, y]]), headings)[0])
+        if pieces == 1:
+            # the batched step's motion (on floats), crash test and sensing (on arrays of one)
+            x, y, h = _arc(*self._poses[0].tolist(), chord, half_turn, turn)
+            self._poses[0] = x, y, h
+            headings = np.array([h])
+            code = int(self._crash_code(np.array([[x, y]]), headings)[0])
+        else:                                     # a step cut into pieces: _drive's loop
+            code = int(self._drive(self._poses, *np.array([[chord], [half_turn], [turn]]),
+                                   np.array([pieces]))[0])
+            x, y, h = self._poses[0].tolist()
+            headings = self._poses[:, 2].copy()
         self._distances = self._sense(np.array([self._front(x, y, h)]), headings)
         self._steps[0] += 1
         terminated = code != NO_CRASH

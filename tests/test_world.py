@@ -1,5 +1,6 @@
 """World and BatchWorld: observations, kinematics, crashes, determinism, errors, rendering."""
 import math
+import re
 import subprocess
 import sys
 import warnings
@@ -360,3 +361,64 @@ def test_world_and_batch_of_one_agree_exactly_over_thousands_of_random_steps(lay
             np.testing.assert_array_equal(obs, b_obs[0])
             assert info["pose"] == tuple(batch.poses[0].tolist())
     assert ends >= 10                      # crashes and truncations were both compared
+
+
+def test_a_fast_car_driving_forward_crashes_into_the_outer_wall_instead_of_leaving_town():
+    world = World(layout="train", sensors=3, seed=0, speed=100.0)
+    world.reset(options={"pose": (0.0, 70.0, math.pi)})      # heading west, the wall 3.5 m away
+    x0, y0, x1, y1 = world.layout.bounds
+    for _ in range(200):
+        _, reward, terminated, _, info = world.step(Action.FORWARD)
+        x, y, _ = info["pose"]
+        assert x0 - 3 < x < x1 + 3 and y0 - 3 < y < y1 + 3   # never beyond the wall
+        if terminated:
+            break
+    assert terminated and reward == -500.0 and info["collision"] == "border"
+
+
+@pytest.mark.parametrize("speed, dt", [(100.0, 0.1), (40.0, 0.5), (10.0, 3.0)])
+def test_fast_cars_never_leave_the_town_in_any_layout(speed, dt):
+    for layout in ("train", "test"):
+        batch = BatchWorld(layout=layout, sensors=3, n_cars=32, seed=1, speed=speed, dt=dt)
+        batch.reset()
+        x0, y0, x1, y1 = batch.layout.bounds
+        rng = np.random.default_rng(0)
+        for _ in range(40):
+            _, _, _, _, info = batch.step(rng.integers(0, 4, 32))
+            p = info["poses"]
+            # a car stops at the first piece that touches the wall: within a piece of it
+            piece = batch.car_length / 2 + batch.car_length
+            assert (p[:, 0] > x0 - piece).all() and (p[:, 0] < x1 + piece).all()
+            assert (p[:, 1] > y0 - piece).all() and (p[:, 1] < y1 + piece).all()
+
+
+def test_a_thin_wall_stops_a_car_that_would_jump_over_it_in_one_step():
+    # the kerb at x = 3.5 east of the road x = 0: 10 m a step would jump the body over it
+    world = World(layout="train", sensors=3, seed=0, speed=100.0)
+    world.reset(options={"pose": (0.0, 70.0, 0.0)})           # heading east, kerb 3.5 m away
+    _, reward, terminated, _, info = world.step(Action.FORWARD)
+    assert terminated and info["collision"] == "border" and info["pose"][0] < 3.5 + 2.25 + 2.25
+
+
+def test_default_speed_is_one_piece_per_step_and_a_fast_step_is_cut_in_pieces():
+    assert World()._pieces.tolist() == [1, 1, 1, 1]
+    # 10 m a step, pieces of at most half the 4.5 m car: 5 pieces
+    assert World(speed=100.0)._pieces.tolist() == [5, 5, 5, 5]
+
+
+@pytest.mark.parametrize("pose, where", [((1e4, 1e4, 0.0), "outside the town"),
+                                         ((30.0, 30.0, 0.0), "inside a city block"),
+                                         ((65.0, 55.0, 0.0), "inside a city block or an obstacle"),
+                                         ((0.0, 70.0 - 0.0, 0.0) , None)])
+def test_reset_refuses_a_start_pose_off_the_road_and_names_it(pose, where):
+    world = hand_world()
+    if where is None:
+        world.reset(options={"pose": pose})                   # on the road: accepted
+        return
+    with pytest.raises(ValueError, match=re.escape(str(pose)) + ".*" + where):
+        world.reset(options={"pose": pose})
+
+
+def test_reset_refuses_a_start_pose_whose_body_touches_a_kerb():
+    with pytest.raises(ValueError, match="touching the border"):
+        hand_world().reset(options={"pose": (2.8, 70.0, 0.0)})   # front corners past x = 3.5
