@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from qavoid.geometry import _CACHED_CELLS, _near_lists, _pairs, _poses_arrays
+from qavoid.geometry import _CACHED_CELLS, _REACH_SLOP, _near_lists, _pairs, _poses_arrays
 
 
 class _BoxCollisions:
@@ -104,7 +104,7 @@ class _BoxCollisions:
         S, C = len(self.segments), len(self.circles)
         if radius <= self._pad - self._half_diag:
             # then a box outside the grid is > its radius from every shape: clipping is safe
-            reach = (radius + self._half_diag) * (1 + 1e-9) + 1e-9
+            reach = (radius + self._half_diag) * (1 + _REACH_SLOP) + _REACH_SLOP
             seg, seg_n, circ, circ_n = _near_lists(self._centres, self.segments, self.circles,
                                                    reach)
             one_list = False

@@ -126,6 +126,25 @@ def point_in_polygon(x, y, outline):
     return bool(np.count_nonzero(straddles & (cross_x > x)) % 2)
 
 
+def _scalar_trig():
+    """cos and sin for one Python float that give numpy's array results bit for bit.
+
+    A one-car step does its trig on Python floats and a batched step on arrays; both must
+    give the same bits. Where numpy's float64 cos/sin call the C library (as ``math``'s
+    do) the fast ``math`` functions agree exactly: checked here on 4096 angles over
+    [-8 pi, 8 pi]. Where numpy uses its own SIMD versions they may differ in the last
+    bit, and the one-car step then calls numpy's (about 1 us slower a call).
+    """
+    angles = np.linspace(-8 * math.pi, 8 * math.pi, 4096) + 1e-3
+    if (np.cos(angles).tolist() == [math.cos(a) for a in angles.tolist()]
+            and np.sin(angles).tolist() == [math.sin(a) for a in angles.tolist()]):
+        return math.cos, math.sin
+    return (lambda a: float(np.cos(a))), (lambda a: float(np.sin(a)))
+
+
+scalar_cos, scalar_sin = _scalar_trig()
+
+
 # ----------------------------------------------------------------------------------
 # the clear, all-pairs version
 # ----------------------------------------------------------------------------------
@@ -142,14 +161,17 @@ def _collinear_distance(px, py, dx, dy, ax, ay, bx, by):
     return np.where(far < 0, np.inf, np.maximum(near, 0.0))
 
 
-def _segment_distances(px, py, dx, dy, segments):
-    """Distance from each ray to each segment, inf where missed: (N, R, S).
+def _segment_distances(px, py, dx, dy, ax, ay, bx, by):
+    """Distance along rays to segments, inf where missed: the ray-segment formula, once.
 
-    ``px, py`` are (N, 1, 1), ``dx, dy`` (N, R, 1), ``segments`` (S, 4).
+    Every argument broadcasts against the others: origins ``px, py``, ray directions
+    ``dx, dy`` and segment ends ``A = (ax, ay)``, ``B = (bx, by)``. The all-pairs cast
+    passes origins (N, 1, 1), rays (N, R, 1) and segments (S,) for an (N, R, S) result;
+    the Scene passes one segment per row, (K, 1) against rays (K, R). Solves
+    ``p + t d = A + u e`` as the module docstring says, the collinear case included.
     """
-    ax, ay, bx, by = segments.T
     ex, ey = bx - ax, by - ay
-    wx, wy = ax - px, ay - py                      # w = A - p, (N, 1, S)
+    wx, wy = ax - px, ay - py                      # w = A - p
     denom = dx * ey - dy * ex                      # d x e
     num_t = wx * ey - wy * ex                      # w x e
     num_u = wx * dy - wy * dx                      # w x d
@@ -159,31 +181,8 @@ def _segment_distances(px, py, dx, dy, segments):
     dist = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
     collinear = (denom == 0) & (num_t == 0) & (num_u == 0)
     if collinear.any():
-        n, r, s = np.nonzero(collinear)
-        dist[n, r, s] = _collinear_distance(px[n, 0, 0], py[n, 0, 0], dx[n, r, 0], dy[n, r, 0],
-                                            ax[s], ay[s], bx[s], by[s])
-    return dist
-
-
-def _pair_segment_distances(px, py, dx, dy, ax, ay, bx, by):
-    """Distance along rays to one segment per row (inf where missed): (K, R).
-
-    The all-pairs formula, collinear case included, for K origins ``px, py`` (K, 1),
-    their rays ``dx, dy`` (K, R) and one segment ``A, B`` (K, 1) each.
-    """
-    ex, ey = bx - ax, by - ay
-    wx, wy = ax - px, ay - py
-    denom = dx * ey - dy * ex
-    num_t = wx * ey - wy * ex
-    num_u = wx * dy - wy * dx
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        t = num_t / denom
-        u = num_u / denom
-    dist = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
-    collinear = (denom == 0) & (num_t == 0) & (num_u == 0)
-    if collinear.any():
         near = _collinear_distance(px, py, dx, dy, ax, ay, bx, by)
-        dist[collinear] = near[collinear]
+        dist[collinear] = np.broadcast_to(near, dist.shape)[collinear]
     return dist
 
 
@@ -231,7 +230,7 @@ def cast_rays_allpairs(origins, angles, segments, circles, max_range):
         px, py = o[rows, 0, None, None], o[rows, 1, None, None]
         dx, dy = np.cos(a[rows])[..., None], np.sin(a[rows])[..., None]
         if len(segs):
-            dist[rows] = np.minimum(dist[rows], _segment_distances(px, py, dx, dy, segs).min(axis=-1))
+            dist[rows] = np.minimum(dist[rows], _segment_distances(px, py, dx, dy, *segs.T).min(axis=-1))
         if len(circs):
             dist[rows] = np.minimum(dist[rows], _circle_distances(px, py, dx, dy, circs).min(axis=-1))
     return dist.astype(dtype, copy=False)
@@ -257,6 +256,9 @@ def cast_rays(origins, angles, segments, circles, max_range):
 # ----------------------------------------------------------------------------------
 
 _CACHED_CELLS = 4096                              # per-cell blocks kept for one-point queries
+# Relative slop on reach distances: the cell lists are built a hair wider than the exact
+# reach, so that rounding in the distance computations never leaves a reachable shape out.
+_REACH_SLOP = 1e-9
 
 
 def _point_segment_distance(points, segments):

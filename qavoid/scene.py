@@ -7,13 +7,14 @@ per town and queries it every step. numpy only.
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from qavoid.boxes import _BoxCollisions
-from qavoid.geometry import (_CACHED_CELLS, _check_max_range, _circle_distances,
+from qavoid.geometry import (_CACHED_CELLS, _REACH_SLOP, _check_max_range, _circle_distances,
                              _collinear_distance, _minimum_rows_at, _near_lists, _out_dtype,
-                             _pair_segment_distances, _pairs, _poses_arrays, _rays_arrays,
+                             _segment_distances, _pairs, _poses_arrays, _rays_arrays,
                              _shapes_array)
 
 __all__ = ["Scene"]
@@ -32,12 +33,58 @@ def _kinds_array(name, value, count):
         raise ValueError(f"{name} must be non-negative, got minimum {arr.min()}")
     return arr.astype(np.int64)
 
-_MAX_CELLS = 2_000_000                            # grid size limit (memory, build time)
-_CHUNK = 1_000_000                                # batched casts: at most this many triples a block
+# The grid's size limit: a cell list is (cells x widest list) ints, so ~2 million cells keep
+# a scene's index within some tens of MB and its build under a second.
+_MAX_CELLS = 2_000_000
+# Many-car casts run in blocks of cars of at most this many (car, shape, ray) candidates, so
+# the temporary arrays stay ~100 MB whatever the number of cars.
+_CHUNK = 1_000_000
 _TWO_PI = 2 * math.pi
-_ANGLE_MARGIN = 1e-7                              # radians added to each side of a segment's angles
-_ROW_STRIDE = 20.0                                # > 6 pi: the cars' stretches of one angle table
-_FAN_BIN = 1e-3                                   # radians: the bins of a fan's lookup grid
+# Radians added to each side of the angles a segment covers: arctan2 and the sums around
+# it are correct to ~1e-15 rad, so 1e-7 is far more than rounding can move an end, and
+# costs only a ray or two that the exact test then rejects.
+_ANGLE_MARGIN = 1e-7
+# Each car's ray angles are filed in one shared sorted table, car i's three copies (angles
+# in [-pi, pi] minus 2 pi, as they are, plus 2 pi: together [-3 pi, 3 pi], a span of 6 pi)
+# shifted by i * _ROW_STRIDE. Any stride > 6 pi keeps the cars' stretches apart; 20 is a
+# round number above 6 pi = 18.85. (Shifted values lose ~1e-15 * 20 i of precision, which
+# _aimed adds to the margin.)
+_ROW_STRIDE = 20.0
+# Radians: the width of a fan's lookup-grid bins (see _fan_table). Smaller bins take in fewer
+# rays just outside an interval, at 6 pi / _FAN_BIN (~19,000) table entries per fan.
+_FAN_BIN = 1e-3
+# A pair (origin, segment) is ill-conditioned for arctan2 when the origin lies on the
+# segment's line to within sqrt(1e-18) = 1e-9 of |A - p| |B - p| (the cross product is the
+# sine of the angle between them times those lengths), or within 1e-7 of the scene's size
+# of an end: then the pair takes every ray instead of the aimed ones.
+_LINE_SINE2 = 1e-18
+_END_NEAR = 1e-7
+# |w x e| <= 1e-150 |e| (|e| measured as |ex| + |ey|): the origin's distance from the
+# segment's line is below ~1e-150 m, in practice an exact zero of w x e. Then 1 / (w x e)
+# would overflow, so such pairs skip the aimed test and take the all-pairs formula, which
+# handles a ray along the segment's own line.
+_ON_LINE = 1e-150
+
+
+class _Aimed(NamedTuple):
+    """The (origin, segment) pairs of the origins' cells and the rays aimed at each.
+
+    Per pair (P,): ``car`` its origin, ``sid`` its segment, ``ax, ay`` = ``w = A - p``,
+    ``ex, ey`` = ``e = B - A``, ``w_x_e`` and ``on_line`` (``p`` on the segment's line:
+    such pairs get no triples). Per (origin, segment, ray) triple (T,): ``pair`` its pair,
+    ``ray`` its flat ray ``car * R + r``.
+    """
+
+    car: np.ndarray
+    sid: np.ndarray
+    ax: np.ndarray
+    ay: np.ndarray
+    ex: np.ndarray
+    ey: np.ndarray
+    w_x_e: np.ndarray
+    on_line: np.ndarray
+    pair: np.ndarray
+    ray: np.ndarray
 
 class Scene(_BoxCollisions):
     """A static scene of segments and circles, indexed once for fast repeated queries.
@@ -125,7 +172,7 @@ class Scene(_BoxCollisions):
         self._half_diag = self.cell * math.sqrt(0.5)
 
         # --- ray candidates per cell --------------------------------------------------
-        reach = (self.max_range + self._half_diag) * (1 + 1e-9) + 1e-9
+        reach = (self.max_range + self._half_diag) * (1 + _REACH_SLOP) + _REACH_SLOP
         (self._ray_seg, self._ray_seg_n,
          self._ray_circ, self._ray_circ_n) = _near_lists(self._centres, segs, circs, reach)
         self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
@@ -253,9 +300,10 @@ class Scene(_BoxCollisions):
         if len(h) == 1 and f.ndim == 1 and f.dtype == o.dtype == h.dtype == self._dtype == np.float64 \
                 and f.tobytes() in self._checked_fans:
             # one car with offsets already checked (a World's sensors, every step)
-            if not math.isfinite(h[0]):
-                raise ValueError(f"headings must be finite, got {h[0]}")
-            return self._cast_one(o, h[:, None] + f[None, :])
+            heading = h.item()
+            if not math.isfinite(heading):
+                raise ValueError(f"headings must be finite, got {heading}")
+            return self._cast_one(o, (heading + f)[None])
         if f.ndim != 1:
             raise ValueError(f"offsets must have shape (R,), got shape {f.shape}")
         out_dtype = _out_dtype(o.dtype, h.dtype, f.dtype, self._dtype)
@@ -390,12 +438,12 @@ class Scene(_BoxCollisions):
         N, R = cs.shape
         best = np.full((N, R), self.max_range)
         ox, oy = o[:, 0].copy(), o[:, 1].copy()
-        car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray = self._aimed(ox, oy, cells,
-                                                                          heading, rays, R)
+        aimed = self._aimed(ox, oy, cells, heading, rays, R)
+        pair, ray, on_line = aimed.pair, aimed.ray, aimed.on_line
         if len(ray):
-            inv = 1.0 / np.where(on_line, 1.0, w_x_e)
+            inv = 1.0 / np.where(on_line, 1.0, aimed.w_x_e)
             dx, dy = cs.ravel()[ray], sn.ravel()[ray]
-            ex, ey, ax, ay = ex[pair], ey[pair], ax[pair], ay[pair]
+            ex, ey, ax, ay = aimed.ex[pair], aimed.ey[pair], aimed.ax[pair], aimed.ay[pair]
             d_x_e = dx * ey - dy * ex
             w_x_d = ax * dy - ay * dx
             hit = w_x_d * (d_x_e - w_x_d) >= 0
@@ -406,14 +454,14 @@ class Scene(_BoxCollisions):
                 np.minimum(1.0 / inv_max.reshape(N, R), best, out=best)
         if on_line.any():
             j = np.flatnonzero(on_line)
-            c = car[j]
-            x1, y1, x2, y2 = (col[:, None] for col in self.segments[sid[j]].T)
-            _minimum_rows_at(best, c, _pair_segment_distances(o[c, :1], o[c, 1:], cs[c], sn[c],
+            c = aimed.car[j]
+            x1, y1, x2, y2 = (col[:, None] for col in self.segments[aimed.sid[j]].T)
+            _minimum_rows_at(best, c, _segment_distances(o[c, :1], o[c, 1:], cs[c], sn[c],
                                                               x1, y1, x2, y2))
         car, cid = _pairs(self._ray_circ, self._ray_circ_n, cells)
         if len(cid):
             cx, cy, r = self.circles[cid].T
-            far = np.hypot(cx - ox[car], cy - oy[car]) - r > self.max_range * (1 + 1e-9) + 1e-9
+            far = np.hypot(cx - ox[car], cy - oy[car]) - r > self.max_range * (1 + _REACH_SLOP) + _REACH_SLOP
             car, cid = car[~far], cid[~far]
             # circles of shape (1, K, 3): _circle_distances' circles.T gives cx of shape (K, 1)
             near = _circle_distances(o[car, :1], o[car, 1:], cs[car], sn[car],
@@ -429,10 +477,7 @@ class Scene(_BoxCollisions):
         all cars; otherwise ``heading`` None and the per-car ``rays`` of
         :meth:`_angle_table`; R rays per car.
 
-        Returns ``(car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray)``: per pair its
-        origin, its segment, ``w = A - p``, ``e = B - A``, ``w x e`` and whether ``p`` lies
-        on the segment's line (``w x e`` ~ 0; such pairs get no triples); per triple its
-        pair and its flat ray ``car * R + r``.
+        Returns an :class:`_Aimed`: the pairs and, per triple, its pair and flat ray.
 
         Seen from ``p``, a segment covers the angles between those of ``A - p`` and
         ``B - p`` (the shorter way round); only rays inside that interval can hit it.
@@ -461,9 +506,10 @@ class Scene(_BoxCollisions):
         if heading is not None:
             lo -= heading[car]                        # in [-2 pi, 2 pi]
         na2, nb2 = ax * ax + ay * ay, bx * bx + by * by
-        size = 1e-7 * (np.abs(ox) + np.abs(oy) + self._extent + 1.0)
+        size = _END_NEAR * (np.abs(ox) + np.abs(oy) + self._extent + 1.0)
         size2 = (size * size)[car]
-        every = (cross * cross <= 1e-18 * na2 * nb2) | (na2 <= size2) | (nb2 <= size2)
+        every = (cross * cross <= _LINE_SINE2 * na2 * nb2) | (na2 <= size2) | (nb2 <= size2)
+        # the shifted table loses ~1e-15 of its largest entry, _ROW_STRIDE * N: widen by that
         margin = _ANGLE_MARGIN + 1e-15 * _ROW_STRIDE * N
         first = np.where(every, -math.pi, lo) - margin
         last = np.where(every, math.pi, lo + arc) + margin
@@ -479,14 +525,14 @@ class Scene(_BoxCollisions):
             count = rays["last"][np.minimum(b1, rays["last_bin"])] - k0
         ex, ey = self._seg_ex[sid], self._seg_ey[sid]
         w_x_e = ax * ey - ay * ex
-        on_line = np.abs(w_x_e) <= 1e-150 * (np.abs(ex) + np.abs(ey))
+        on_line = np.abs(w_x_e) <= _ON_LINE * (np.abs(ex) + np.abs(ey))
         count[on_line] = 0
         pair = np.repeat(np.arange(len(sid)), count)
         ray = rays["ray_of"][np.arange(len(pair)) + np.repeat(k0 - (np.cumsum(count) - count),
                                                               count)]
         if heading is not None:
             ray += R * car[pair]
-        return car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray
+        return _Aimed(car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray)
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
         """One origin's nearest hit per ray from the (4 Ws + 2 Wc, 1, R) quantities: (1, R).

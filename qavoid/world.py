@@ -13,7 +13,7 @@ from enum import IntEnum
 import numpy as np
 
 from qavoid.layouts import BORDER, LAYOUT_NAMES, OBSTACLE, make_layout
-from qavoid.geometry import point_in_polygon
+from qavoid.geometry import point_in_polygon, scalar_cos, scalar_sin
 from qavoid.scene import Scene
 from qavoid import worldstate
 
@@ -170,15 +170,17 @@ def _arc_constants(v, w, dt):
     return v * dt * np.sinc(w * dt / (2 * np.pi)), w * dt / 2, w * dt
 
 
-def _arc(x, y, heading, chord, half_turn, turn):
+def _arc(x, y, heading, chord, half_turn, turn, cos=np.cos, sin=np.sin):
     """The pose after one arc (see :func:`_arc_constants`), heading wrapped to [-pi, pi).
 
-    The one motion formula of World and BatchWorld: floats for one car, (N,) arrays for a
-    batch, the same operations in the same order, so the same bits either way.
+    The one motion formula of World and BatchWorld: (N,) arrays for a batch, or floats
+    for one car (with ``cos``, ``sin`` = :data:`~qavoid.geometry.scalar_cos` and
+    ``scalar_sin``, which give numpy's bits), the same operations in the same order, so
+    the same bits either way.
     """
     mid = heading + half_turn
     heading = (heading + turn + np.pi) % (2 * np.pi) - np.pi
-    return x + chord * np.cos(mid), y + chord * np.sin(mid), heading
+    return x + chord * cos(mid), y + chord * sin(mid), heading
 
 
 class _Town:
@@ -257,10 +259,11 @@ class _Town:
         self._done = np.zeros(self._n, dtype=bool)
 
     # -- the car and its sensors --------------------------------------------------------
-    def _front(self, x, y, heading):
-        """The middle of the front bumper, where the sensors sit (numbers or arrays)."""
+    def _front(self, x, y, heading, cos=np.cos, sin=np.sin):
+        """The middle of the front bumper, where the sensors sit: arrays, or floats with
+        ``cos``, ``sin`` as in :func:`_arc`."""
         half = self.car_length / 2
-        return x + half * np.cos(heading), y + half * np.sin(heading)
+        return x + half * cos(heading), y + half * sin(heading)
 
     def _sense(self, origins, headings, noisy=True):
         """Sensor readings in metres, (N, n_sensors) float64, of cars whose front bumpers
@@ -618,7 +621,7 @@ class World(_Town):
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
         if pieces == 1:
             # the batched step's motion (on floats), crash test and sensing (on arrays of one)
-            x, y, h = _arc(*self._poses[0].tolist(), chord, half_turn, turn)
+            x, y, h = _arc(*self._poses[0].tolist(), chord, half_turn, turn, scalar_cos, scalar_sin)
             self._poses[0] = x, y, h
             headings = np.array([h])
             code = int(self._crash_code(np.array([[x, y]]), headings)[0])
@@ -627,13 +630,16 @@ class World(_Town):
                                    np.array([pieces]))[0])
             x, y, h = self._poses[0].tolist()
             headings = self._poses[:, 2].copy()
-        self._distances = self._sense(np.array([self._front(x, y, h)]), headings)
-        self._steps[0] += 1
+        self._distances = self._sense(np.array([self._front(x, y, h, scalar_cos, scalar_sin)]),
+                                      headings)
+        steps = int(self._steps[0]) + 1
+        self._steps[0] = steps
         terminated = code != NO_CRASH
-        truncated = (not terminated) and int(self._steps[0]) >= self.max_steps
+        truncated = (not terminated) and steps >= self.max_steps
         self._done[0] = terminated or truncated
         reward = REWARD_CRASH if terminated else reward
-        return self._obs(self._distances)[0], reward, terminated, truncated, self._info(code)
+        return (self._obs(self._distances)[0], reward, terminated, truncated,
+                self._info(code, (x, y, h), steps))
 
     def _check_action(self, action):
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
@@ -648,10 +654,10 @@ class World(_Town):
                              f"got {action!r}")
         return int(action)
 
-    def _info(self, code):
+    def _info(self, code, pose=None, steps=0):
         # _distances is a fresh array every step, so handing out its row needs no copy
         return {"distances": self._distances[0], "collision": COLLISION_NAMES[code],
-                "pose": self.pose, "steps": int(self._steps[0])}
+                "pose": pose or self.pose, "steps": steps}
 
     @property
     def pose(self):
