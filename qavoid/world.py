@@ -84,9 +84,9 @@ def step_reward(reward, v, w, dt, speed, turn_rate, reward_reverse=REWARD_STEP):
 # collision codes in BatchWorld's info["collision"]
 NO_CRASH, CRASH_OBSTACLE, CRASH_BORDER = 0, 1, 2
 COLLISION_NAMES = {NO_CRASH: None, CRASH_OBSTACLE: "obstacle", CRASH_BORDER: "border"}
-# crash code by (shape kind + 1): index 0 is kind -1, nothing hit
+# crash code by shape kind; the last entry is also index -1, "nothing hit" (one lookup)
 _CODE_OF_KIND = np.zeros(max(BORDER, OBSTACLE) + 2, dtype=np.int8)
-_CODE_OF_KIND[BORDER + 1], _CODE_OF_KIND[OBSTACLE + 1] = CRASH_BORDER, CRASH_OBSTACLE
+_CODE_OF_KIND[BORDER], _CODE_OF_KIND[OBSTACLE] = CRASH_BORDER, CRASH_OBSTACLE
 
 _SPAWN_POOL = 4096  # valid start poses drawn once per town; reset picks one at random
 
@@ -281,7 +281,7 @@ class _Town:
         """0 no crash, 1 obstacle, 2 border, (N,) int8, for car bodies at ``centres`` (N, 2)
         heading ``headings`` (N,)."""
         kind = self.scene.collide_boxes(centres, headings, self.car_length, self.car_width)
-        return _CODE_OF_KIND[kind + 1]
+        return _CODE_OF_KIND[kind]
 
     def _pieces_of(self, v, w):
         """How many pieces a step at speed ``v`` (m/s), yaw rate ``w`` (rad/s) is cut into."""
@@ -374,8 +374,8 @@ class _Town:
             self._rng = np.random.default_rng(seed)
         start = self._rng.integers(len(self._spawn), size=self._n)
         self._poses = self._spawn[start]
-        self._steps[:] = 0
-        self._done[:] = False
+        self._steps = np.zeros(self._n, dtype=np.int64)
+        self._done = np.zeros(self._n, dtype=bool)
         self._distances = self._add_noise(self._spawn_distances[start])
         return self._obs(self._distances), {"distances": self._distances.copy(),
                                             "poses": self._poses.copy()}
@@ -395,25 +395,26 @@ class _Town:
         code = self._drive(p, self._chord[a], self._half_turn[a], self._turn[a], self._pieces[a])
         x, y, h = p[:, 0], p[:, 1], p[:, 2]
         distances = self._sense(np.stack(self._front(x, y, h), axis=1), h)
-        self._steps += 1
+        steps = self._steps + 1
         terminated = code != NO_CRASH
-        truncated = ~terminated & (self._steps >= self.max_steps)
+        truncated = ~terminated & (steps >= self.max_steps)
         rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
         final_obs = self._obs(distances)
         info = {"final_obs": final_obs, "distances": distances, "collision": code,
-                "poses": p.copy(), "steps": self._steps.copy()}
+                "poses": p.copy(), "steps": steps.copy()}
         obs = final_obs.copy()
         done = terminated | truncated
         if done.any():
             idx = np.flatnonzero(done)
             start = self._rng.integers(len(self._spawn), size=len(idx))
             p[idx] = self._spawn[start]
-            self._steps[idx] = 0
+            steps[idx] = 0
             d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
             obs[idx] = self._obs(d_new)
             distances = distances.copy()
             distances[idx] = d_new
-        self._distances = distances
+        # assigned, not changed in place: a World keeps its one car's state as numbers
+        self._poses, self._steps, self._distances = p, steps, distances
         return obs, rewards, terminated, truncated, info
 
     def _obs(self, distances):
@@ -585,8 +586,8 @@ class World(_Town):
         self._poses = p[None].copy()
         x, y, h = p.tolist()
         self._distances = self._sense(np.array([self._front(x, y, h)]), p[2:])
-        self._steps[:] = 0
-        self._done[:] = False
+        self._steps = np.zeros(1, dtype=np.int64)
+        self._done = np.zeros(1, dtype=bool)
         return self._obs(self._distances)[0], self._info(NO_CRASH)
 
     def step(self, action):
@@ -615,28 +616,28 @@ class World(_Town):
 
     def _step_arc(self, chord, half_turn, turn, pieces, reward):
         """One car's step: the batched step's motion, crash test and sensing on a batch of one."""
-        if self._poses is None:
+        if self._pose is None:
             raise RuntimeError("call reset() before step()")
-        if self._done[0]:
+        if self._ended:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
         if pieces == 1:
             # the batched step's motion (on floats), crash test and sensing (on arrays of one)
-            x, y, h = _arc(*self._poses[0].tolist(), chord, half_turn, turn, scalar_cos, scalar_sin)
-            self._poses[0] = x, y, h
+            x, y, h = self._pose = _arc(*self._pose, chord, half_turn, turn, scalar_cos, scalar_sin)
             headings = np.array([h])
             code = int(self._crash_code(np.array([[x, y]]), headings)[0])
         else:                                     # a step cut into pieces: _drive's loop
-            code = int(self._drive(self._poses, *np.array([[chord], [half_turn], [turn]]),
+            poses = self._poses
+            code = int(self._drive(poses, *np.array([[chord], [half_turn], [turn]]),
                                    np.array([pieces]))[0])
-            x, y, h = self._poses[0].tolist()
-            headings = self._poses[:, 2].copy()
+            self._poses = poses
+            x, y, h = self._pose
+            headings = poses[:, 2].copy()
         self._distances = self._sense(np.array([self._front(x, y, h, scalar_cos, scalar_sin)]),
                                       headings)
-        steps = int(self._steps[0]) + 1
-        self._steps[0] = steps
+        steps = self._step_count = self._step_count + 1
         terminated = code != NO_CRASH
         truncated = (not terminated) and steps >= self.max_steps
-        self._done[0] = terminated or truncated
+        self._ended = terminated or truncated
         reward = REWARD_CRASH if terminated else reward
         return (self._obs(self._distances)[0], reward, terminated, truncated,
                 self._info(code, (x, y, h), steps))
@@ -662,7 +663,33 @@ class World(_Town):
     @property
     def pose(self):
         """``(x, y, heading)`` of the car, metres and radians (None before reset)."""
-        return None if self._poses is None else tuple(self._poses[0].tolist())
+        return self._pose
+
+    # The one car's state is kept as numbers (the one-car step's floats); these views give
+    # the batched core its (1, ...) arrays, and take them back.
+    @property
+    def _poses(self):
+        return None if self._pose is None else np.array([self._pose])
+
+    @_poses.setter
+    def _poses(self, poses):
+        self._pose = None if poses is None else tuple(poses[0].tolist())
+
+    @property
+    def _steps(self):
+        return np.array([self._step_count], dtype=np.int64)
+
+    @_steps.setter
+    def _steps(self, steps):
+        self._step_count = int(steps[0])
+
+    @property
+    def _done(self):
+        return np.array([self._ended])
+
+    @_done.setter
+    def _done(self, done):
+        self._ended = bool(done[0])
 
     def front_distance_m(self):
         """Distance straight ahead from the front bumper, metres, through a 15-degree cone.
@@ -671,7 +698,7 @@ class World(_Town):
         """
         if self._poses is None:
             raise RuntimeError("call reset() before front_distance_m()")
-        x, y, h = self._poses[0].tolist()
+        x, y, h = self._pose
         origin = np.array([self._front(x, y, h)])
         cone = h + np.radians([[-7.5, 0.0, 7.5]])
         return float(self.scene.cast(origin, cone).min())
