@@ -335,12 +335,13 @@ def test_each_reading_is_the_nearest_of_its_own_cone_rays(sensors, rays):
                                    rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("reward", ["paper", "progress"])
 @pytest.mark.parametrize("layout, options", [("train", {"max_steps": 60}),
                                              ("test", {"noise_std": 0.4, "max_steps": 200}),
                                              ("random", {"layout_seed": 11, "max_steps": 90})])
-def test_world_and_batch_of_one_agree_exactly_over_thousands_of_random_steps(layout, options):
-    world = World(layout=layout, sensors=7, seed=4, **options)
-    batch = BatchWorld(layout=layout, sensors=7, n_cars=1, seed=4, **options)
+def test_world_and_batch_of_one_agree_exactly_over_thousands_of_random_steps(layout, options, reward):
+    world = World(layout=layout, sensors=7, seed=4, reward=reward, **options)
+    batch = BatchWorld(layout=layout, sensors=7, n_cars=1, seed=4, reward=reward, **options)
     obs, info = world.reset()
     b_obs, b_info = batch.reset()
     np.testing.assert_array_equal(obs, b_obs[0])
