@@ -423,3 +423,26 @@ def test_reset_refuses_a_start_pose_off_the_road_and_names_it(pose, where):
 def test_reset_refuses_a_start_pose_whose_body_touches_a_kerb():
     with pytest.raises(ValueError, match="touching the border"):
         hand_world().reset(options={"pose": (2.8, 70.0, 0.0)})   # front corners past x = 3.5
+
+
+def test_default_speed_and_dt_drive_as_before_the_one_engine():
+    # Recorded by commit 68f4917's World (before World became a batch of one and steps were
+    # cut into pieces) for these seeds and actions: the step indices at which the car crashed,
+    # the rewards' sum and the last pose. The one engine must change none of it.
+    obstacle = [44, 207, 439, 745, 752]
+    border = [17, 36, 102, 123, 183, 239, 251, 269, 292, 309, 325, 329, 350, 360, 369, 406, 417,
+              478, 504, 529, 570, 579, 628, 641, 664, 670, 680, 732, 778, 794, 804, 847, 881, 905,
+              918, 936, 1005, 1025, 1035, 1052, 1067, 1086, 1106, 1115, 1124, 1147, 1179, 1210,
+              1234, 1246, 1293, 1327, 1360, 1388, 1398, 1413, 1425, 1444, 1486, 1499]
+    world = World(layout="train", sensors=7, seed=4)
+    world.reset()
+    seen, total = {"obstacle": [], "border": []}, 0.0
+    for i, a in enumerate(np.random.default_rng(7).integers(0, 4, 1500).tolist()):
+        _, reward, terminated, truncated, info = world.step(a)
+        total += reward
+        if terminated or truncated:
+            seen[info["collision"]].append(i)
+            world.reset()
+    assert seen == {"obstacle": obstacle, "border": border}
+    assert total == -25325.0
+    np.testing.assert_allclose(world.pose, (129.05854401, 21.971191199, -1.593512014), rtol=0, atol=1e-6)
