@@ -292,3 +292,18 @@ def test_driving_curve_points_are_the_greedy_evaluation_at_that_iteration_and_le
     assert history.curve_reverse_share[-1] == report.reverse_share
     assert history.curve_cells_visited[-1] == report.cells_visited
     assert history.curve_net_km_per_1000[-1] == 1000 * report.net_forward_km / 300
+
+
+def test_a_seeded_run_on_the_world_gives_the_history_it_gave_before_the_one_engine():
+    # Recorded by commit 68f4917, where train() wrapped a World in _OneCar and World had its
+    # own scalar step: crashes per window and every episode's length. Stepping the World as
+    # a batch of one must give the same run.
+    from qavoid import World
+    lengths = [11, 8, 52, 6, 28, 48, 38, 18, 22, 9, 15, 37, 12, 33, 21, 47, 56, 29, 32, 19, 4, 39,
+               48, 23, 38, 23, 16, 17, 27, 19, 61, 11, 28, 11, 11, 26, 12, 10, 16, 6, 17, 13, 67,
+               85, 17, 29, 11, 16, 24, 38, 8, 27, 11, 49, 33, 39, 5, 14, 15, 16, 11, 25, 26, 26,
+               35, 15, 13, 9, 11, 40, 11, 30, 39, 57, 21, 28, 38, 15]
+    world = World(layout="train", sensors=3, seed=0)
+    history = train(QTable.for_world(world, seed=0), world, 2000, seed=0, log_every=500, progress=False)
+    assert history.crashes.tolist() == [18, 22, 18, 20]
+    assert history.episode_length.tolist() == lengths
