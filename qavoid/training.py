@@ -29,10 +29,8 @@ import numpy as np
 
 from qavoid import checks
 from qavoid.io import load_npz, save_npz, split_state
-from qavoid.world import COLLISION_NAMES, CRASH_BORDER, CRASH_OBSTACLE, Action
+from qavoid.world import CRASH_BORDER, CRASH_OBSTACLE, Action
 
-_REVERSE = int(Action.REVERSE)
-_COLLISION_CODES = {name: code for code, name in COLLISION_NAMES.items()}
 
 
 @dataclass
@@ -103,31 +101,6 @@ class History:
         return cls(**values)
 
 
-class _OneCar:
-    """A World seen as a BatchWorld of one car: arrays in and out, same-step autoreset.
-
-    When the car's episode ends, the World is reset inside ``step`` and the returned obs
-    is the new start, while ``info["final_obs"]`` keeps the observation it ended with,
-    exactly as BatchWorld does. This keeps one code path in :func:`train`.
-    """
-
-    def __init__(self, world):
-        self.world, self.n_cars = world, 1
-
-    def reset(self, seed=None):
-        obs, info = self.world.reset(seed=seed)
-        return obs[None], info
-
-    def step(self, actions):
-        obs, reward, terminated, truncated, info = self.world.step(int(actions[0]))
-        final_obs = obs[None]
-        if terminated or truncated:
-            obs, _ = self.world.reset()
-        code = _COLLISION_CODES[info["collision"]]
-        return (obs[None], np.array([reward]), np.array([terminated]), np.array([truncated]),
-                {"final_obs": final_obs, "collision": np.array([code], dtype=np.int8)})
-
-
 def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None, checkpoint_every=None,
           checkpoint_path=None, resume=None, curve_every=None, curve_world=None, curve_steps=1_000):
     """Train ``agent`` on ``world`` for ``iterations`` car transitions; returns a :class:`History`.
@@ -164,8 +137,13 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     log_every = checks.integer("log_every", log_every, 1)
     if checkpoint_every is not None:
         checkpoint_every = checks.integer("checkpoint_every", checkpoint_every, 1)
-    env = world if hasattr(world, "n_cars") else _OneCar(world)
-    n_cars = env.n_cars
+    # a BatchWorld (or any env with n_cars) is stepped as it is; a World is a batch of one
+    # car, stepped through the same batched core (reset_batch / step_batch)
+    env = world
+    if hasattr(world, "n_cars"):
+        n_cars, env_reset, env_step = world.n_cars, world.reset, world.step
+    else:
+        n_cars, env_reset, env_step = 1, world.reset_batch, world.step_batch
     if iterations % n_cars:
         raise ValueError(f"iterations must be a multiple of the BatchWorld's n_cars={n_cars}, got {iterations}")
     if checkpoint_every and not checkpoint_path:
@@ -198,7 +176,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         it, obs, ep_return, ep_length, episodes, curve = _restore_checkpoint(
             resume, agent, env, log_every, loss, crashes, epsilon)
     else:
-        obs, _ = env.reset(seed=seed)
+        obs, _ = env_reset(seed=seed)
 
     start_time, start_it = time.perf_counter(), it
     reversed_since, printed_it = 0, it
@@ -208,7 +186,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         actions = agent.act_batch(obs, explore=True)
 
         # 2. step every car; cars that ended are reset inside step (same-step autoreset)
-        next_obs, rewards, terminated, truncated, info = env.step(actions)
+        next_obs, rewards, terminated, truncated, info = env_step(actions)
         # the true next observation of every car, also of those just reset: learn from it,
         # never from the new start in next_obs (that transition crosses a reset)
         final_obs = info["final_obs"]
@@ -225,7 +203,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
                     loss[it + i] = value
 
         # 4. bookkeeping: episode returns, crashes per window, reverse steps for the progress line
-        reversed_since += int(np.count_nonzero(actions == _REVERSE))
+        reversed_since += int(np.count_nonzero(actions == Action.REVERSE))
         ep_return += rewards
         ep_length += 1
         window = (it + np.arange(n_cars)) // log_every
@@ -300,9 +278,8 @@ def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_cra
 
 def _write_checkpoint(path, it, agent, env, log_every, obs, ep_return, ep_length, episodes, loss, crashes,
                       epsilon, curve):
-    world = _the_world(env)
     agent_arrays, agent_meta = split_state(agent.state_dict())
-    world_arrays, world_meta = split_state(_world_state_dict(world))
+    world_arrays, world_meta = split_state(env.state_dict())
     arrays = {f"agent.{k}": v for k, v in agent_arrays.items()}
     arrays.update({f"world.{k}": v for k, v in world_arrays.items()})
     arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss[:it], crashes=crashes,
@@ -329,7 +306,7 @@ def _restore_checkpoint(path, agent, env, log_every, loss, crashes, epsilon):
     n = min(len(arrays["crashes"]), len(crashes))
     crashes[:n], epsilon[:n] = arrays["crashes"][:n], arrays["epsilon"][:n]
     agent.load_state_dict({**config["agent_state"], **_sub(arrays, "agent.")})
-    _load_world_state_dict(_the_world(env), {**config["world_state"], **_sub(arrays, "world.")})
+    env.load_state_dict({**config["world_state"], **_sub(arrays, "world.")})
     episodes = [(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
     curve = [tuple(row) for row in arrays["curve"].tolist()]
     return it, arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes, curve
@@ -348,39 +325,9 @@ def _sub(state, prefix):
     return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
 
 
-def _the_world(env):
-    return env.world if isinstance(env, _OneCar) else env
-
-
-def _world_config(env):
+def _world_config(world):
     """What the World is: layout, sensors, options and number of cars (JSON-able)."""
-    world = _the_world(env)
     return {"type": type(world).__name__, "layout": world.layout_name,
             "sensor_angles": [float(a) for a in world.sensor_angles],
-            "options": {k: v for k, v in sorted(world.options.items())}, "n_cars": env.n_cars}
-
-
-def _world_state_dict(world):
-    """The World's dynamic state as a plain dict: ``world.state_dict()`` where the World has it."""
-    if hasattr(world, "state_dict"):
-        return world.state_dict()
-    # until World.state_dict lands: the same plain dict, taken from the fields that change
-    names = ("_poses", "_distances", "_steps") if hasattr(world, "n_cars") else \
-        ("_pose", "_distances", "_steps", "_done")
-    state = {name: getattr(world, name) for name in names}
-    state = {k: (np.array(v) if isinstance(v, tuple) else v) for k, v in state.items()}
-    state["rng"] = world._rng.bit_generator.state
-    return state
-
-
-def _load_world_state_dict(world, state):
-    if hasattr(world, "load_state_dict"):
-        return world.load_state_dict(state)
-    state = dict(state)
-    world._rng.bit_generator.state = state.pop("rng")
-    for name, value in state.items():
-        if name == "_pose" and value is not None:
-            value = tuple(float(v) for v in value)
-        elif isinstance(value, np.ndarray):
-            value = value.copy()
-        setattr(world, name, value)
+            "options": {k: v for k, v in sorted(world.options.items())},
+            "n_cars": getattr(world, "n_cars", 1)}

@@ -13,7 +13,9 @@ from enum import IntEnum
 import numpy as np
 
 from qavoid.layouts import BORDER, LAYOUT_NAMES, OBSTACLE, make_layout
+from qavoid.geometry import point_in_polygon, scalar_cos, scalar_sin
 from qavoid.scene import Scene
+from qavoid import worldstate
 
 
 class Action(IntEnum):
@@ -91,11 +93,19 @@ def step_reward(reward, v, w, dt, speed, turn_rate, reward_reverse=REWARD_STEP):
 # collision codes in BatchWorld's info["collision"]
 NO_CRASH, CRASH_OBSTACLE, CRASH_BORDER = 0, 1, 2
 COLLISION_NAMES = {NO_CRASH: None, CRASH_OBSTACLE: "obstacle", CRASH_BORDER: "border"}
-# crash code by (shape kind + 1): index 0 is kind -1, nothing hit
+# crash code by shape kind; the last entry is also index -1, "nothing hit" (one lookup)
 _CODE_OF_KIND = np.zeros(max(BORDER, OBSTACLE) + 2, dtype=np.int8)
-_CODE_OF_KIND[BORDER + 1], _CODE_OF_KIND[OBSTACLE + 1] = CRASH_BORDER, CRASH_OBSTACLE
+_CODE_OF_KIND[BORDER], _CODE_OF_KIND[OBSTACLE] = CRASH_BORDER, CRASH_OBSTACLE
 
 _SPAWN_POOL = 4096  # valid start poses drawn once per town; reset picks one at random
+
+# A step is cut into equal pieces, each tested for a crash, so that the car cannot pass
+# through a wall (a segment has no thickness) between two tests: a piece moves the car at
+# most half its length (two bodies half a length apart overlap, so together they cover
+# every point the body swept between them, up to the corners' turn) and turns it at most
+# _MAX_PIECE_TURN radians (then a corner's arc strays < 2 cm outside the two bodies). At the
+# default speed and dt (1 m and 0.15 rad a step) a step is one piece.
+_MAX_PIECE_TURN = 0.25
 
 
 def _check_sensors(sensors):
@@ -162,12 +172,44 @@ def _check_options(options):
     return opts
 
 
+def _arc_constants(v, w, dt):
+    """Chord length, half turn and whole turn of one arc of speed ``v``, yaw rate ``w``, ``dt``.
+
+    Motion is exact for constant speed and yaw rate over one step: an arc whose chord has
+    length ``v dt sinc(w dt / 2)`` and points along ``heading + w dt / 2``. Works on
+    numbers or arrays (the per-action tables).
+    """
+    return v * dt * np.sinc(w * dt / (2 * np.pi)), w * dt / 2, w * dt
+
+
+def _arc(x, y, heading, chord, half_turn, turn, cos=np.cos, sin=np.sin):
+    """The pose after one arc (see :func:`_arc_constants`), heading wrapped to [-pi, pi).
+
+    The one motion formula of World and BatchWorld: (N,) arrays for a batch, or floats
+    for one car (with ``cos``, ``sin`` = :data:`~qavoid.geometry.scalar_cos` and
+    ``scalar_sin``, which give numpy's bits), the same operations in the same order, so
+    the same bits either way.
+    """
+    mid = heading + half_turn
+    heading = (heading + turn + np.pi) % (2 * np.pi) - np.pi
+    return x + chord * cos(mid), y + chord * sin(mid), heading
+
+
 class _Town:
-    """What World and BatchWorld share: the town, its scene index, sensors and the car's shape."""
+    """The engine World and BatchWorld share: the town, its Scene, the car, and its cars' state.
+
+    The cars' state is the same for one car or many: ``_poses`` (N, 3) x, y, heading (None
+    before the first reset), ``_steps`` (N,) int64, ``_distances`` (N, n_sensors) metres and
+    ``_done`` (N,) bool. Motion is :func:`_arc`, sensing :meth:`_sense`, the crash test
+    :meth:`_crash_code`: one implementation each, called with (N,) arrays by the batched
+    step and by World's one-car step alike. (Moving shapes, such as other traffic, would
+    join the Scene's shapes in :meth:`_sense` and :meth:`_crash_code`.)
+    """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
 
-    def __init__(self, layout, sensors, seed, render_mode, options):
+    def __init__(self, layout, sensors, n_cars, seed, render_mode, options):
+        self._check_seed(seed)
         if not isinstance(layout, str) or layout not in LAYOUT_NAMES:
             raise ValueError(f"layout must be one of {LAYOUT_NAMES}, got {layout!r}")
         if render_mode not in (None, "rgb_array", "human"):
@@ -204,30 +246,41 @@ class _Town:
         self.scene = Scene(self.layout.segments, self.layout.circles, self.max_range,
                            segment_kind=self.layout.segment_kind,
                            circle_kind=self.layout.circle_kind)
-        # per-action forward speed (m/s) and yaw rate (rad/s)
+        # per-action forward speed (m/s), yaw rate (rad/s), the arc's constants and reward
         self._v = np.array([self.speed, -self.speed, self.speed, self.speed])
         self._w = np.array([0.0, 0.0, self.turn_rate, -self.turn_rate])
-        # Motion is exact for constant speed v and yaw rate w over one dt: an arc whose chord
-        # has length v*dt*sinc(w*dt/2) and points along heading + w*dt/2. Per action: the
-        # chord length, the half turn and the whole turn
-        self._chord = self._v * self.dt * np.sinc(self._w * self.dt / (2 * np.pi))
-        self._half_turn = self._w * self.dt / 2
-        self._turn = self._w * self.dt
+        self._pieces = self._pieces_of(self._v, self._w)
+        self._chord, self._half_turn, self._turn = _arc_constants(self._v, self._w,
+                                                                  self.dt / self._pieces)
         self._reward_of_action = step_reward(self.reward, self._v, self._w, self.dt, self.speed,
                                              self.turn_rate, self.reward_reverse)
+        self._arc_list = list(zip(self._chord.tolist(), self._half_turn.tolist(),
+                                  self._turn.tolist(), self._pieces.tolist()))  # World's floats
+        self._reward_list = self._reward_of_action.tolist()
         self._spawn = self._spawn_pool()
         # the noise-free readings at every start pose: a reset looks them up instead of casting
         sp = self._spawn
-        self._spawn_distances = self._sense(sp[:, 0], sp[:, 1], sp[:, 2], noisy=False)
+        self._spawn_distances = self._sense(np.stack(self._front(sp[:, 0], sp[:, 1], sp[:, 2]),
+                                                     axis=1), sp[:, 2], noisy=False)
         self._rng = np.random.default_rng(seed)
         self._renderer = None
+        self._n = int(n_cars)
+        self._poses = None
+        self._distances = None
+        self._steps = np.zeros(self._n, dtype=np.int64)
+        self._done = np.zeros(self._n, dtype=bool)
 
     # -- the car and its sensors --------------------------------------------------------
-    def _sense(self, x, y, heading, noisy=True):
-        """Sensor readings in metres, (N, n_sensors) float64, for cars at (x, y, heading) (N,)."""
+    def _front(self, x, y, heading, cos=np.cos, sin=np.sin):
+        """The middle of the front bumper, where the sensors sit: arrays, or floats with
+        ``cos``, ``sin`` as in :func:`_arc`."""
         half = self.car_length / 2
-        origins = np.stack([x + half * np.cos(heading), y + half * np.sin(heading)], axis=1)
-        d = self.scene.cast_fan(origins, heading, self._ray_offsets)[:, self._ray_of].min(axis=2)
+        return x + half * cos(heading), y + half * sin(heading)
+
+    def _sense(self, origins, headings, noisy=True):
+        """Sensor readings in metres, (N, n_sensors) float64, of cars whose front bumpers
+        are at ``origins`` (N, 2) (see :meth:`_front`), heading ``headings`` (N,)."""
+        d = self.scene.cast_fan(origins, headings, self._ray_offsets)[:, self._ray_of].min(axis=2)
         return self._add_noise(d) if noisy else d
 
     def _add_noise(self, d):
@@ -236,11 +289,55 @@ class _Town:
             d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
         return d
 
-    def _crash_code(self, x, y, heading):
-        """0 no crash, 1 obstacle, 2 border, (N,) int8, for the car body at (x, y, heading)."""
-        kind = self.scene.collide_boxes(np.stack([x, y], axis=1), heading,
-                                        self.car_length, self.car_width)
-        return _CODE_OF_KIND[kind + 1]
+    def _crash_code(self, centres, headings):
+        """0 no crash, 1 obstacle, 2 border, (N,) int8, for car bodies at ``centres`` (N, 2)
+        heading ``headings`` (N,)."""
+        kind = self.scene.collide_boxes(centres, headings, self.car_length, self.car_width)
+        return _CODE_OF_KIND[kind]
+
+    def _pieces_of(self, v, w):
+        """How many pieces a step at speed ``v`` (m/s), yaw rate ``w`` (rad/s) is cut into."""
+        travel = np.maximum(np.abs(v) * self.dt / (self.car_length / 2),
+                            np.abs(w) * self.dt / _MAX_PIECE_TURN)
+        return np.maximum(np.ceil(travel), 1).astype(np.int64)
+
+    def _drive(self, poses, chord, half_turn, turn, pieces):
+        """Move cars along their arcs, each stopped at the first piece whose body hits.
+
+        ``poses`` (N, 3) is updated in place; ``chord``, ``half_turn``, ``turn`` (N,) are
+        one piece's arc constants and ``pieces`` (N,) ints how many pieces make the step.
+        Returns the (N,) int8 crash codes (see :meth:`_crash_code`).
+        """
+        if pieces.max() == 1:                     # one piece each: the whole step at once
+            x, y, h = _arc(poses[:, 0], poses[:, 1], poses[:, 2], chord, half_turn, turn)
+            poses[:, 0], poses[:, 1], poses[:, 2] = x, y, h
+            return self._crash_code(np.stack([x, y], axis=1), h)
+        code = np.zeros(len(poses), dtype=np.int8)
+        for piece in range(int(pieces.max())):
+            i = np.flatnonzero((piece < pieces) & (code == NO_CRASH))
+            x, y, h = _arc(poses[i, 0], poses[i, 1], poses[i, 2], chord[i], half_turn[i], turn[i])
+            poses[i, 0], poses[i, 1], poses[i, 2] = x, y, h
+            code[i] = self._crash_code(np.stack([x, y], axis=1), h)
+        return code
+
+    def _check_drivable(self, pose):
+        """Refuse (ValueError) a start pose off the roads: in a block, an obstacle, or out of town."""
+        x, y, h = pose.tolist()
+        x0, y0, x1, y1 = self.layout.bounds
+        inside = [outline for outline in self.layout.blocks + self.layout.obstacles
+                  if point_in_polygon(x, y, outline)]
+        cx, cy, r = self.layout.circles.T if len(self.layout.circles) else np.zeros((3, 0))
+        code = int(self._crash_code(pose[None, :2], pose[2:])[0])
+        if not (x0 < x < x1 and y0 < y < y1):
+            where = f"outside the town {self.layout.bounds}"
+        elif inside or np.any(np.hypot(cx - x, cy - y) < r):
+            where = "inside a city block or an obstacle"
+        elif code != NO_CRASH:
+            where = f"touching the {COLLISION_NAMES[code]}"
+        else:
+            return
+        raise ValueError(f"options['pose'] {tuple(pose.tolist())} is {where}: a start pose "
+                         f"must put the car's body on the road, touching nothing")
 
     def _spawn_pool(self):
         """Valid start poses (M, 3): on a road centre line, heading along it, clear ahead.
@@ -264,9 +361,7 @@ class _Town:
         heading = (heading + np.pi) % (2 * np.pi) - np.pi
         free = self.scene.collide_boxes(np.stack([x, y], axis=1), heading,
                                         self.car_length + 1.0, self.car_width + 1.0) < 0
-        half = self.car_length / 2
-        ahead = self.scene.cast(np.stack([x + half * np.cos(heading),
-                                          y + half * np.sin(heading)], axis=1),
+        ahead = self.scene.cast(np.stack(self._front(x, y, heading), axis=1),
                                 heading[:, None] + np.array([[-0.2, 0.0, 0.2]]))
         ok = free & (ahead.min(axis=1) > 8.0)
         pool = np.stack([x, y, heading], axis=1)[ok][:_SPAWN_POOL]
@@ -278,6 +373,113 @@ class _Town:
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))
                                  or seed < 0):
             raise TypeError(f"seed must be None or a non-negative int, got {seed!r}")
+
+    # -- the batched step: every car at once, ended cars restarted in the same call ----------
+    def reset_batch(self, seed=None):
+        """Start every car anew. Returns ``(obs (N, obs_dim) float32, info)``.
+
+        What :meth:`BatchWorld.reset` does; a World has it too (as a batch of one), so that
+        :func:`qavoid.training.train` drives either through the same calls.
+        """
+        self._check_seed(seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        start = self._rng.integers(len(self._spawn), size=self._n)
+        self._poses = self._spawn[start]
+        self._steps = np.zeros(self._n, dtype=np.int64)
+        self._done = np.zeros(self._n, dtype=bool)
+        self._distances = self._add_noise(self._spawn_distances[start])
+        return self._obs(self._distances), {"distances": self._distances.copy(),
+                                            "poses": self._poses.copy()}
+
+    def step_batch(self, actions):
+        """Step every car by its action ((N,) ints); see :class:`BatchWorld` for the returns."""
+        if self._poses is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(actions)
+        if a.shape != (self._n,) or not np.issubdtype(a.dtype, np.integer):
+            raise ValueError(f"actions must be an integer array of shape ({self._n},), "
+                             f"got {type(actions).__name__} with shape {a.shape} and dtype {a.dtype}")
+        if a.size and (a.min() < 0 or a.max() > 3):
+            bad = a[(a < 0) | (a > 3)][0]
+            raise ValueError(f"actions must be in 0..3 (FORWARD, REVERSE, LEFT, RIGHT), got {bad!r}")
+        p = self._poses
+        code = self._drive(p, self._chord[a], self._half_turn[a], self._turn[a], self._pieces[a])
+        x, y, h = p[:, 0], p[:, 1], p[:, 2]
+        distances = self._sense(np.stack(self._front(x, y, h), axis=1), h)
+        steps = self._steps + 1
+        terminated = code != NO_CRASH
+        truncated = ~terminated & (steps >= self.max_steps)
+        rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
+        final_obs = self._obs(distances)
+        info = {"final_obs": final_obs, "distances": distances, "collision": code,
+                "poses": p.copy(), "steps": steps.copy()}
+        obs = final_obs.copy()
+        done = terminated | truncated
+        if done.any():
+            idx = np.flatnonzero(done)
+            start = self._rng.integers(len(self._spawn), size=len(idx))
+            p[idx] = self._spawn[start]
+            steps[idx] = 0
+            d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
+            obs[idx] = self._obs(d_new)
+            distances = distances.copy()
+            distances[idx] = d_new
+        # assigned, not changed in place: a World keeps its one car's state as numbers
+        self._poses, self._steps, self._distances = p, steps, distances
+        return obs, rewards, terminated, truncated, info
+
+    def _obs(self, distances):
+        return np.divide(distances, self.max_range, dtype=np.float32)
+
+    # -- plain state ----------------------------------------------------------------------
+    def _config_state(self):
+        config = {"kind": type(self).__name__, "layout": self.layout_name,
+                  "n_cars": self._n, "sensor_angles": self.sensor_angles.copy()}
+        config.update({f"option.{k}": worldstate.plain(v) for k, v in self.options.items()})
+        return config
+
+    def state_dict(self):
+        """Everything needed to continue exactly where this World is, as a plain dict.
+
+        Configuration (kind, layout, n_cars, sensor angles, every option), the generator's
+        state and the cars' poses, step counters, current readings and done flags: numpy
+        arrays, numbers and strings only, so ``np.savez(path, **state)`` saves it and
+        ``np.load(path, allow_pickle=False)`` reads it back. Keys: see
+        :mod:`qavoid.worldstate`. The arrays are copies.
+        """
+        state = self._config_state()
+        state.update(worldstate.generator_state(self._rng))
+        started = self._poses is not None
+        state.update({
+            "started": started,
+            "poses": self._poses.copy() if started else np.zeros((self._n, 3)),
+            "steps": self._steps.copy(),
+            "distances": (self._distances.copy() if started
+                          else np.full((self._n, self.n_sensors), self.max_range)),
+            "done": self._done.copy()})
+        return state
+
+    def load_state_dict(self, state):
+        """Continue from ``state`` (what :meth:`state_dict` returned, or its .npz read back).
+
+        Raises ValueError, naming what differs, if the state is of another configuration
+        (layout, sensors, n_cars or any option): loading never changes the World's set-up.
+        """
+        if not hasattr(state, "keys"):
+            raise TypeError(f"state must be a dict (or an .npz file's mapping), got "
+                            f"{type(state).__name__}")
+        state = {k: state[k] for k in state.keys()}
+        worldstate.check_config(self._config_state(), state, type(self).__name__)
+        unknown = sorted(set(state) - set(self.state_dict()))
+        if unknown:
+            raise ValueError(f"state has entries this {type(self).__name__} does not know: {unknown}")
+        rng = worldstate.generator_from_state(state)
+        started, poses, steps, distances, done = worldstate.cars_from_state(
+            state, self._n, self.n_sensors)
+        self._rng = rng
+        self._poses, self._distances = (poses, distances) if started else (None, None)
+        self._steps, self._done = steps, done
 
     # -- drawing --------------------------------------------------------------------------
     def _draw(self, poses, distances, hud=None):
@@ -370,15 +572,7 @@ class World(_Town):
     """
 
     def __init__(self, layout="train", sensors=7, seed=None, render_mode=None, **options):
-        self._check_seed(seed)
-        super().__init__(layout, sensors, seed, render_mode, options)
-        # python floats: scalar maths
-        self._v_list, self._w_list = self._v.tolist(), self._w.tolist()
-        self._reward_list = self._reward_of_action.tolist()
-        self._pose = None          # (x, y, heading) floats; None until reset
-        self._distances = None
-        self._steps = 0
-        self._done = False
+        super().__init__(layout, sensors, 1, seed, render_mode, options)
 
     def reset(self, seed=None, options=None):
         """Start a new episode. Returns ``(obs, info)``.
@@ -386,33 +580,32 @@ class World(_Town):
         ``seed`` reseeds the World's generator (as in Gymnasium). ``options`` may hold
         ``{"pose": (x, y, heading)}`` to place the car by hand (metres, radians).
         """
-        self._check_seed(seed)
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
         pose = None
         if options is not None:
             if not isinstance(options, dict) or set(options) - {"pose"}:
                 raise ValueError(f"reset options must be None or a dict with key 'pose', got {options!r}")
             pose = options.get("pose")
         if pose is None:
-            i = self._rng.integers(len(self._spawn))
-            x, y, h = self._spawn[i]
-            self._distances = self._add_noise(self._spawn_distances[i].copy())
-        else:
-            p = np.asarray(pose, dtype=np.float64)
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
-                raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
-            x, y, h = p
-            self._distances = self._sense_one(float(x), float(y), float(h))
-        self._pose = (float(x), float(y), float(h))
-        self._steps = 0
-        self._done = False
-        return self._obs(), self._info(None)
+            obs, _ = self.reset_batch(seed)
+            return obs[0], self._info(NO_CRASH)
+        self._check_seed(seed)
+        p = np.asarray(pose, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"options['pose'] must be (x, y, heading) finite numbers, got {pose!r}")
+        self._check_drivable(p)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._poses = p[None].copy()
+        x, y, h = p.tolist()
+        self._distances = self._sense(np.array([self._front(x, y, h)]), p[2:])
+        self._steps = np.zeros(1, dtype=np.int64)
+        self._done = np.zeros(1, dtype=bool)
+        return self._obs(self._distances)[0], self._info(NO_CRASH)
 
     def step(self, action):
         """Apply one action for ``dt`` seconds. Returns ``(obs, reward, terminated, truncated, info)``."""
         a = action if type(action) is int and 0 <= action <= 3 else self._check_action(action)
-        return self._advance(self._v_list[a], self._w_list[a], self._reward_list[a])
+        return self._step_arc(*self._arc_list[a], self._reward_list[a])
 
     def step_control(self, speed_fraction, turn_fraction):
         """Step with continuous commands, for hardware in the loop (the Pi's motors drive the car).
@@ -428,46 +621,38 @@ class World(_Town):
         s = min(1.0, max(-1.0, float(speed_fraction)))
         t = min(1.0, max(-1.0, float(turn_fraction)))
         v, w = s * self.speed, t * self.turn_rate
-        return self._advance(v, w, float(step_reward(self.reward, v, w, self.dt, self.speed,
-                                                     self.turn_rate, self.reward_reverse)))
+        reward = float(step_reward(self.reward, v, w, self.dt, self.speed, self.turn_rate,
+                                   self.reward_reverse))
+        pieces = int(self._pieces_of(v, w))
+        return self._step_arc(*_arc_constants(v, w, self.dt / pieces), pieces, reward)
 
-    def _advance(self, v, w, reward):
-        """Move the car by speed ``v`` and yaw rate ``w`` for dt; ``reward`` if it does not crash."""
+    def _step_arc(self, chord, half_turn, turn, pieces, reward):
+        """One car's step: the batched step's motion, crash test and sensing on a batch of one."""
         if self._pose is None:
             raise RuntimeError("call reset() before step()")
-        if self._done:
+        if self._ended:
             raise RuntimeError("the episode has ended (terminated or truncated): call reset() before step()")
-        x, y, h = self._pose
-        # the arc of the per-action constants in _Town, in scalar maths (faster for one car)
-        chord = v * self.dt * (1.0 if w == 0 else math.sin(w * self.dt / 2) / (w * self.dt / 2))
-        mid = h + w * self.dt / 2
-        x, y, h = x + chord * math.cos(mid), y + chord * math.sin(mid), h + w * self.dt
-        h = (h + math.pi) % (2 * math.pi) - math.pi
-        self._pose = (x, y, h)
-        code = self._crash_one(x, y, h)
-        self._distances = self._sense_one(x, y, h)
-        self._steps += 1
+        if pieces == 1:
+            # the batched step's motion (on floats), crash test and sensing (on arrays of one)
+            x, y, h = self._pose = _arc(*self._pose, chord, half_turn, turn, scalar_cos, scalar_sin)
+            headings = np.array([h])
+            code = int(self._crash_code(np.array([[x, y]]), headings)[0])
+        else:                                     # a step cut into pieces: _drive's loop
+            poses = self._poses
+            code = int(self._drive(poses, *np.array([[chord], [half_turn], [turn]]),
+                                   np.array([pieces]))[0])
+            self._poses = poses
+            x, y, h = self._pose
+            headings = poses[:, 2].copy()
+        self._distances = self._sense(np.array([self._front(x, y, h, scalar_cos, scalar_sin)]),
+                                      headings)
+        steps = self._step_count = self._step_count + 1
         terminated = code != NO_CRASH
-        truncated = (not terminated) and self._steps >= self.max_steps
-        self._done = terminated or truncated
-        if terminated:
-            reward = REWARD_CRASH
-        return self._obs(), reward, terminated, truncated, self._info(COLLISION_NAMES[code])
-
-    # One car: the same sensing and crash test as _Town._sense / _crash_code, with the
-    # per-car set-up in scalar maths (numpy calls cost ~1 us each; this is the hot path).
-    def _sense_one(self, x, y, h):
-        half = self.car_length / 2
-        origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
-        d = self.scene.cast(origin, h + self._ray_offsets[None, :])[0][self._ray_of].min(axis=1)
-        if self.noise_std > 0:
-            d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
-        return d
-
-    def _crash_one(self, x, y, h):
-        kind = int(self.scene.collide_boxes(np.array([[x, y]]), np.array([h]),
-                                            self.car_length, self.car_width)[0])
-        return int(_CODE_OF_KIND[kind + 1])
+        truncated = (not terminated) and steps >= self.max_steps
+        self._ended = terminated or truncated
+        reward = REWARD_CRASH if terminated else reward
+        return (self._obs(self._distances)[0], reward, terminated, truncated,
+                self._info(code, (x, y, h), steps))
 
     def _check_action(self, action):
         if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
@@ -482,29 +667,51 @@ class World(_Town):
                              f"got {action!r}")
         return int(action)
 
-    def _obs(self):
-        return np.divide(self._distances, self.max_range, dtype=np.float32)
-
-    def _info(self, collision):
-        # _distances is a fresh array every step, so handing it out needs no copy
-        return {"distances": self._distances, "collision": collision,
-                "pose": self._pose, "steps": self._steps}
+    def _info(self, code, pose=None, steps=0):
+        # _distances is a fresh array every step, so handing out its row needs no copy
+        return {"distances": self._distances[0], "collision": COLLISION_NAMES[code],
+                "pose": pose or self.pose, "steps": steps}
 
     @property
     def pose(self):
         """``(x, y, heading)`` of the car, metres and radians (None before reset)."""
         return self._pose
 
+    # The one car's state is kept as numbers (the one-car step's floats); these views give
+    # the batched core its (1, ...) arrays, and take them back.
+    @property
+    def _poses(self):
+        return None if self._pose is None else np.array([self._pose])
+
+    @_poses.setter
+    def _poses(self, poses):
+        self._pose = None if poses is None else tuple(poses[0].tolist())
+
+    @property
+    def _steps(self):
+        return np.array([self._step_count], dtype=np.int64)
+
+    @_steps.setter
+    def _steps(self, steps):
+        self._step_count = int(steps[0])
+
+    @property
+    def _done(self):
+        return np.array([self._ended])
+
+    @_done.setter
+    def _done(self, done):
+        self._ended = bool(done[0])
+
     def front_distance_m(self):
         """Distance straight ahead from the front bumper, metres, through a 15-degree cone.
 
         What an HC-SR04 on the bonnet would measure (used by :mod:`qavoid.pi`'s simulation).
         """
-        if self._pose is None:
+        if self._poses is None:
             raise RuntimeError("call reset() before front_distance_m()")
         x, y, h = self._pose
-        half = self.car_length / 2
-        origin = np.array([[x + half * math.cos(h), y + half * math.sin(h)]])
+        origin = np.array([self._front(x, y, h)])
         cone = h + np.radians([[-7.5, 0.0, 7.5]])
         return float(self.scene.cast(origin, cone).min())
 
@@ -518,9 +725,9 @@ class World(_Town):
         """
         if self.render_mode is None:
             raise RuntimeError('render() needs render_mode="rgb_array" or "human" when the World is made')
-        if self._pose is None:
+        if self._poses is None:
             raise RuntimeError("call reset() before render()")
-        return self._draw(np.array([self._pose]), self._distances[None, :], hud)
+        return self._draw(self._poses, self._distances, hud)
 
 
 class BatchWorld(_Town):
@@ -540,73 +747,20 @@ class BatchWorld(_Town):
     """
 
     def __init__(self, layout="train", sensors=7, n_cars=16, seed=None, render_mode=None, **options):
-        self._check_seed(seed)
         if isinstance(n_cars, bool) or not isinstance(n_cars, (int, np.integer)) or n_cars < 1:
             raise ValueError(f"n_cars must be an integer >= 1, got {n_cars!r}")
-        super().__init__(layout, sensors, seed, render_mode, options)
+        super().__init__(layout, sensors, n_cars, seed, render_mode, options)
         self.n_cars = int(n_cars)
-        self._poses = None
-        self._distances = None
-        self._steps = np.zeros(self.n_cars, dtype=np.int64)
 
     def reset(self, seed=None, options=None):
         """Start every car anew. Returns ``(obs (N, obs_dim) float32, info)``."""
-        self._check_seed(seed)
         if options is not None:
             raise ValueError(f"BatchWorld.reset takes no options, got {options!r}")
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        start = self._rng.integers(len(self._spawn), size=self.n_cars)
-        self._poses = self._spawn[start]
-        self._steps[:] = 0
-        self._distances = self._add_noise(self._spawn_distances[start])
-        return self._obs(self._distances), {"distances": self._distances.copy(),
-                                            "poses": self._poses.copy()}
+        return self.reset_batch(seed)
 
     def step(self, actions):
         """Step every car by its action. See the class docstring for what is returned."""
-        if self._poses is None:
-            raise RuntimeError("call reset() before step()")
-        a = np.asarray(actions)
-        if a.shape != (self.n_cars,) or not np.issubdtype(a.dtype, np.integer):
-            raise ValueError(f"actions must be an integer array of shape ({self.n_cars},), "
-                             f"got {type(actions).__name__} with shape {a.shape} and dtype {a.dtype}")
-        if a.size and (a.min() < 0 or a.max() > 3):
-            bad = a[(a < 0) | (a > 3)][0]
-            raise ValueError(f"actions must be in 0..3 (FORWARD, REVERSE, LEFT, RIGHT), got {bad!r}")
-        p = self._poses
-        # the exact arc of one dt (see _Town.__init__), its per-action constants looked up
-        mid = p[:, 2] + self._half_turn[a]
-        chord = self._chord[a]
-        x = p[:, 0] + chord * np.cos(mid)
-        y = p[:, 1] + chord * np.sin(mid)
-        h = (p[:, 2] + self._turn[a] + np.pi) % (2 * np.pi) - np.pi
-        p[:, 0], p[:, 1], p[:, 2] = x, y, h
-        code = self._crash_code(x, y, h)
-        distances = self._sense(x, y, h)
-        self._steps += 1
-        terminated = code != NO_CRASH
-        truncated = ~terminated & (self._steps >= self.max_steps)
-        rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
-        final_obs = self._obs(distances)
-        info = {"final_obs": final_obs, "distances": distances, "collision": code,
-                "poses": p.copy(), "steps": self._steps.copy()}
-        obs = final_obs.copy()
-        done = terminated | truncated
-        if done.any():
-            idx = np.flatnonzero(done)
-            start = self._rng.integers(len(self._spawn), size=len(idx))
-            p[idx] = self._spawn[start]
-            self._steps[idx] = 0
-            d_new = self._add_noise(self._spawn_distances[start])   # looked up, not cast
-            obs[idx] = self._obs(d_new)
-            distances = distances.copy()
-            distances[idx] = d_new
-        self._distances = distances
-        return obs, rewards, terminated, truncated, info
-
-    def _obs(self, distances):
-        return np.divide(distances, self.max_range, dtype=np.float32)
+        return self.step_batch(actions)
 
     @property
     def poses(self):

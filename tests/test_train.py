@@ -7,54 +7,16 @@ from qavoid.qtable import QTable
 from qavoid.training import History, train
 
 
-class Corridor:
-    """A toy World: a car on a 1-D road of 10 m, sensors looking back and ahead.
+class BatchCorridor:
+    """A toy BatchWorld: n_cars cars on a 1-D road of 10 m, sensors looking back and ahead.
 
-    Same API as qavoid.World. FORWARD +1 m, REVERSE -1 m, LEFT/RIGHT stay put; leaving
-    the road (x < 0 or x > 10) is a crash (-500, terminated, "border" behind or
-    "obstacle" ahead); otherwise +5. Truncated after max_steps.
+    FORWARD +1 m, REVERSE -1 m, LEFT/RIGHT stay put; leaving the road (x < 0 or x > 10) is
+    a crash (-500, terminated, code 2 "border" behind or 1 "obstacle" ahead); otherwise +5.
+    Truncated after max_steps; BatchWorld's same-step autoreset and info.
     """
 
     max_range, n_actions, obs_dim = 10.0, 4, 2
     sensor_angles = np.array([np.pi, 0.0])
-
-    def __init__(self, seed=None, max_steps=12):
-        self.rng = np.random.default_rng(seed)
-        self.max_steps = max_steps
-        self.x, self.steps = 0.0, 0
-        self.layout_name, self.options = "corridor", {"max_steps": max_steps}
-
-    def state_dict(self):
-        return {"x": self.x, "steps": self.steps, "rng": self.rng.bit_generator.state}
-
-    def load_state_dict(self, state):
-        self.x, self.steps = float(state["x"]), int(state["steps"])
-        self.rng.bit_generator.state = state["rng"]
-
-    def _obs(self):
-        return np.array([self.x, 10.0 - self.x], dtype=np.float32) / 10.0
-
-    def reset(self, seed=None):
-        if seed is not None:
-            self.rng = np.random.default_rng(seed)
-        self.x, self.steps = float(self.rng.integers(2, 9)), 0
-        return self._obs(), {}
-
-    def step(self, action):
-        self.x += {0: 1.0, 1: -1.0, 2: 0.0, 3: 0.0}[int(action)]
-        self.steps += 1
-        collision = "border" if self.x < 0 else "obstacle" if self.x > 10 else None
-        self.x = min(max(self.x, 0.0), 10.0)
-        terminated = collision is not None
-        truncated = not terminated and self.steps >= self.max_steps
-        return self._obs(), (-500.0 if terminated else 5.0), terminated, truncated, {"collision": collision}
-
-
-class BatchCorridor:
-    """n_cars Corridors stepped together as arrays, with BatchWorld's same-step autoreset and info."""
-
-    max_range, n_actions, obs_dim = 10.0, 4, 2
-    sensor_angles = Corridor.sensor_angles
 
     def __init__(self, n_cars, seed=None, max_steps=12):
         self.n_cars, self.max_steps = n_cars, max_steps
@@ -112,9 +74,9 @@ class Spy:
 
 
 def test_transitions_across_a_crash_and_a_truncation_are_learned_correctly():
-    world = Corridor(seed=0, max_steps=3)
+    world = BatchCorridor(1, seed=0, max_steps=3)      # one car, as train() steps a World
     start, _ = world.reset(seed=5)
-    x0 = start[0] * 10
+    x0 = start[0, 0] * 10
     # walk forward 3 times: a truncation after 3 steps (no crash if x0 <= 7), then a new episode
     spy = Spy([0, 0, 0, 2])
     train(spy, world, 4, seed=5, progress=False)
@@ -150,7 +112,7 @@ def make_mlpq(seed=0):
 @pytest.mark.parametrize("kind", ["qtable", "mlpq"])
 def test_same_seed_gives_the_same_history_bit_for_bit(kind, batched):
     def run():
-        world = BatchCorridor(4) if batched else Corridor()
+        world = BatchCorridor(4 if batched else 1)
         agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
         return train(agent, world, 600, seed=3, log_every=100, progress=False).to_dict()
     first, second = run(), run()
@@ -160,15 +122,19 @@ def test_same_seed_gives_the_same_history_bit_for_bit(kind, batched):
 
 
 def interrupt_after(world, n_calls):
-    """Make ``world.step`` raise KeyboardInterrupt on call ``n_calls + 1``: a run killed part-way."""
-    step, calls = world.step, [0]
+    """Make the world's step raise KeyboardInterrupt on call ``n_calls + 1``: a run killed part-way.
+
+    The step train() calls: ``step`` of a batch, ``step_batch`` of a one-car World.
+    """
+    name = "step" if hasattr(world, "n_cars") else "step_batch"
+    step, calls = getattr(world, name), [0]
 
     def interrupted(action):
         calls[0] += 1
         if calls[0] > n_calls:
             raise KeyboardInterrupt
         return step(action)
-    world.step = interrupted
+    setattr(world, name, interrupted)
     return world
 
 
@@ -176,7 +142,7 @@ def interrupt_after(world, n_calls):
 @pytest.mark.parametrize("kind", ["qtable", "mlpq"])
 def test_resume_after_an_interrupted_run_equals_the_uninterrupted_run(kind, batched, tmp_path):
     def fresh():
-        world = BatchCorridor(4) if batched else Corridor()
+        world = BatchCorridor(4 if batched else 1)
         agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
         return agent, world
     ckpt = tmp_path / "ckpt.npz"
@@ -202,7 +168,7 @@ def test_resume_after_an_interrupted_run_equals_the_uninterrupted_run(kind, batc
 @pytest.mark.parametrize("kind", ["qtable", "mlpq"])
 def test_a_finished_run_extended_to_twice_the_iterations_equals_the_longer_run(kind, batched, tmp_path):
     def fresh():
-        world = BatchCorridor(4) if batched else Corridor()
+        world = BatchCorridor(4 if batched else 1)
         agent = make_mlpq() if kind == "mlpq" else QTable.for_world(world, bins=(2.0, 5.0), seed=0)
         return agent, world
     ckpt = tmp_path / "ckpt.npz"
@@ -216,20 +182,20 @@ def test_a_finished_run_extended_to_twice_the_iterations_equals_the_longer_run(k
 
 def test_resume_refuses_a_world_with_other_options_or_an_agent_with_other_settings(tmp_path):
     ckpt = tmp_path / "ckpt.npz"
-    train(make_mlpq(), Corridor(max_steps=12), 100, seed=3, progress=False, checkpoint_path=ckpt)
+    train(make_mlpq(), BatchCorridor(1, max_steps=12), 100, seed=3, progress=False, checkpoint_path=ckpt)
     with pytest.raises(ValueError, match=r"another World: options: saved \{'max_steps': 12\}, given \{'max_steps': 9\}"):
-        train(make_mlpq(), Corridor(max_steps=9), 200, progress=False, resume=ckpt)
+        train(make_mlpq(), BatchCorridor(1, max_steps=9), 200, progress=False, resume=ckpt)
     with pytest.raises(ValueError, match="another agent: config: .*'batch_size': 8.*'batch_size': 9"):
         train(MLPQ(2, 4, hidden=(16,), batch_size=9, buffer_size=500, learning_starts=20, epsilon_decay_steps=300,
-                   target_update_every=50, seed=0), Corridor(), 200, progress=False, resume=ckpt)
+                   target_update_every=50, seed=0), BatchCorridor(1), 200, progress=False, resume=ckpt)
     with pytest.raises(ValueError, match="another agent: .*kind: saved 'mlpq', given 'qtable'"):
-        train(QTable.for_world(Corridor(), bins=(2.0, 5.0)), Corridor(), 200, progress=False, resume=ckpt)
+        train(QTable.for_world(BatchCorridor(1), bins=(2.0, 5.0)), BatchCorridor(1), 200, progress=False, resume=ckpt)
     with pytest.raises(ValueError, match="another World: n_cars: saved 1, given 4"):
         train(make_mlpq(), BatchCorridor(4), 200, progress=False, resume=ckpt)
 
 
 def test_history_records_windows_and_round_trips_through_a_file(tmp_path):
-    world = Corridor()
+    world = BatchCorridor(1)
     agent = QTable.for_world(world, bins=(2.0, 5.0), seed=0)
     history = train(agent, world, 1000, seed=0, log_every=300, progress=False)
     assert history.loss.shape == (1000,) and history.crashes.shape == (4,) and history.epsilon.shape == (4,)
@@ -242,7 +208,7 @@ def test_history_records_windows_and_round_trips_through_a_file(tmp_path):
 
 
 def test_progress_line_goes_to_stderr(capsys):
-    train(QTable.for_world(Corridor(), bins=(5.0,), seed=0), Corridor(), 200, seed=0, progress=True)
+    train(QTable.for_world(BatchCorridor(1), bins=(5.0,), seed=0), BatchCorridor(1), 200, seed=0, progress=True)
     err = capsys.readouterr().err
     assert "200/200 it" in err and "it/s" in err and "epsilon" in err and "crashes" in err
 
@@ -251,9 +217,9 @@ def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match="multiple of"):
         train(make_mlpq(), BatchCorridor(4), 10, progress=False)
     with pytest.raises(ValueError, match="iterations must be an integer >= 1"):
-        train(make_mlpq(), Corridor(), 0, progress=False)
+        train(make_mlpq(), BatchCorridor(1), 0, progress=False)
     with pytest.raises(ValueError, match="checkpoint_path"):
-        train(make_mlpq(), Corridor(), 10, checkpoint_every=5, progress=False)
+        train(make_mlpq(), BatchCorridor(1), 10, checkpoint_every=5, progress=False)
 
 
 def test_qtable_learns_to_stop_driving_into_the_wall():
@@ -326,3 +292,18 @@ def test_driving_curve_points_are_the_greedy_evaluation_at_that_iteration_and_le
     assert history.curve_reverse_share[-1] == report.reverse_share
     assert history.curve_cells_visited[-1] == report.cells_visited
     assert history.curve_net_km_per_1000[-1] == 1000 * report.net_forward_km / 300
+
+
+def test_a_seeded_run_on_the_world_gives_the_history_it_gave_before_the_one_engine():
+    # Recorded by commit 68f4917, where train() wrapped a World in _OneCar and World had its
+    # own scalar step: crashes per window and every episode's length. Stepping the World as
+    # a batch of one must give the same run.
+    from qavoid import World
+    lengths = [11, 8, 52, 6, 28, 48, 38, 18, 22, 9, 15, 37, 12, 33, 21, 47, 56, 29, 32, 19, 4, 39,
+               48, 23, 38, 23, 16, 17, 27, 19, 61, 11, 28, 11, 11, 26, 12, 10, 16, 6, 17, 13, 67,
+               85, 17, 29, 11, 16, 24, 38, 8, 27, 11, 49, 33, 39, 5, 14, 15, 16, 11, 25, 26, 26,
+               35, 15, 13, 9, 11, 40, 11, 30, 39, 57, 21, 28, 38, 15]
+    world = World(layout="train", sensors=3, seed=0)
+    history = train(QTable.for_world(world, seed=0), world, 2000, seed=0, log_every=500, progress=False)
+    assert history.crashes.tolist() == [18, 22, 18, 20]
+    assert history.episode_length.tolist() == lengths

@@ -1,5 +1,6 @@
 """World and BatchWorld: observations, kinematics, crashes, determinism, errors, rendering."""
 import math
+import re
 import subprocess
 import sys
 import warnings
@@ -167,17 +168,17 @@ def test_batch_world_matches_single_worlds_car_by_car():
         singles.append(w)
         np.testing.assert_allclose(o, obs[len(singles) - 1], atol=1e-6)
     rng = np.random.default_rng(0)
+    live = [True] * n              # a car the batch has restarted is no longer compared
     for _ in range(40):
         actions = rng.integers(0, 4, size=n)
         obs, rewards, term, trunc, info = batch.step(actions)
         for i, w in enumerate(singles):
-            if w.pose is None:
+            if not live[i]:
                 continue
             o, r, t, tr, inf = w.step(int(actions[i]))
             np.testing.assert_allclose(o, info["final_obs"][i], atol=1e-5)
             assert r == rewards[i] and t == term[i] and tr == trunc[i]
-            if t or tr:
-                w._pose = None  # this car was reset by the batch: stop comparing it
+            live[i] = not (t or tr)
 
 
 def test_batch_world_autoresets_crashed_cars_and_keeps_final_obs():
@@ -332,3 +333,116 @@ def test_each_reading_is_the_nearest_of_its_own_cone_rays(sensors, rays):
         ref = cast_rays_allpairs(front, angles, layout.segments, layout.circles, 30.0)
         np.testing.assert_allclose(info["distances"], ref.reshape(sensors, rays).min(axis=1),
                                    rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("reward", ["paper", "progress"])
+@pytest.mark.parametrize("layout, options", [("train", {"max_steps": 60}),
+                                             ("test", {"noise_std": 0.4, "max_steps": 200}),
+                                             ("random", {"layout_seed": 11, "max_steps": 90})])
+def test_world_and_batch_of_one_agree_exactly_over_thousands_of_random_steps(layout, options, reward):
+    world = World(layout=layout, sensors=7, seed=4, reward=reward, **options)
+    batch = BatchWorld(layout=layout, sensors=7, n_cars=1, seed=4, reward=reward, **options)
+    obs, info = world.reset()
+    b_obs, b_info = batch.reset()
+    np.testing.assert_array_equal(obs, b_obs[0])
+    names = {0: None, 1: "obstacle", 2: "border"}
+    ends = 0
+    for a in np.random.default_rng(7).integers(0, 4, 2500).tolist():
+        obs, reward, terminated, truncated, info = world.step(a)
+        b_obs, b_reward, b_term, b_trunc, b_info = batch.step(np.array([a]))
+        np.testing.assert_array_equal(obs, b_info["final_obs"][0])
+        np.testing.assert_array_equal(info["distances"], b_info["distances"][0])
+        assert info["pose"] == tuple(b_info["poses"][0].tolist())
+        assert (reward, terminated, truncated) == (b_reward[0], b_term[0], b_trunc[0])
+        assert info["collision"] == names[int(b_info["collision"][0])]
+        assert info["steps"] == b_info["steps"][0]
+        if terminated or truncated:
+            ends += 1
+            obs, info = world.reset()
+            np.testing.assert_array_equal(obs, b_obs[0])
+            assert info["pose"] == tuple(batch.poses[0].tolist())
+    assert ends >= 10                      # crashes and truncations were both compared
+
+
+def test_a_fast_car_driving_forward_crashes_into_the_outer_wall_instead_of_leaving_town():
+    world = World(layout="train", sensors=3, seed=0, speed=100.0)
+    world.reset(options={"pose": (0.0, 70.0, math.pi)})      # heading west, the wall 3.5 m away
+    x0, y0, x1, y1 = world.layout.bounds
+    for _ in range(200):
+        _, reward, terminated, _, info = world.step(Action.FORWARD)
+        x, y, _ = info["pose"]
+        assert x0 - 3 < x < x1 + 3 and y0 - 3 < y < y1 + 3   # never beyond the wall
+        if terminated:
+            break
+    assert terminated and reward == -500.0 and info["collision"] == "border"
+
+
+@pytest.mark.parametrize("speed, dt", [(100.0, 0.1), (40.0, 0.5), (10.0, 3.0)])
+def test_fast_cars_never_leave_the_town_in_any_layout(speed, dt):
+    for layout in ("train", "test"):
+        batch = BatchWorld(layout=layout, sensors=3, n_cars=32, seed=1, speed=speed, dt=dt)
+        batch.reset()
+        x0, y0, x1, y1 = batch.layout.bounds
+        rng = np.random.default_rng(0)
+        for _ in range(40):
+            _, _, _, _, info = batch.step(rng.integers(0, 4, 32))
+            p = info["poses"]
+            # a car stops at the first piece that touches the wall: within a piece of it
+            piece = batch.car_length / 2 + batch.car_length
+            assert (p[:, 0] > x0 - piece).all() and (p[:, 0] < x1 + piece).all()
+            assert (p[:, 1] > y0 - piece).all() and (p[:, 1] < y1 + piece).all()
+
+
+def test_a_thin_wall_stops_a_car_that_would_jump_over_it_in_one_step():
+    # the kerb at x = 3.5 east of the road x = 0: 10 m a step would jump the body over it
+    world = World(layout="train", sensors=3, seed=0, speed=100.0)
+    world.reset(options={"pose": (0.0, 70.0, 0.0)})           # heading east, kerb 3.5 m away
+    _, reward, terminated, _, info = world.step(Action.FORWARD)
+    assert terminated and info["collision"] == "border" and info["pose"][0] < 3.5 + 2.25 + 2.25
+
+
+def test_default_speed_is_one_piece_per_step_and_a_fast_step_is_cut_in_pieces():
+    assert World()._pieces.tolist() == [1, 1, 1, 1]
+    # 10 m a step, pieces of at most half the 4.5 m car: 5 pieces
+    assert World(speed=100.0)._pieces.tolist() == [5, 5, 5, 5]
+
+
+@pytest.mark.parametrize("pose, where", [((1e4, 1e4, 0.0), "outside the town"),
+                                         ((30.0, 30.0, 0.0), "inside a city block"),
+                                         ((65.0, 55.0, 0.0), "inside a city block or an obstacle"),
+                                         ((0.0, 70.0 - 0.0, 0.0) , None)])
+def test_reset_refuses_a_start_pose_off_the_road_and_names_it(pose, where):
+    world = hand_world()
+    if where is None:
+        world.reset(options={"pose": pose})                   # on the road: accepted
+        return
+    with pytest.raises(ValueError, match=re.escape(str(pose)) + ".*" + where):
+        world.reset(options={"pose": pose})
+
+
+def test_reset_refuses_a_start_pose_whose_body_touches_a_kerb():
+    with pytest.raises(ValueError, match="touching the border"):
+        hand_world().reset(options={"pose": (2.8, 70.0, 0.0)})   # front corners past x = 3.5
+
+
+def test_default_speed_and_dt_drive_as_before_the_one_engine():
+    # Recorded by commit 68f4917's World (before World became a batch of one and steps were
+    # cut into pieces) for these seeds and actions: the step indices at which the car crashed,
+    # the rewards' sum and the last pose. The one engine must change none of it.
+    obstacle = [44, 207, 439, 745, 752]
+    border = [17, 36, 102, 123, 183, 239, 251, 269, 292, 309, 325, 329, 350, 360, 369, 406, 417,
+              478, 504, 529, 570, 579, 628, 641, 664, 670, 680, 732, 778, 794, 804, 847, 881, 905,
+              918, 936, 1005, 1025, 1035, 1052, 1067, 1086, 1106, 1115, 1124, 1147, 1179, 1210,
+              1234, 1246, 1293, 1327, 1360, 1388, 1398, 1413, 1425, 1444, 1486, 1499]
+    world = World(layout="train", sensors=7, seed=4)
+    world.reset()
+    seen, total = {"obstacle": [], "border": []}, 0.0
+    for i, a in enumerate(np.random.default_rng(7).integers(0, 4, 1500).tolist()):
+        _, reward, terminated, truncated, info = world.step(a)
+        total += reward
+        if terminated or truncated:
+            seen[info["collision"]].append(i)
+            world.reset()
+    assert seen == {"obstacle": obstacle, "border": border}
+    assert total == -25325.0
+    np.testing.assert_allclose(world.pose, (129.05854401, 21.971191199, -1.593512014), rtol=0, atol=1e-6)
