@@ -1,5 +1,5 @@
-"""The tutorial holds together: every chapter follows the template, has a self-checked
-exercise, and is linked from docs/index.md; no relative link in the docs is broken; the
+"""The tutorial holds together: every chapter follows the template, has an exercise that
+leaves the work to the student and checks it, and is linked from docs/index.md; no relative link in the docs is broken; the
 figures are made by docs/make_figures.py and stay small.
 
 The template (Spinning Up style, see docs/index.md "For lecturers") is seven level-2
@@ -47,17 +47,17 @@ def section(text, title):
     return "\n".join(lines)
 
 
-def prints_pass_fail(block):
-    """True if a Python block calls print and has string literals saying pass and fail."""
+def calls_a_check(block):
+    """True if a Python block imports a check from docs/checks/ (``from checks.chNN import check_x``)
+    and calls it, leaving the student's part out (a ``# <- your code here`` marker)."""
     try:
         tree = ast.parse(block)
     except SyntaxError:
         return False
-    calls_print = any(isinstance(n, ast.Call) and isinstance(n.func, ast.Name) and n.func.id == "print"
-                      for n in ast.walk(tree))
-    strings = " ".join(n.value.lower() for n in ast.walk(tree)
-                       if isinstance(n, ast.Constant) and isinstance(n.value, str))
-    return calls_print and "pass" in strings and "fail" in strings
+    imported = {a.asname or a.name for n in ast.walk(tree)
+                if isinstance(n, ast.ImportFrom) and (n.module or "").startswith("checks") for a in n.names}
+    called = {n.func.id for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
+    return bool(imported & called) and "# <- your code here" in block
 
 
 def test_every_chapter_of_the_course_exists():
@@ -85,15 +85,16 @@ def test_chapter_starts_with_a_title(chapter):
 def test_chapter_has_a_self_checking_exercise(chapter):
     exercises = section(chapter.read_text(), "Exercises")
     blocks = [b for b in PYTHON_BLOCK.findall(exercises) if not b.lstrip().startswith("# skip-test")]
-    assert any(prints_pass_fail(b) for b in blocks), (
-        f"{chapter.name}: no runnable ```python block under '## Exercises' that prints pass/fail "
-        f"({len(blocks)} python blocks there)")
+    assert any(calls_a_check(b) for b in blocks), (
+        f"{chapter.name}: no runnable ```python block under '## Exercises' that leaves the student's "
+        f"part out (# <- your code here) and calls a check from docs/checks/ ({len(blocks)} python blocks there)")
 
 
-def test_the_self_check_detector_tells_a_check_from_a_plain_print():
-    assert prints_pass_fail("ok = 1 == 1\nprint(f\"{'pass' if ok else 'FAIL'}\")")
-    assert not prints_pass_fail("print('hello')")
-    assert not prints_pass_fail("x = 'pass or fail'")
+def test_the_exercise_detector_tells_a_starting_cell_from_a_worked_answer():
+    cell = "from checks.ch02 import check_n_states\nmy_answer = None  # <- your code here\ncheck_n_states(my_answer)"
+    assert calls_a_check(cell)
+    assert not calls_a_check("from checks.ch02 import check_n_states\ncheck_n_states(3 ** 5)")
+    assert not calls_a_check("print('pass' if 1 == 1 else 'fail')  # <- your code here")
 
 
 def test_index_links_every_chapter_and_the_api_page():
