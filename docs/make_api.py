@@ -19,6 +19,7 @@ import importlib
 import inspect
 import io
 import pathlib
+import pkgutil
 import re
 import sys
 import tokenize
@@ -26,9 +27,11 @@ import tokenize
 HERE = pathlib.Path(__file__).resolve().parent
 API_MD = HERE / "api.md"
 
-# (module, section title). The names documented in each module are its __all__ if it has one,
-# else every public class and function defined in it, in source order: a new public function
-# shows up here without editing this list.
+# (module, section title), in the page's order. The names documented in each module are its
+# __all__ if it has one, else every public class and function defined in it, in source order: a
+# new public function shows up here without editing this list. Any other module of the package
+# with a public name not documented here is added after these by all_sections(), titled by its
+# docstring's first line, so the page stays complete when a module is added.
 SECTIONS = [
     ("qavoid.world", "The World"),
     ("qavoid.geometry", "Ray casting and collision tests: the maths, all-pairs"),
@@ -43,8 +46,11 @@ SECTIONS = [
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
     ("qavoid.reproduce", "Reproducing the experiment grid"),
     ("qavoid.report", "The reproduction report"),
+    ("qavoid.figures", "The reproduction's figures"),
     ("qavoid.render", "Rendering"),
     ("qavoid.io", "Saved models (.npz)"),
+    ("qavoid.gym", "Gymnasium registration"),
+    ("qavoid.cli", "The command line"),
     ("qavoid.pi", "Raspberry Pi"),
     ("qavoid.pi.sim", "Simulated Raspberry Pi hardware"),
 ]
@@ -56,7 +62,9 @@ HEADER = """\
      change the docstring, then run `python docs/make_api.py`. -->
 
 Every signature and text on this page is read from the code itself by
-[`docs/make_api.py`](make_api.py); the test suite fails when the page is out of date. The
+[`docs/make_api.py`](make_api.py); the test suite fails when the page is out of date. It
+documents every public name of every module of the package (a module's `__all__`, or else its
+public classes and functions), each once, under the module that defines or exports it. The
 top-level package exports {exports}.
 """
 
@@ -224,6 +232,30 @@ def document(qualname, obj, module):
     return lines
 
 
+def package_modules():
+    """Names of every importable module of qavoid, sorted (``__main__`` modules, which run, left out)."""
+    import qavoid
+
+    return sorted(info.name for info in pkgutil.walk_packages(qavoid.__path__, "qavoid.")
+                  if "__main__" not in info.name.split("."))
+
+
+def all_sections():
+    """SECTIONS, then every other module that has a public name no section documents yet."""
+    sections = list(SECTIONS)
+    documented = {id(getattr(module, n)) for module in (importlib.import_module(m) for m, _ in sections)
+                  for n in public_names(module)}
+    for modname in package_modules():
+        if modname in {m for m, _ in sections}:
+            continue
+        module = importlib.import_module(modname)
+        new = [n for n in public_names(module) if id(getattr(module, n)) not in documented]
+        if new:
+            sections.append((modname, _first_line(module).rstrip(".") or modname))
+            documented.update(id(getattr(module, n)) for n in new)
+    return sections
+
+
 def build():
     """The full text of docs/api.md."""
     import qavoid
@@ -231,7 +263,7 @@ def build():
     exports = ", ".join(f"`{n}`" for n in qavoid.__all__)
     out = [HEADER.format(exports=exports), "## Contents", ""]
     modules = []
-    for modname, title in SECTIONS:
+    for modname, title in all_sections():
         module = importlib.import_module(modname)  # a missing module is an error: the page must cover it
         modules.append((modname, title, module))
         anchor = re.sub(r"[^a-z0-9 -]", "", f"{modname} {title}".lower()).replace(" ", "-")

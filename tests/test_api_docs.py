@@ -87,3 +87,31 @@ def test_every_mlpq_config_field_is_listed_with_its_description():
         row = re.search(rf"^\| `{f.name}` \| .* \| (.*) \|$", text, re.M)
         assert row is not None, f"MLPQConfig.{f.name} has no row in docs/api.md"
         assert row.group(1) == f.metadata["help"].replace("|", "/")
+
+
+def test_every_public_name_of_every_module_of_the_package_is_on_the_page():
+    import importlib
+
+    make_api = _make_api()
+    headings = _headings((DOCS / "api.md").read_text())
+    # the objects the page documents, found by importing each heading's module.name
+    documented = set()
+    for qualname in headings:
+        modname, _, name = qualname.rpartition(".")
+        try:
+            documented.add(id(getattr(importlib.import_module(modname), name)))
+        except (ImportError, AttributeError):  # a method heading such as World.step
+            continue
+    missing = []
+    for modname in make_api.package_modules():
+        module = importlib.import_module(modname)
+        missing += [f"{modname}.{n}" for n in make_api.public_names(module) if id(getattr(module, n)) not in documented]
+    assert not missing, f"public names with no entry in docs/api.md: {missing}"
+    for modname in ("qavoid.figures", "qavoid.gym"):
+        assert any(h.startswith(modname + ".") for h in headings), modname
+
+
+def test_package_modules_finds_subpackages_and_leaves_out_main():
+    names = _make_api().package_modules()
+    assert {"qavoid.world", "qavoid.pi.control", "qavoid.pi.sim.devices", "qavoid.gym"} <= set(names)
+    assert not any(n.endswith("__main__") for n in names)
