@@ -1,8 +1,8 @@
-"""The reproduction's report: Table 2 beside the paper's, the learning targets, report.md.
+"""The reproduction's report: Table 2 beside the paper's, checks against the paper, report.md.
 
 :mod:`qavoid.reproduce` trains the grid; this module turns its results (one dict per run)
 into summaries over seeds (:func:`summarise`), the Table 2 cells (:func:`table2_rows`), the
-issue's learning-quality checks (:func:`targets`), the best run to animate
+checks of our Table 2 against the paper's claims (:func:`targets`), the best run to animate
 (:func:`best_result`), the numbered deviations from the paper (:func:`deviations`) and the
 Markdown report (:func:`write_report`).
 """
@@ -89,26 +89,34 @@ def best_result(results):
 
 
 def targets(rows, config):
-    """The issue's learning-quality targets checked on the Table 2 cells: list of (text, passed)."""
+    """Our Table 2 cells checked against the paper's claims: list of (text, agrees).
+
+    Three claims, each line saying which: our MLP crashes no more than the paper's MLP at 7
+    sensors (its FP + FN, scaled to our number of test steps), and likewise the Q-table; the MLP
+    crashes less than the Q-table at each sensor count (the paper's Table 2); and more sensors
+    do not crash more (the paper's Fig. 4 text: "more sensors will help"). They describe the
+    result; they are not a test of the code: a run with a failing check still succeeds.
+    """
     t2 = {(r["agent"], r["sensors"]): r for r in table2_rows(rows, config)}
     scale = config.eval_steps / PAPER_EVAL_STEPS  # the targets are counts over 17,492 steps
     checks = []
     if ("mlpq", 7) in t2:
         c = t2[("mlpq", 7)]["crashes_mean"]
-        checks.append((f"7 sensors: MLPQ crashes <= {12 * scale:.1f} (paper 8 + 4): ours {c:.1f}", c <= 12 * scale))
+        checks.append((f"7 sensors: MLPQ crashes <= {12 * scale:.1f}, the paper's MLP (8 + 4): ours {c:.1f}",
+                       c <= 12 * scale))
     if ("qtable", 7) in t2:
         c = t2[("qtable", 7)]["crashes_mean"]
-        checks.append((f"7 sensors: QTable crashes <= {333 * scale:.1f} (paper 162 + 171): ours {c:.1f}",
+        checks.append((f"7 sensors: QTable crashes <= {333 * scale:.1f}, the paper's Q-table (162 + 171): ours {c:.1f}",
                        c <= 333 * scale))
     for s in config.sensors:
         if ("mlpq", s) in t2 and ("qtable", s) in t2:
             m, q = t2[("mlpq", s)]["crashes_mean"], t2[("qtable", s)]["crashes_mean"]
-            checks.append((f"{s} sensors: MLPQ crashes less than QTable: {m:.1f} vs {q:.1f}", m < q))
+            checks.append((f"{s} sensors: MLPQ crashes less than QTable, as in the paper: {m:.1f} vs {q:.1f}", m < q))
     for agent in ("qtable", "mlpq"):
         cs = [t2[(agent, s)]["crashes_mean"] for s in sorted(config.sensors) if (agent, s) in t2]
         if len(cs) > 1:
             ok = all(b <= a * 1.1 + 1 for a, b in zip(cs, cs[1:]))  # within noise: 10% + 1 crash
-            checks.append((f"{agent}: more sensors do not do worse (crashes by sensors "
+            checks.append((f"{agent}: more sensors do not crash more, as the paper says (crashes by sensors "
                            f"{', '.join(f'{c:.1f}' for c in cs)}; 10% + 1 tolerance)", ok))
     return checks
 
@@ -212,7 +220,11 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files):
                    f"{_pm(row, 'recall', '.4f')} | {_pm(row, 'f1', '.4f')} | {_pm(row, 'crashes_per_km', '.3f')} | "
                    f"{_pm(row, 'reverse_share', '.3f')} | {_pm(row, 'net_forward_km', '.2f')} | {p.get('tp', '')} | {p.get('fp', '')} | {p.get('fn', '')} | "
                    f"{p.get('precision', '')} | {p.get('recall', '')} | {p.get('f1', '')} |")
-    out += ["", "## The issue's learning-quality targets", ""]
+    out += ["", "## Checks against the paper", "",
+            "Each line compares our Table 2 with one claim of the paper: PASS where ours agrees, FAIL "
+            "where it does not. They describe the result, they do not test the code: `qavoid reproduce` "
+            "exits 0 whatever they say (non-zero only when a run fails). With a handful of crashes per "
+            "17,492 steps, a FAIL on the sensor ordering is usually seed noise (compare the ± columns).", ""]
     out += [f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in checks] or ["- (no Table 2 cells ran)"]
     out += ["", "## The full grid (Table 1)", "",
             "| agent | sensors | batch | buffer | n | crashes | F1 | crashes/km | train time (s) |",

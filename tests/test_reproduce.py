@@ -125,7 +125,7 @@ def test_summary_gives_mean_and_sample_std_over_seeds():
     assert row["crashes_std"] == pytest.approx(4.0)   # sqrt(((4-8)^2 + 0 + (12-8)^2) / 2)
 
 
-def test_targets_compare_crashes_as_the_issue_states():
+def test_checks_against_the_paper_compare_crashes_with_its_counts():
     config = rp.ReproduceConfig(seeds=1, eval_steps=17_492)
     good = [_result("mlpq", s, 0, c) for s, c in ((3, 40), (5, 20), (7, 10))] + \
            [_result("qtable", s, 0, c) for s, c in ((3, 500), (5, 400), (7, 300))]
