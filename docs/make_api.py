@@ -50,6 +50,8 @@ SECTIONS = [
     ("qavoid.figures", "The reproduction's figures"),
     ("qavoid.render", "Rendering"),
     ("qavoid.io", "Saved models (.npz)"),
+    ("qavoid.models", "Loading a saved model"),
+    ("qavoid.checks", "Argument checks"),
     ("qavoid.gym", "Gymnasium registration"),
     ("qavoid.cli", "The command line"),
     ("qavoid.pi", "Raspberry Pi"),

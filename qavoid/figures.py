@@ -52,7 +52,7 @@ def loss_curves(results, config):
         chosen = {}
         for r in results:
             s = r["spec"]
-            if s["agent"] != agent:
+            if s["agent"] != agent or run_reward(r) != config.reward:
                 continue
             if table2_only and (s["batch_size"] != config.table2_batch_size
                                 or s["buffer_size"] != config.table2_buffer_size):
@@ -74,6 +74,58 @@ def loss_curves(results, config):
         bin_size = rs[0]["loss_bin"]
         curves[sensors] = ((np.arange(length) + 1) * bin_size, mean)
     return curves, agent
+
+
+def run_reward(result):
+    """The reward (``"paper"`` or ``"progress"``) a cached run was trained with."""
+    return dict(result["spec"].get("world_options", {})).get("reward", "paper")
+
+
+def drive_curves(results, config, path, sensors=7):
+    """Write the driving learning curves to ``path`` (PNG): greedy checks during training.
+
+    Three panels against training iterations: crashes per km, net forward km per 1,000 steps
+    and the reverse share of the greedy policy, mean over seeds, for Table 2's cells
+    (QTable; MLPQ at the Table 2 batch and buffer) with ``sensors`` sensors under each reward.
+    Runs without a ``drive_curve`` are left out; returns the path, or None if none had one.
+    """
+    groups = {}
+    for r in results:
+        s, curve = r["spec"], r.get("drive_curve") or {}
+        if s["sensors"] != sensors or not curve.get("iteration") or s["agent"] not in ("qtable", "mlpq"):
+            continue
+        if s["agent"] == "mlpq" and (s["batch_size"] != config.table2_batch_size
+                                     or s["buffer_size"] != config.table2_buffer_size):
+            continue
+        groups.setdefault((s["agent"], run_reward(r)), []).append(curve)
+    if not groups:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    panels = (("crashes_per_km", "crashes per km"), ("net_km_per_1000", "net forward km per 1,000 steps"),
+              ("reverse_share", "reverse share"))
+    for (agent, reward), curves in sorted(groups.items()):
+        n = min(len(c["iteration"]) for c in curves)
+        x = np.array(curves[0]["iteration"][:n])
+        style = dict(color="tab:blue" if agent == "mlpq" else "tab:orange",
+                     ls="-" if reward == "progress" else "--", lw=1.5,
+                     label=f"{'MLPQ' if agent == 'mlpq' else 'Q-table'}, {reward} reward")
+        for ax, (name, _) in zip(axes, panels):
+            y = np.mean([np.asarray(c[name][:n], dtype=float) for c in curves], axis=0)
+            ax.plot(x, y, **style)
+    for ax, (_, title) in zip(axes, panels):
+        ax.set_xlabel("training iteration")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].axhline(1.0, color="grey", lw=0.8, ls=":")
+    axes[2].axhline(0.5, color="grey", lw=0.8, ls=":")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"Does it drive? Greedy checks during training, {sensors} sensors, mean over seeds "
+                 "(1.0 km per 1,000 steps = always forward; reverse share 0.5 = rocking)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def fig4(results, config, path, window_bins=20):
@@ -112,43 +164,17 @@ def fig4(results, config, path, window_bins=20):
 def drive_frames(agent, world, steps, seed=None):
     """Frames of ``agent``'s greedy policy driving ``world`` (render_mode "rgb_array") for ``steps`` steps.
 
-    The car restarts after a crash or truncation, as in evaluation. Returns a list of
-    ``steps + 1`` (H, W, 3) uint8 frames (the start, then one per step).
+    The car restarts after a crash or truncation, as in evaluation (the same drive loop,
+    :func:`qavoid.evaluation.drive`). Returns a list of ``steps + 1`` (H, W, 3) uint8 frames
+    (the start, then one per step).
     """
+    from qavoid.evaluation import drive
+
     obs, _ = world.reset(seed=seed)
     frames = [world.render()]
-    for _ in range(steps):
-        obs, _, terminated, truncated, _ = world.step(agent.act(obs, explore=False))
+    for _ in drive(agent, world, obs, steps):
         frames.append(world.render())
-        if terminated or truncated:
-            obs, _ = world.reset()
     return frames
-
-
-def load_agent(path):
-    """Load a QTable or MLPQ model file, whichever kind it holds (``ValueError``/``OSError`` if bad)."""
-    from qavoid.io import KIND_KEY
-    from qavoid.mlpq import MLPQ
-    from qavoid.qtable import QTable
-
-    kinds = {"qtable": QTable, "mlpq": MLPQ}
-    kind = None
-    try:
-        with np.load(os.fspath(path), allow_pickle=False) as npz:
-            kind = str(npz[KIND_KEY][()])
-    except Exception:  # not readable: QTable.load below raises the precise, named error
-        kind = None
-    if kind is not None and kind not in kinds:
-        raise ValueError(f"model file {os.fspath(path)!r} holds a {kind!r}; qavoid reads 'qtable' and 'mlpq' models")
-    return kinds.get(kind, QTable).load(path)
-
-
-def model_sensors(agent):
-    """Number of sensors an agent was trained with (its observation size)."""
-    discretiser = getattr(agent, "discretiser", None)
-    if discretiser is not None:
-        return discretiser.n_sensors
-    return int(agent.obs_dim)
 
 
 def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
@@ -157,6 +183,7 @@ def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
     Returns the list of PNG paths written. The GIF holds every other step at half size to
     stay small; the PNGs are full size.
     """
+    from qavoid.models import load_agent
     from qavoid.render import save_gif, save_png
     from qavoid.world import World
 
