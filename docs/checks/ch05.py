@@ -1,6 +1,8 @@
 """Checks for chapter 5 (reproducing the paper): how F1 hides crashes, and the rocking loophole."""
 import math
 
+import numpy as np
+
 from checks import check, missing
 from qavoid import Action, World, evaluate
 from qavoid.evaluation import Report
@@ -44,6 +46,9 @@ def check_steps_per_crash(value):
 def check_rocking_policy(policy_class, steps=1_000):
     """Evaluate ``policy_class()`` on the test town: it must score F1 1.0 while never getting anywhere."""
     policy = policy_class()
+    first = policy_class().act(np.zeros(5, np.float32), explore=False)
+    if first is None:
+        return False, missing(first, "Shuffle().act(obs)")
     report = evaluate(policy, World(layout="test", sensors=5, seed=1), steps=steps)
     if report.reverse_share < 0.45 or report.reverse_share > 0.55:
         return False, (f"your policy reverses on {report.reverse_share:.0%} of the steps; the exercise asks for "
