@@ -1,9 +1,10 @@
 """Self-checks for the tutorial's exercises: run a student's answer against a reference, say why.
 
-One module per chapter (``checks.ch00`` ... ``checks.ch06``) holds that chapter's checks. Each
-check is a function that takes the student's answer (a function, a class or a number), runs it
-against something the answer did not produce (the library, a brute-force loop, a hand
-derivation), prints one line and returns a :class:`Verdict`::
+One module per chapter, ``checks.chNN`` for chapter NN (``checks.ch00``, ``checks.ch01``, ...,
+and so on for any chapter added later), holds that chapter's checks. Each check is a function
+that takes the student's answer (a function, a class or a number), runs it against something
+the answer did not produce (the library, a brute-force loop, a hand derivation), prints one
+line and returns a :class:`Verdict`::
 
     ray_circle: not yet: it returned None for a ray from (0.0, 0.0) at 0.000 rad ...
     ray_circle: right: agrees with cast_rays to 1e-9 on 200 random rays and circles
