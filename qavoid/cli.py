@@ -6,6 +6,7 @@
     qavoid eval car.npz                       # Table 2's counts on the test layout
     qavoid render car.npz --gif car.gif       # or --png-dir DIR, or --window
     qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
+    qavoid reproduce --scheduler tcp://head:8786   # ... on a Dask cluster
 
 Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
 setting) prints one line, ``qavoid COMMAND: error: ...``, to stderr and exits with status 2
@@ -192,7 +193,7 @@ def cmd_reproduce(args):
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ReproduceConfig)
                  if getattr(args, f.name, None) is not None}
     config = ReproduceConfig.quick(**overrides) if args.quick else ReproduceConfig(**overrides)
-    result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr)
+    result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
     print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(args.out, 'runs')}), "
           f"{stats['trained']} trained, {len(stats['failed'])} failed")
@@ -267,6 +268,9 @@ def build_parser():
                                    "report.md, fig4.png, a GIF, PNG frames and results.json.")
     p.add_argument("--quick", action="store_true", help="a small grid that runs in under a minute")
     p.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS|local:N",
+                   help="train on a Dask cluster instead: a dask.distributed scheduler's address "
+                        "(tcp://HOST:8786) or local:N for N local workers; needs the 'cluster' extra")
     p.add_argument("--out", default="qavoid-results", help="output directory (default: ./qavoid-results)")
     for f in dataclasses.fields(ReproduceConfig):
         if f.name == "world_options":

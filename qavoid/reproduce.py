@@ -298,13 +298,22 @@ _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 # ---- the grid ----------------------------------------------------------------------------
 
-def run_grid(config, out_dir, jobs=None, log=print):
+def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
     """Run every run of ``config`` not yet cached in ``out_dir/runs``; return ``(results, stats)``.
 
-    ``jobs`` worker processes (default ``os.cpu_count()``; 1 runs in this process). ``log``
-    receives one progress line per finished run. ``stats`` holds ``total``, ``cached``,
-    ``trained``, ``failed`` (a list of messages) and ``wall_s``.
+    ``jobs`` worker processes (default ``os.cpu_count()``; 1 runs in this process), or, with
+    ``scheduler`` (a dask scheduler's address or ``"local:N"``), the workers of that Dask
+    cluster (:mod:`qavoid.cluster`). ``log`` receives one progress line per finished run.
+    ``stats`` holds ``total``, ``cached``, ``trained``, ``failed`` (a list of messages),
+    ``wall_s``, ``jobs`` (workers) and ``scheduler``.
     """
+    if scheduler is not None:
+        from qavoid.cluster import parse_scheduler
+
+        parse_scheduler(scheduler)  # a bad address fails now, not after the cache is read
+        if jobs is not None:
+            raise ValueError(f"jobs sets local worker processes and cannot go with scheduler {scheduler!r} "
+                             f"(the cluster's workers run the grid), got jobs={jobs!r}")
     jobs = (os.cpu_count() or 1) if jobs is None else jobs
     if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
         raise ValueError(f"jobs must be an integer >= 1, got {jobs!r}")
@@ -320,8 +329,8 @@ def run_grid(config, out_dir, jobs=None, log=print):
         else:
             pending.append(spec)
     n_cached = len(results)
-    log(f"[reproduce] {len(specs)} runs: {n_cached} cached (skipped), {len(pending)} to train "
-        f"on {min(jobs, max(1, len(pending)))} worker(s)")
+    where = f"on {min(jobs, max(1, len(pending)))} worker(s)" if scheduler is None else f"through {scheduler}"
+    log(f"[reproduce] {len(specs)} runs: {n_cached} cached (skipped), {len(pending)} to train {where}")
     pending.sort(key=lambda s: -s.cost())  # slowest first: the last minutes are not one long run
     failed = []
     t0 = time.perf_counter()
@@ -344,7 +353,13 @@ def run_grid(config, out_dir, jobs=None, log=print):
             f"F1 {r['f1']:.4f}  train {result['train_s']:6.1f} s  | elapsed {elapsed:6.0f} s, "
             f"eta {eta:5.0f} s")
 
-    if pending and jobs == 1:
+    if pending and scheduler is not None:
+        from qavoid.cluster import run_on_cluster
+
+        jobs = run_on_cluster(pending, runs_dir, scheduler, finished, log)
+    elif scheduler is not None:
+        jobs = 0  # everything was cached: no cluster was needed
+    elif pending and jobs == 1:
         for i, spec in enumerate(pending, 1):
             finished(i, *_worker((spec, runs_dir)))
     elif pending:
@@ -366,14 +381,17 @@ def run_grid(config, out_dir, jobs=None, log=print):
                     os.environ[v] = value
     ordered = [results[s.key()] for s in specs if s.key() in results]
     stats = {"total": len(specs), "cached": n_cached, "trained": len(pending) - len(failed),
-             "failed": failed, "wall_s": time.perf_counter() - t0, "jobs": jobs}
+             "failed": failed, "wall_s": time.perf_counter() - t0, "jobs": jobs,
+             "scheduler": scheduler}
     return ordered, stats
 
 
 # ---- the whole job --------------------------------------------------------------------------
 
-def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print):
+def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, scheduler=None):
     """Run the grid (cached), then write report.md, fig4.png, the GIF, PNG frames and results.json.
+
+    ``jobs`` and ``scheduler`` choose where the runs train, as in :func:`run_grid`.
 
     Returns a dict with the paths written, ``stats`` from :func:`run_grid`, the summary rows
     and the best run.
@@ -383,7 +401,7 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print):
     config = ReproduceConfig() if config is None else config
     os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
-    results, stats = run_grid(config, out_dir, jobs=jobs, log=log)
+    results, stats = run_grid(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
     if not results:
         raise RuntimeError(f"no run finished; failures: {stats['failed']}")
     rows = summarise(results, config)

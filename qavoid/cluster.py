@@ -1,0 +1,164 @@
+"""Run the experiment grid on a Dask cluster: an existing ``dask.distributed`` scheduler, or a LocalCluster.
+
+``qavoid reproduce --scheduler ADDRESS`` (or ``run_grid(..., scheduler=ADDRESS)``) sends the
+grid's runs to the scheduler at ``ADDRESS`` (``tcp://head:8786``); ``--scheduler local:N``
+starts a ``LocalCluster`` of ``N`` single-threaded worker processes on this machine. Dask is
+imported here only, and only then: without a scheduler the grid runs in local processes.
+
+What a worker does for one run is what a local worker process does,
+:func:`qavoid.reproduce.run_one`, into a scratch directory of its own; it sends back the numbers
+and the model file's bytes, and this process writes both into the cache as each run comes back.
+So the cache lives where ``qavoid reproduce`` runs, the workers need no shared filesystem, and
+an interrupted sweep resumes from the runs that came back. Runs already in the cache are never
+submitted.
+
+A run whose worker dies (or stops answering for the scheduler's ``worker-ttl``) is tried once
+more on another worker, then reported as failed; the rest of the grid goes on. On Ctrl-C the
+submitted runs are cancelled.
+"""
+import os
+import tempfile
+
+CONNECT_TIMEOUT_S = 30   # waiting longer for a scheduler that does not answer helps nobody
+ALLOWED_FAILURES = 1     # worker deaths a run survives: tried once more elsewhere, then failed
+INSTALL_HINT = 'pip install "qavoid[cluster]"  (or: pip install "dask[distributed]")'
+
+
+def parse_scheduler(scheduler):
+    """``"local:N"`` -> ``("local", N)``; a scheduler address -> ``("address", address)``.
+
+    Raises ValueError naming the argument for anything else (an empty text, ``local:0``, ...).
+    """
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        raise ValueError(f"scheduler must be a dask scheduler address such as tcp://HOST:8786 or "
+                         f"local:N (N worker processes on this machine), got {scheduler!r}")
+    text = scheduler.strip()
+    if text.startswith("local:"):
+        n = text[len("local:"):]
+        if not n.isdigit() or int(n) < 1:
+            raise ValueError(f"scheduler local:N needs a number of workers N >= 1, got {scheduler!r}")
+        return "local", int(n)
+    if text == "local":
+        raise ValueError(f"scheduler 'local' needs a number of workers, e.g. local:2, got {scheduler!r}")
+    return "address", text
+
+
+def train_on_worker(spec):
+    """One run on a worker: ``(result, error, model_bytes, qavoid_version)``.
+
+    ``result`` and ``error`` are what a local worker process returns (reproduce's ``_worker``,
+    which calls :func:`run_one`); ``model_bytes`` is the content of the run's ``.npz``.
+    """
+    import qavoid
+    from qavoid.reproduce import _worker
+
+    with tempfile.TemporaryDirectory(prefix="qavoid-run-") as scratch:
+        result, error = _worker((spec, scratch))
+        model = None
+        if result is not None:
+            with open(os.path.join(scratch, result["model"]), "rb") as f:
+                model = f.read()
+    return result, error, model, qavoid.__version__
+
+
+def run_on_cluster(pending, runs_dir, scheduler, finished, log=print):
+    """Train the :class:`RunSpec` list ``pending`` on the cluster; return the workers' thread count.
+
+    Runs are submitted in the order given (first = highest priority). As each comes back its
+    ``<key>.npz`` and ``<key>.json`` are written into ``runs_dir`` and ``finished(i, result,
+    error)`` is called (``i`` counts from 1; ``error`` a message, or ``None``).
+    """
+    kind, target = parse_scheduler(scheduler)
+    distributed = _import_distributed()
+    with _connect(distributed, kind, target) as client:
+        threads = sum(w["nthreads"] for w in client.scheduler_info()["workers"].values())
+        log(f"[reproduce] dask scheduler {client.scheduler.address}: {threads} worker thread(s) now"
+            f"{'' if threads else ', waiting for workers to join'}")
+        futures = {client.submit(train_on_worker, spec, key=f"qavoid-run-{spec.key()}",
+                                 priority=len(pending) - i): spec for i, spec in enumerate(pending)}
+        try:
+            for i, future in enumerate(distributed.as_completed(futures), 1):
+                result, error = _collect(future, futures[future], runs_dir, distributed)
+                future.release()  # the model's bytes need not stay in the worker's memory
+                finished(i, result, error)
+        except BaseException:  # Ctrl-C above all: leave no run of ours busy on the cluster
+            client.cancel(list(futures))
+            raise
+    return threads
+
+
+def _collect(future, spec, runs_dir, distributed):
+    """``(result, error)`` of one finished future; a result is written into the cache first."""
+    from qavoid import __version__
+    from qavoid.reproduce import _write_json
+
+    try:
+        result, error, model, version = future.result()
+    except distributed.KilledWorker:
+        return None, (f"{spec.label()}: the worker running it died {ALLOWED_FAILURES + 1} times "
+                      f"(a crash, running out of memory, or no heartbeat within the scheduler's worker-ttl)")
+    except Exception as exc:  # noqa: BLE001 (any other loss of the run: report it, go on)
+        return None, f"{spec.label()}: {type(exc).__name__}: {exc}"
+    if error is not None:
+        return None, error
+    if version != __version__ or result["key"] != spec.key():
+        # a worker with other code would give other numbers under the same cache key
+        return None, (f"{spec.label()}: the worker runs qavoid {version} (run key {result['key']}), this "
+                      f"machine qavoid {__version__} (key {spec.key()}): install the same qavoid everywhere")
+    path = os.path.join(runs_dir, result["model"])
+    with open(f"{path}.tmp{os.getpid()}", "wb") as f:
+        f.write(model)
+    os.replace(f"{path}.tmp{os.getpid()}", path)
+    _write_json(os.path.join(runs_dir, f"{result['key']}.json"), result)  # last: only now is it cached
+    return result, None
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ImportError(f"--scheduler needs dask.distributed, which is not installed ({exc}); "
+                          f"install it with: {INSTALL_HINT}") from None
+    return distributed
+
+
+class _connect:
+    """A Client on the scheduler (or on a new LocalCluster), with ``allowed-failures`` set; closed on exit."""
+
+    def __init__(self, distributed, kind, target):
+        import dask
+
+        self.cluster, self.restore = None, None
+        if kind == "local":
+            with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+                # single-threaded workers, as the local processes; the scheduler listens on
+                # loopback only and serves no dashboard: nothing of it is reachable from outside
+                self.cluster = distributed.LocalCluster(n_workers=target, threads_per_worker=1, processes=True,
+                                                        host="127.0.0.1", dashboard_address=None)
+            self.client = distributed.Client(self.cluster)
+            return
+        try:
+            self.client = distributed.Client(target, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            raise OSError(f"scheduler: no dask scheduler answered at {target!r} within {CONNECT_TIMEOUT_S} s "
+                          f"({type(exc).__name__}: {exc})") from None
+
+        def set_allowed_failures(dask_scheduler, n):
+            # nested, so it travels by value: the scheduler need not have qavoid installed
+            old, dask_scheduler.allowed_failures = dask_scheduler.allowed_failures, n
+            return old
+
+        self.set_allowed_failures = set_allowed_failures
+        self.restore = self.client.run_on_scheduler(set_allowed_failures, n=ALLOWED_FAILURES)
+
+    def __enter__(self):
+        return self.client
+
+    def __exit__(self, *exc_info):
+        try:
+            if self.restore is not None:  # the scheduler is someone else's: leave it as it was
+                self.client.run_on_scheduler(self.set_allowed_failures, n=self.restore)
+        finally:
+            self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
