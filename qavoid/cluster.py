@@ -70,19 +70,22 @@ def run_on_cluster(pending, runs_dir, scheduler, finished, log=print):
     """
     kind, target = parse_scheduler(scheduler)
     distributed = _import_distributed()
-    with _connect(distributed, kind, target) as client:
+    with _Session(distributed, kind, target) as session:
+        client = session.client
         threads = sum(w["nthreads"] for w in client.scheduler_info()["workers"].values())
         log(f"[reproduce] dask scheduler {client.scheduler.address}: {threads} worker thread(s) now"
-            f"{'' if threads else ', waiting for workers to join'}")
+            f"{'' if threads else ', waiting for workers to join'}{session.note}")
         futures = {client.submit(train_on_worker, spec, key=f"qavoid-run-{spec.key()}",
                                  priority=len(pending) - i): spec for i, spec in enumerate(pending)}
+        waiting = set(futures)
         try:
             for i, future in enumerate(distributed.as_completed(futures), 1):
+                waiting.discard(future)
                 result, error = _collect(future, futures[future], runs_dir, distributed)
                 future.release()  # the model's bytes need not stay in the worker's memory
                 finished(i, result, error)
         except BaseException:  # Ctrl-C above all: leave no run of ours busy on the cluster
-            client.cancel(list(futures))
+            client.cancel(list(waiting))
             raise
     return threads
 
@@ -122,13 +125,14 @@ def _import_distributed():
     return distributed
 
 
-class _connect:
-    """A Client on the scheduler (or on a new LocalCluster), with ``allowed-failures`` set; closed on exit."""
+class _Session:
+    """``.client`` on the scheduler (or on a new LocalCluster), ``allowed-failures`` set; closed on exit."""
 
     def __init__(self, distributed, kind, target):
         import dask
 
         self.cluster, self.restore = None, None
+        self.note = ""  # for the first log line, when the scheduler keeps its own retry count
         if kind == "local":
             with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
                 # single-threaded workers, as the local processes; the scheduler listens on
@@ -149,10 +153,14 @@ class _connect:
             return old
 
         self.set_allowed_failures = set_allowed_failures
-        self.restore = self.client.run_on_scheduler(set_allowed_failures, n=ALLOWED_FAILURES)
+        try:
+            self.restore = self.client.run_on_scheduler(set_allowed_failures, n=ALLOWED_FAILURES)
+        except Exception as exc:  # noqa: BLE001 (e.g. a scheduler that runs no code sent to it)
+            self.note = (f"; its allowed-failures could not be set ({type(exc).__name__}), so a run whose "
+                         f"worker dies is retried as often as that scheduler allows")
 
     def __enter__(self):
-        return self.client
+        return self
 
     def __exit__(self, *exc_info):
         try:
