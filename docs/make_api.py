@@ -43,6 +43,7 @@ SECTIONS = [
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
     ("qavoid.policies", "Baseline policies"),
     ("qavoid.reproduce", "Reproducing the experiment grid"),
+    ("qavoid.cluster", "The experiment grid on a Dask cluster"),
     ("qavoid.report", "The reproduction report"),
     ("qavoid.render", "Rendering"),
     ("qavoid.io", "Saved models (.npz)"),
