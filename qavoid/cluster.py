@@ -134,7 +134,10 @@ class _Session:
         self.cluster, self.restore = None, None
         self.note = ""  # for the first log line, when the scheduler keeps its own retry count
         if kind == "local":
-            with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+            # the workers' statistical profiler (a stack sample every 10 ms) made runs take
+            # 1.3-1.6x the CPU time: nobody reads its profiles here
+            with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                                  "distributed.worker.profile.enabled": False}):
                 # single-threaded workers, as the local processes; the scheduler listens on
                 # loopback only and serves no dashboard: nothing of it is reachable from outside
                 self.cluster = distributed.LocalCluster(n_workers=target, threads_per_worker=1, processes=True,
