@@ -13,14 +13,19 @@ an interrupted sweep resumes from the runs that came back. Runs already in the c
 submitted.
 
 A run whose worker dies (or stops answering for the scheduler's ``worker-ttl``) is tried once
-more on another worker, then reported as failed; the rest of the grid goes on. On Ctrl-C the
-submitted runs are cancelled.
+more on another worker, then reported as failed; the rest of the grid goes on. Each worker
+thread holds only the run it executes (worker-saturation 1.0 for the sweep), so a worker's
+death counts against that run alone. On Ctrl-C the submitted runs are cancelled.
 """
 import os
 import tempfile
 
 CONNECT_TIMEOUT_S = 30   # waiting longer for a scheduler that does not answer helps nobody
 ALLOWED_FAILURES = 1     # worker deaths a run survives: tried once more elsewhere, then failed
+# Runs a worker holds per thread. Dask counts a worker's death against every run it holds,
+# started or not, and its default (1.1) lets a one-thread worker hold a second, waiting run:
+# that run could be failed by two deaths of workers it never ran on.
+WORKER_SATURATION = 1.0
 INSTALL_HINT = 'pip install "qavoid[cluster]"  (or: pip install "dask[distributed]")'
 
 
@@ -47,7 +52,8 @@ def train_on_worker(spec):
     """One run on a worker: ``(result, error, model_bytes, qavoid_version)``.
 
     ``result`` and ``error`` are what a local worker process returns (reproduce's ``_worker``,
-    which calls :func:`run_one`); ``model_bytes`` is the content of the run's ``.npz``.
+    which calls :func:`run_one`); ``model_bytes`` is the content of the run's ``.npz``, or
+    ``None`` for a baseline policy, which is evaluated and has no model file.
     """
     import qavoid
     from qavoid.reproduce import _worker
@@ -55,7 +61,7 @@ def train_on_worker(spec):
     with tempfile.TemporaryDirectory(prefix="qavoid-run-") as scratch:
         result, error = _worker((spec, scratch))
         model = None
-        if result is not None:
+        if result is not None and result["model"] is not None:
             with open(os.path.join(scratch, result["model"]), "rb") as f:
                 model = f.read()
     return result, error, model, qavoid.__version__
@@ -64,9 +70,11 @@ def train_on_worker(spec):
 def run_on_cluster(pending, runs_dir, scheduler, finished, log=print):
     """Train the :class:`RunSpec` list ``pending`` on the cluster; return the workers' thread count.
 
-    Runs are submitted in the order given (first = highest priority). As each comes back its
-    ``<key>.npz`` and ``<key>.json`` are written into ``runs_dir`` and ``finished(i, result,
-    error)`` is called (``i`` counts from 1; ``error`` a message, or ``None``).
+    Runs are submitted in one batch, in the order given (the scheduler starts them in the
+    order of their dask keys, ``qavoid-run-<position>-<run key>``). As each comes back its
+    ``<key>.json`` (and ``<key>.npz``, if it has a model) are written into ``runs_dir`` and
+    ``finished(i, result, error)`` is called (``i`` counts from 1; ``error`` a message, or
+    ``None``).
     """
     kind, target = parse_scheduler(scheduler)
     distributed = _import_distributed()
@@ -75,8 +83,10 @@ def run_on_cluster(pending, runs_dir, scheduler, finished, log=print):
         threads = sum(w["nthreads"] for w in client.scheduler_info()["workers"].values())
         log(f"[reproduce] dask scheduler {client.scheduler.address}: {threads} worker thread(s) now"
             f"{'' if threads else ', waiting for workers to join'}{session.note}")
-        futures = {client.submit(train_on_worker, spec, key=f"qavoid-run-{spec.key()}",
-                                 priority=len(pending) - i): spec for i, spec in enumerate(pending)}
+        # one batch, so that the scheduler sees the whole group at once and queues the runs
+        # (a root-ish task group) instead of handing the first few to workers before they are free
+        keys = [dask_key(i, spec) for i, spec in enumerate(pending)]
+        futures = dict(zip(client.map(train_on_worker, pending, key=keys, pure=False), pending))
         waiting = set(futures)
         try:
             for i, future in enumerate(distributed.as_completed(futures), 1):
@@ -88,6 +98,11 @@ def run_on_cluster(pending, runs_dir, scheduler, finished, log=print):
             client.cancel(list(waiting))
             raise
     return threads
+
+
+def dask_key(position, spec):
+    """The dask key of the run ``spec`` submitted at ``position`` (0 first): ``qavoid-run-0000-<run key>``."""
+    return f"qavoid-run-{position:04d}-{spec.key()}"
 
 
 def _collect(future, spec, runs_dir, distributed):
@@ -108,10 +123,11 @@ def _collect(future, spec, runs_dir, distributed):
         # a worker with other code would give other numbers under the same cache key
         return None, (f"{spec.label()}: the worker runs qavoid {version} (run key {result['key']}), this "
                       f"machine qavoid {__version__} (key {spec.key()}): install the same qavoid everywhere")
-    path = os.path.join(runs_dir, result["model"])
-    with open(f"{path}.tmp{os.getpid()}", "wb") as f:
-        f.write(model)
-    os.replace(f"{path}.tmp{os.getpid()}", path)
+    if result["model"] is not None:  # None: a baseline policy, as run_one records it
+        path = os.path.join(runs_dir, result["model"])
+        with open(f"{path}.tmp{os.getpid()}", "wb") as f:
+            f.write(model)
+        os.replace(f"{path}.tmp{os.getpid()}", path)
     _write_json(os.path.join(runs_dir, f"{result['key']}.json"), result)  # last: only now is it cached
     return result, None
 
@@ -126,7 +142,11 @@ def _import_distributed():
 
 
 class _Session:
-    """``.client`` on the scheduler (or on a new LocalCluster), ``allowed-failures`` set; closed on exit."""
+    """``.client`` on the scheduler (or a new LocalCluster), allowed-failures and worker-saturation set.
+
+    A scheduler that is someone else's gets its own values back on exit; the client (and the
+    LocalCluster) are closed.
+    """
 
     def __init__(self, distributed, kind, target):
         import dask
@@ -137,6 +157,7 @@ class _Session:
             # the workers' statistical profiler (a stack sample every 10 ms) made runs take
             # 1.3-1.6x the CPU time: nobody reads its profiles here
             with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                                  "distributed.scheduler.worker-saturation": WORKER_SATURATION,
                                   "distributed.worker.profile.enabled": False}):
                 # single-threaded workers, as the local processes; the scheduler listens on
                 # loopback only and serves no dashboard: nothing of it is reachable from outside
@@ -150,14 +171,18 @@ class _Session:
             raise OSError(f"scheduler: no dask scheduler answered at {target!r} within {CONNECT_TIMEOUT_S} s "
                           f"({type(exc).__name__}: {exc})") from None
 
-        def set_allowed_failures(dask_scheduler, n):
+        def set_limits(dask_scheduler, allowed_failures, saturation):
             # nested, so it travels by value: the scheduler need not have qavoid installed
-            old, dask_scheduler.allowed_failures = dask_scheduler.allowed_failures, n
+            old = dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION
+            dask_scheduler.allowed_failures = allowed_failures
+            if old[1] != float("inf"):  # inf: no queueing at all, and switching it on live is unsafe
+                dask_scheduler.WORKER_SATURATION = saturation
             return old
 
-        self.set_allowed_failures = set_allowed_failures
+        self.set_limits = set_limits
         try:
-            self.restore = self.client.run_on_scheduler(set_allowed_failures, n=ALLOWED_FAILURES)
+            self.restore = self.client.run_on_scheduler(set_limits, allowed_failures=ALLOWED_FAILURES,
+                                                        saturation=WORKER_SATURATION)
         except Exception as exc:  # noqa: BLE001 (e.g. a scheduler that runs no code sent to it)
             self.note = (f"; its allowed-failures could not be set ({type(exc).__name__}), so a run whose "
                          f"worker dies is retried as often as that scheduler allows")
@@ -168,7 +193,7 @@ class _Session:
     def __exit__(self, *exc_info):
         try:
             if self.restore is not None:  # the scheduler is someone else's: leave it as it was
-                self.client.run_on_scheduler(self.set_allowed_failures, n=self.restore)
+                self.client.run_on_scheduler(self.set_limits, *self.restore)
         finally:
             self.client.close()
             if self.cluster is not None:

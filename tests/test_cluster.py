@@ -1,7 +1,9 @@
 """The grid on a Dask cluster: the same numbers as local processes, the cache, dying workers, Ctrl-C.
 
-Everything runs on 127.0.0.1 only, on a grid of two tiny runs (a Q-table and an MLP, 3 sensors,
-1 seed), and every process a test starts is ended by it.
+Everything runs on 127.0.0.1 only, on a tiny grid with the drive study (3 sensors, 1 seed: a
+Q-table and an MLP under the paper's reward, the same two under reward "progress", each with a
+driving curve, and the three baseline policies, which are evaluated and have no model file), and
+every process a test starts is ended by it.
 """
 import json
 import os
@@ -24,8 +26,9 @@ distributed = pytest.importorskip(
     "distributed", reason="dask.distributed is not installed: pip install -e '.[dev]' (or '.[cluster]')")
 
 TINY = dict(iterations=1_500, seeds=1, sensors=(3,), batch_sizes=(100,), buffer_sizes=(50_000,),
-            eval_steps=300, gif_steps=10)
+            eval_steps=300, gif_steps=10, drive_study=True, curve_points=2)
 CONFIG = rp.ReproduceConfig(**TINY)
+N_RUNS = 7  # by hand: qtable + mlpq, both again under "progress", reflex, lane-keeper, rocking
 DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs" / "05-reproducing-the-paper.md"
 TIMEOUT_S = 240  # a bound on every wait below, for a busy 2-core machine; a healthy run takes seconds
 
@@ -44,25 +47,28 @@ def quiet(line):
 
 
 @pytest.fixture(scope="module")
-def local_results(tmp_path_factory):
-    """results.json of the tiny grid trained by the local worker processes (the reference)."""
+def local_run(tmp_path_factory):
+    """The tiny grid trained by the local worker processes (the reference): its output directory."""
     out = tmp_path_factory.mktemp("local")
     rp.reproduce(CONFIG, str(out), jobs=2, log=quiet)
-    return json.loads((out / "results.json").read_text())
+    return out
+
+
+@pytest.fixture(scope="module")
+def local_results(local_run):
+    """results.json of the reference run."""
+    return json.loads((local_run / "results.json").read_text())
 
 
 @pytest.fixture(scope="module")
 def dying_cluster():
-    """Two single-threaded worker processes that each take exactly one run at a time.
+    """Someone's scheduler with two single-threaded worker processes, dask's defaults otherwise.
 
-    (``worker-saturation`` 1.0: a worker holds only the run it executes, so killing it touches
-    that run alone.)
+    (qavoid sets its worker-saturation to 1.0 for the sweep: then a worker holds only the run
+    it executes, so killing it touches that run alone.)
     """
-    import dask
-
-    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
-        local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                         dashboard_address=None)
+    local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                     dashboard_address=None)
     client = distributed.Client(local)
     yield local, client
     client.close()
@@ -72,25 +78,49 @@ def dying_cluster():
 def kill_worker_running(client, key, times, stop):
     """SIGKILL the worker process running task ``key``, ``times`` times (each a different worker).
 
-    Returns the addresses killed. Stops early when ``stop`` is set or after TIMEOUT_S.
+    A worker is killed only while ``key`` is the one task it holds, so that no other run is
+    hit (a worker's death counts against every task it holds). Returns the addresses killed.
+    Stops early when ``stop`` is set or after TIMEOUT_S.
     """
+    def pid_if_running_only(key, dask_worker=None):  # nested, so that it travels to the worker by value
+        tasks = dask_worker.state.tasks
+        alone = set(map(str, tasks)) == {key} and tasks[key].state == "executing"
+        return os.getpid() if alone else None
+
     killed, deadline = [], time.monotonic() + TIMEOUT_S
     while len(killed) < times and not stop.is_set() and time.monotonic() < deadline:
         for address, keys in client.processing().items():
             if key in keys and address not in killed:
                 try:
-                    pid = client.run(os.getpid, workers=[address])[address]
+                    pid = client.run(pid_if_running_only, key, workers=[address])[address]
                 except Exception:  # noqa: BLE001 (the worker went away meanwhile: look again)
                     continue
-                os.kill(pid, signal.SIGKILL)
-                killed.append(address)
+                if pid is not None:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(address)
         time.sleep(0.02)
     return killed
 
 
 def mlp_key():
-    (spec,) = [s for s in CONFIG.runs() if s.agent == "mlpq"]
-    return f"qavoid-run-{spec.key()}", spec
+    """The dask key and spec of the MLP run under the paper's reward, when the cache is empty."""
+    (spec,) = [s for s in CONFIG.runs() if s.agent == "mlpq" and s.reward == "paper"]
+    submitted = sorted(CONFIG.runs(), key=lambda s: -s.cost())  # run_grid's order: slowest first
+    return cluster.dask_key(submitted.index(spec), spec), spec
+
+
+def cache(runs_dir):
+    """The cache's content by file name: a record's numbers, a model's arrays (as lists)."""
+    import numpy as np
+
+    content = {}
+    for path in sorted(pathlib.Path(runs_dir).iterdir()):
+        if path.suffix == ".json":
+            content[path.name] = numbers(json.loads(path.read_text()))
+        else:  # the .npz bytes hold the zip members' write times: compare what they hold
+            with np.load(path, allow_pickle=False) as archive:
+                content[path.name] = {name: archive[name].tolist() for name in archive.files}
+    return content
 
 
 # ---- the flag -------------------------------------------------------------------------------
@@ -137,7 +167,7 @@ def test_without_a_scheduler_dask_is_never_imported(tmp_path):
     code = ("import sys, qavoid.reproduce as rp\n"
             "assert 'dask' not in sys.modules, 'import'\n"
             "config = rp.ReproduceConfig(iterations=200, seeds=1, sensors=(3,), batch_sizes=(100,), "
-            "buffer_sizes=(50000,), eval_steps=50)\n"
+            "buffer_sizes=(50000,), eval_steps=50, drive_study=False, curve_points=0)\n"
             f"results, stats = rp.run_grid(config, {str(tmp_path)!r}, jobs=1, log=lambda line: None)\n"
             "assert len(results) == 2 and not stats['failed'], stats\n"
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))\n")
@@ -148,30 +178,56 @@ def test_without_a_scheduler_dask_is_never_imported(tmp_path):
 
 # ---- the same numbers, the cache --------------------------------------------------------------
 
-def test_local_cluster_gives_results_json_identical_to_local_processes(local_results, tmp_path):
+def test_local_cluster_gives_results_json_and_cache_identical_to_local_processes(local_run, local_results,
+                                                                                  tmp_path):
     out = tmp_path / "cluster"
     lines = []
     rp.reproduce(CONFIG, str(out), log=lines.append, scheduler="local:2")
     on_cluster = json.loads((out / "results.json").read_text())
     assert on_cluster["stats"]["scheduler"] == "local:2" and on_cluster["stats"]["jobs"] == 2
+    assert len(on_cluster["runs"]) == N_RUNS and on_cluster["stats"]["failed"] == []
     assert numbers(on_cluster) == numbers(local_results)
-    # the numbers are real: the MLP learnt, and both runs were evaluated for every step
+    # the same cache: the same files, records and model arrays; no model file for a baseline
+    assert cache(out / "runs") == cache(local_run / "runs")
+    assert sorted(p.name for p in (out / "runs").glob("*.npz")) == sorted(
+        f"{s.key()}.npz" for s in CONFIG.runs() if not s.is_baseline)
+    # the numbers are real: every run was evaluated for every step, the MLPs learnt, each
+    # trained run has its driving curve (2 points), the baselines none and no training
+    by_agent = {}
+    for r in on_cluster["runs"]:
+        by_agent.setdefault(r["spec"]["agent"], []).append(r)
+    assert sorted(by_agent) == ["lane-keeper", "mlpq", "qtable", "reflex", "rocking"]
     assert all(r["report"]["steps"] == TINY["eval_steps"] for r in on_cluster["runs"])
-    assert any(v is not None for r in on_cluster["runs"] if r["spec"]["agent"] == "mlpq" for v in r["loss_curve"])
-    assert any("eta" in line and "1/2" in line for line in lines)  # progress as in the local path
+    assert all(any(v is not None for v in r["loss_curve"]) for r in by_agent["mlpq"])
+    assert {r["label"].split()[-1] for r in by_agent["qtable"] + by_agent["mlpq"]} == {"seed0", "progress"}
+    for r in by_agent["qtable"] + by_agent["mlpq"]:
+        assert r["drive_curve"]["iteration"] == [750, 1500] and len(r["drive_curve"]["crashes_per_km"]) == 2
+    for name in ("reflex", "lane-keeper", "rocking"):
+        (r,) = by_agent[name]
+        assert (r["model"], r["drive_curve"], r["loss_curve"], r["spec"]["iterations"]) == (None, {}, [], 0)
+    assert on_cluster["drive_checks"] and on_cluster["drive_checks"] == local_results["drive_checks"]
+    assert any("eta" in line and f"1/{N_RUNS}" in line for line in lines)  # progress as in the local path
 
     # everything cached: nothing is submitted, no cluster is even started
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "runs").iterdir()}
     results, stats = rp.run_grid(CONFIG, str(out), log=quiet, scheduler="local:2")
-    assert (stats["cached"], stats["trained"], stats["jobs"]) == (2, 0, 0)
+    assert (stats["cached"], stats["trained"], stats["jobs"]) == (N_RUNS, 0, 0)
     assert {p.name: p.stat().st_mtime_ns for p in (out / "runs").iterdir()} == stamps
+
+
+def test_a_baseline_run_on_a_worker_sends_back_no_model_and_the_local_numbers(tmp_path):
+    (spec,) = [s for s in CONFIG.runs() if s.agent == "reflex"]
+    result, error, model, version = cluster.train_on_worker(spec)  # what a worker runs, here
+    assert (error, model) == (None, None) and result["model"] is None
+    local = rp.run_one(spec, str(tmp_path))
+    assert numbers(result) == numbers(local) and os.listdir(tmp_path) == [f"{spec.key()}.json"]
 
 
 def test_ctrl_c_cancels_the_runs_and_the_sweep_resumes_from_the_cache(dying_cluster, local_results, tmp_path):
     local, client = dying_cluster
 
     def interrupt_after_the_first_run(line):
-        if "1/2" in line:
+        if f"1/{N_RUNS}" in line:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
@@ -185,8 +241,8 @@ def test_ctrl_c_cancels_the_runs_and_the_sweep_resumes_from_the_cache(dying_clus
 
     lines = []
     results, stats = rp.run_grid(CONFIG, str(tmp_path), log=lines.append, scheduler=local.scheduler_address)
-    assert (stats["cached"], stats["trained"], stats["failed"]) == (1, 1, [])
-    assert "1 cached (skipped), 1 to train" in lines[0]
+    assert (stats["cached"], stats["trained"], stats["failed"]) == (1, N_RUNS - 1, [])
+    assert f"1 cached (skipped), {N_RUNS - 1} to train" in lines[0]
     assert numbers(results) == numbers(local_results["runs"])
 
 
@@ -205,7 +261,7 @@ def test_a_run_whose_worker_is_killed_is_retried_elsewhere_and_gives_the_same_nu
         stop.set()
         killer.join(TIMEOUT_S)
     assert len(killed) == 1, "the MLP run was never seen running, so no worker was killed"
-    assert stats["failed"] == [] and len(results) == 2
+    assert stats["failed"] == [] and len(results) == N_RUNS
     assert numbers(results) == numbers(local_results["runs"])
 
 
@@ -224,11 +280,13 @@ def test_a_run_whose_worker_dies_twice_is_reported_failed_and_the_rest_completes
     (failure,) = out["stats"]["failed"]
     assert failure.startswith(spec.label()) and "died 2 times" in failure
     data = json.loads((tmp_path / "results.json").read_text())
-    assert [r["spec"]["agent"] for r in data["runs"]] == ["qtable"]  # the rest of the grid completed
+    # the rest of the grid completed
+    assert [r["key"] for r in data["runs"]] == [s.key() for s in CONFIG.runs() if s != spec]
     report = (tmp_path / "report.md").read_text()
     assert "## Failed runs" in report and spec.label() in report
-    # the scheduler's own setting is back as it was (dask's default)
-    assert client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.allowed_failures) == 3
+    # the scheduler's own settings are back as they were (dask's defaults)
+    assert client.run_on_scheduler(
+        lambda dask_scheduler: (dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION)) == (3, 1.1)
 
 
 # ---- the docs' commands -------------------------------------------------------------------------
@@ -274,11 +332,12 @@ def test_the_documented_scheduler_and_worker_commands_run_the_grid(local_results
                                           start_new_session=True))  # its workers die with it below
         tiny = ["--seeds", "1", "--iterations", str(TINY["iterations"]), "--sensors", "3", "--batch-sizes", "100",
                 "--buffer-sizes", "50000", "--eval-steps", str(TINY["eval_steps"]),
-                "--gif-steps", str(TINY["gif_steps"]), "--out", str(tmp_path / "out")]
+                "--gif-steps", str(TINY["gif_steps"]), "--drive-study", "true",
+                "--curve-points", str(TINY["curve_points"]), "--out", str(tmp_path / "out")]
         done = subprocess.run(here(reproduce_cmd) + tiny, capture_output=True, text=True, env=env,
                               timeout=TIMEOUT_S)
         assert done.returncode == 0, done.stderr + "".join((tmp_path / f"server{i}.log").read_text() for i in range(2))
-        assert "2 runs: 0 skipped" in done.stdout and f"through tcp://127.0.0.1:{port}" in done.stderr
+        assert f"{N_RUNS} runs: 0 skipped" in done.stdout and f"through tcp://127.0.0.1:{port}" in done.stderr
         on_cluster = json.loads((tmp_path / "out" / "results.json").read_text())
         assert numbers(on_cluster) == numbers(local_results)
     finally:
