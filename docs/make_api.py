@@ -46,6 +46,7 @@ SECTIONS = [
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
     ("qavoid.policies", "Baseline policies"),
     ("qavoid.reproduce", "Reproducing the experiment grid"),
+    ("qavoid.cluster", "The experiment grid on a Dask cluster"),
     ("qavoid.report", "The reproduction report"),
     ("qavoid.figures", "The reproduction's figures"),
     ("qavoid.render", "Rendering"),

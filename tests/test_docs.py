@@ -2,8 +2,11 @@
 every exercise's starting cell says "not yet" and every solution in docs/solutions/ says "right".
 
 A block whose first line is ``# skip-test`` is shown to readers but not run (used only for
-commands that need real hardware, such as the Raspberry Pi's own GPIO). Each chapter runs in
-a fresh temporary working directory, so files it writes do not land in the repository.
+commands that need real hardware, such as the Raspberry Pi's own GPIO). A block whose first
+line is ``# needs: MODULE (how to install it)`` runs only where MODULE can be imported (an
+optional extra's); elsewhere the chapter's other blocks run, and then the chapter is reported
+as skipped, naming the block and the missing module. Each chapter runs in a fresh temporary
+working directory, so files it writes do not land in the repository.
 
 The exercise convention (docs/index.md, "Exercises"): a starting cell leaves the student's part
 out (``# <- your code here``) and calls a check from ``docs/checks/chNN.py``; the check prints
@@ -12,6 +15,7 @@ own run must give only "not yet" verdicts (the cell gives nothing away and runs 
 answer); ``docs/solutions/NN-*.py`` must call the same checks and get only "right".
 """
 import ast
+import importlib.util
 import pathlib
 import re
 import runpy
@@ -24,6 +28,7 @@ BLOCK = re.compile(r"^```python[^\n]*\n(.*?)^```", re.S | re.M)
 sys.path.insert(0, str(DOCS))  # the chapters import their checks as `checks`, from docs/
 
 import checks  # noqa: E402
+NEEDS = re.compile(r"# needs: ([\w.]+)(.*)")
 
 
 def code_blocks(path):
@@ -55,7 +60,12 @@ def test_chapter_code_blocks_run_and_its_exercises_say_not_yet(chapter, tmp_path
     monkeypatch.chdir(tmp_path)
     checks.verdicts.clear()
     namespace = {"__name__": "__main__"}
+    not_run = []
     for i, block in enumerate(code_blocks(chapter), 1):
+        needs = NEEDS.match(block.lstrip())
+        if needs and importlib.util.find_spec(needs.group(1)) is None:
+            not_run.append(f"block {i} needs {needs.group(1)}, which is not installed{needs.group(2)}")
+            continue
         try:
             exec(compile(block, f"{chapter.name}[block {i}]", "exec"), namespace)
         except Exception as exc:  # name the block, keep the traceback
@@ -66,6 +76,8 @@ def test_chapter_code_blocks_run_and_its_exercises_say_not_yet(chapter, tmp_path
     expected = set().union(*[checks_called(b) for b in code_blocks(chapter)])
     assert len(checks.verdicts) >= len(expected), (
         f"{chapter.name}: its cells call {sorted(expected)} but only {len(checks.verdicts)} verdicts were given")
+    if not_run:
+        pytest.skip(f"{chapter.name}: every other block ran; " + "; ".join(not_run))
 
 
 def test_every_chapter_with_exercise_checks_has_a_solution_file():
