@@ -270,17 +270,12 @@ def test_backend_choice(monkeypatch):
 
 
 def test_qavoid_pi_imports_only_stdlib_and_numpy():
-    code = ("import sys, qavoid.pi, qavoid.pi.sim, qavoid.pi.sim.__main__; "
-            "mods = {m.split('.')[0] for m in sys.modules}; "
-            "print(sorted(m for m in mods if m in ('pygame', 'matplotlib', 'RPi', 'scipy', 'gymnasium')))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
-    # and nothing outside the standard library but numpy (and qavoid itself)
+    # every top-level module loaded, less the standard library's, numpy and qavoid: none may be
+    # left (pygame, matplotlib, RPi, gymnasium ... would be); "_"-names are import-system helpers
     code = ("import sys, qavoid.pi, qavoid.pi.sim, qavoid.pi.sim.__main__; "
             "mods = {m.split('.')[0] for m in sys.modules}; "
             "print(' '.join(sorted(mods - set(sys.stdlib_module_names) - {'numpy', 'qavoid', '__main__'})))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    extra = [m for m in out.stdout.split() if not m.startswith("_")]   # private C helpers of numpy/stdlib
-    assert extra == []
+    assert [m for m in out.stdout.split() if not m.startswith("_")] == []
     root = pathlib.Path(pi.__file__).resolve().parent.parent.parent
     assert not (root / "RPi").exists()
