@@ -31,6 +31,9 @@ import numpy as np
 from qavoid.report import PAPER_TABLE2, best_result, drive_checks, summarise, targets, write_report
 
 CACHE_VERSION = 1  # bump when the meaning of a cached result changes
+#: World options that only change how frames are drawn, never a number a run computes: left
+#: out of a run's key, so that adding one (view_m, the follow camera) does not retrain the grid
+_DRAWING_ONLY = ("view_m",)
 
 
 
@@ -224,7 +227,7 @@ class RunSpec:
         if self.curve_every is None:
             del spec["curve_every"]
         return {"cache_version": CACHE_VERSION, "run": spec, "agent": self.agent_settings(),
-                "world": dict(DEFAULT_OPTIONS)}
+                "world": {k: v for k, v in DEFAULT_OPTIONS.items() if k not in _DRAWING_ONLY}}
 
     def key(self):
         """16 hex digits of the SHA-256 of :meth:`settings`: the run's cache file name."""
