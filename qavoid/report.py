@@ -264,7 +264,7 @@ def deviations(config):
          f"transitions; Q-table {q.epsilon:g} -> {q.epsilon_end:g} over {q.epsilon_decay_steps:,}",
          "the paper gives no schedule"),
         ("Q-table states", "not stated",
-         f"each sensor's distance cut into bins at {edges} m, combined into one state (4^sensors states)",
+         f"each sensor's distance cut into bins at {edges} m, combined into one state ({len(q.bins) + 1}^sensors states)",
          "the paper does not say how continuous readings index its table"),
         ("Evaluation accounting", "17,492 steps; for Q-learning TP + FP = 17,492 and FN comes on top, "
          "the MLP rows add up to 17,490-17,533",
