@@ -9,6 +9,15 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 # the simulated Pi's between-runs pin state: never the user's file (see _pi_sim_state_file)
 os.environ.setdefault("QAVOID_PI_STATE", os.path.join(tempfile.mkdtemp(prefix="qavoid-pi-"), "state.json"))
 
+# A shell that starts pytest in the background (`python -m pytest &`) starts it with SIGINT
+# ignored, and an ignored signal stays ignored in every child (as `nohup` means it to): the
+# Ctrl-C tests of qavoid.pi would then test nothing. Give SIGINT back its Python default, as an
+# interactive run has it, so those tests check the same thing wherever they run.
+import signal  # noqa: E402
+
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 # CI runs the same hypothesis examples every time (derandomize), so that a landing never
 # depends on the luck of a draw; local runs keep exploring new examples.
 try:

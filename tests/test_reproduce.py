@@ -267,7 +267,7 @@ def test_run_grid_retrains_a_run_whose_cache_file_is_corrupt(tmp_path):
 def test_world_options_reach_the_runs_and_their_keys_but_leave_default_keys_alone():
     plain = rp.ReproduceConfig(seeds=1).runs()[0]
     assert "world_options" not in plain.settings()["run"]   # keys of default runs never change
-    config = rp.ReproduceConfig(seeds=1, world_options=("reward_reverse=0", "dt=0.05"))
+    config = rp.ReproduceConfig(seeds=1, world_options=("reward_reverse=0", "dt=0.05"), drive_study=False)
     assert config.world_options == (("dt", 0.05), ("reward_reverse", 0))
     spec = config.runs()[0]
     assert spec.world_options == config.world_options and spec.key() != plain.key()

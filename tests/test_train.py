@@ -304,6 +304,6 @@ def test_a_seeded_run_on_the_world_gives_the_history_it_gave_before_the_one_engi
                85, 17, 29, 11, 16, 24, 38, 8, 27, 11, 49, 33, 39, 5, 14, 15, 16, 11, 25, 26, 26,
                35, 15, 13, 9, 11, 40, 11, 30, 39, 57, 21, 28, 38, 15]
     world = World(layout="train", sensors=3, seed=0)
-    history = train(QTable.for_world(world, seed=0), world, 2000, seed=0, log_every=500, progress=False)
+    history = train(QTable.for_world(world, bins=(2.0, 5.0, 10.0), seed=0), world, 2000, seed=0, log_every=500, progress=False)
     assert history.crashes.tolist() == [18, 22, 18, 20]
     assert history.episode_length.tolist() == lengths
