@@ -193,7 +193,8 @@ class _Session:
     def __exit__(self, *exc_info):
         try:
             if self.restore is not None:  # the scheduler is someone else's: leave it as it was
-                self.client.run_on_scheduler(self.set_limits, *self.restore)
+                failures, saturation = self.restore  # by keyword: dask passes the scheduler as dask_scheduler=
+                self.client.run_on_scheduler(self.set_limits, allowed_failures=failures, saturation=saturation)
         finally:
             self.client.close()
             if self.cluster is not None:
