@@ -120,7 +120,8 @@ class ReproduceConfig:
         The grid (Table 1) is QTable per sensors x seed and MLPQ per sensors x batch x buffer x
         seed, under ``reward``. The drive study is Table 2's cells (QTable, and MLPQ at the
         Table 2 batch and buffer) per sensors x seed under ``reward="progress"`` (none when the
-        grid already uses it), and one evaluation of each baseline policy per sensors.
+        grid already uses it), and one evaluation of each baseline policy per sensors. Only
+        Table 2's cells record driving curves (``curve_points`` greedy checks).
         """
         specs = []
         for sensors in self.sensors:
@@ -129,8 +130,12 @@ class ReproduceConfig:
                 specs.append(RunSpec(agent="qtable", **common))
                 for batch in self.batch_sizes:
                     for buffer in self.buffer_sizes:
+                        # greedy driving checks only in Table 2's cells, the runs the driving
+                        # curves and the report read: they cost the same at any run length
+                        table2 = (batch, buffer) == (self.table2_batch_size, self.table2_buffer_size)
                         specs.append(RunSpec(agent="mlpq", hidden=self.hidden, batch_size=batch,
-                                             buffer_size=buffer, **common))
+                                             buffer_size=buffer, **dict(common, curve_every=(
+                                                 common["curve_every"] if table2 else None))))
         if not self.drive_study:
             return specs
         if self.reward != "progress":
