@@ -7,7 +7,7 @@ Both runs use the same reduced grid, in this process's machine, one after the ot
 its own fresh directory: first the paper's grid as the first round ran it (``drive_study=False,
 curve_points=0``: no progress-reward cells, no baselines, no greedy checks during training), then
 the default (the drive study: Table 2's cells under ``reward="progress"``, the three baselines,
-and ``curve_points`` greedy checks in every training run). It prints the wall time and the CPU
+and ``curve_points`` greedy checks in Table 2's training runs). It prints the wall time and the CPU
 time summed over the runs (the latter is what a shared machine cannot inflate much), and the
 ratio of each. The issue's budget: the study adds at most 35%.
 """

@@ -61,7 +61,7 @@ class ReproduceConfig:
     drive_study: bool = field(default=True, metadata={
         "help": "also train Table 2's cells under reward 'progress' and score the baseline policies"})
     curve_points: int = field(default=20, metadata={
-        "help": "greedy driving checks during each training run (the learning curves; 0: none)"})
+        "help": "greedy driving checks during each of Table 2's training runs (the learning curves; 0: none)"})
 
     def __post_init__(self):
         from qavoid import checks
