@@ -1,11 +1,14 @@
-"""The ``qavoid`` command line: train, eval, render and reproduce.
+"""The ``qavoid`` command line: train, eval, render, play, watch and reproduce.
 
 ::
 
     qavoid train --agent mlpq --sensors 7 --iterations 100000 --out car.npz
     qavoid eval car.npz                       # Table 2's counts on the test layout
     qavoid render car.npz --gif car.gif       # or --png-dir DIR, or --window
+    qavoid play [--layout test] [--sensors 5] # drive it yourself with the arrow keys
+    qavoid watch car.npz                      # the agent drives, its Q-values beside the town
     qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
+    qavoid reproduce --scheduler tcp://head:8786   # ... on a Dask cluster
 
 Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
 setting) prints one line, ``qavoid COMMAND: error: ...``, to stderr and exits with status 2
@@ -50,6 +53,37 @@ def _positive_int(text):
     return value
 
 
+def _seed(text):
+    try:
+        value = int(text.replace("_", ""))
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a seed, an integer >= 0, got {text!r}")
+    return value
+
+
+def _check_output_file(path, option="--out"):
+    """Refuse, before any work, an output path that cannot be written: a directory, a missing folder."""
+    if os.path.isdir(path):
+        raise ValueError(f"{option} {path!r} is a directory; give a file name such as {os.path.join(path, 'model.npz')!r}")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"{option} {path!r}: the directory {folder!r} does not exist (create it first)")
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"{option} {path!r}: the directory {folder!r} is not writable")
+
+
+def _check_display(what):
+    """Refuse, before any work, a window where none can open (Linux without X11 or Wayland)."""
+    from qavoid.render import require_display
+
+    try:
+        require_display()
+    except RuntimeError as exc:
+        raise ValueError(f"{what} needs a display: {exc}") from None
+
+
 def _int_list(text):
     try:
         values = tuple(int(v.replace("_", "")) for v in text.split(","))
@@ -87,6 +121,12 @@ def _parse_like(default):
     return str
 
 
+def _rewards():
+    from qavoid.world import REWARDS
+
+    return list(REWARDS)
+
+
 def _layouts():
     from qavoid.layouts import LAYOUT_NAMES
 
@@ -97,7 +137,7 @@ def _world_options(args):
     """The ``--world-option NAME=VALUE`` settings as World keywords (none given: {})."""
     from qavoid.reproduce import parse_world_options
 
-    return dict(parse_world_options(args.world_options or ()))
+    return dict(parse_world_options(getattr(args, "world_options", None) or ()))
 
 
 def _add_world_option(p):
@@ -114,7 +154,9 @@ def cmd_train(args):
     from qavoid.training import train
     from qavoid.world import World
 
-    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed, **_world_options(args))
+    _check_output_file(args.out)
+    world = World(layout=args.layout, sensors=args.sensors, seed=args.seed, reward=args.reward,
+                  **_world_options(args))
     spec = RunSpec(agent=args.agent, sensors=args.sensors, seed=args.seed, iterations=args.iterations,
                    hidden=tuple(args.hidden), batch_size=args.batch_size, buffer_size=args.buffer_size)
     overrides = {name: getattr(args, name) for name in _mlpq_option_names() if getattr(args, name) is not None}
@@ -124,29 +166,36 @@ def cmd_train(args):
     if overrides:
         from qavoid.mlpq import MLPQ
 
-        agent = MLPQ(world.obs_dim, world.n_actions, hidden=spec.hidden, batch_size=spec.batch_size,
-                     buffer_size=spec.buffer_size, seed=spec.seed, **overrides)
+        agent = MLPQ.for_world(world, hidden=spec.hidden, batch_size=spec.batch_size,
+                               buffer_size=spec.buffer_size, seed=spec.seed, **overrides)
     else:
         agent = make_agent(spec, world)
-    history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False)
-    out_dir = os.path.dirname(os.path.abspath(args.out))
-    os.makedirs(out_dir, exist_ok=True)
+    check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward, **_world_options(args))
+    every = max(args.iterations // 20, 1)
+    history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False,
+                    curve_every=every, curve_world=check, curve_steps=min(1_000, every))
     agent.save(args.out)
     crashes = int(history.crashes.sum())
-    print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, seed {args.seed}) for "
-          f"{args.iterations:,} iterations: {len(history.episode_return)} episodes, {crashes} crashes; "
-          f"saved {args.out}")
+    print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, reward {args.reward}, "
+          f"seed {args.seed}) for {args.iterations:,} iterations: {len(history.episode_return)} episodes, "
+          f"{crashes} training crashes; saved {args.out}")
+    print(f"greedy check on the test town ({len(history.curve_iteration)} checks of "
+          f"{min(1_000, every)} steps, the last at {int(history.curve_iteration[-1]):,}): "
+          f"{history.curve_crashes_per_km[-1]:.2f} crashes/km, net {history.curve_net_km_per_1000[-1]:.2f} km "
+          f"per 1,000 steps, reversing {100 * history.curve_reverse_share[-1]:.0f}%, "
+          f"{int(history.curve_cells_visited[-1])} cells (score it in full with 'qavoid eval {args.out}')")
     return 0
 
 
 def cmd_evaluate(args):
     from qavoid.evaluation import evaluate
-    from qavoid.figures import load_agent, model_sensors
+    from qavoid.models import load_agent, model_sensors
     from qavoid.world import World
 
     agent = load_agent(args.model)
     sensors = model_sensors(agent)
-    world = World(layout=args.layout, sensors=sensors, seed=args.seed, **_world_options(args))
+    world = World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward,
+                  **_world_options(args))
     report = evaluate(agent, world, steps=args.steps)
     print(f"{args.model}: {agent.kind}, {sensors} sensors, layout {args.layout}, seed {args.seed}")
     print(report)
@@ -154,51 +203,85 @@ def cmd_evaluate(args):
 
 
 def cmd_render(args):
-    from qavoid.figures import drive_frames, load_agent, model_sensors
-    from qavoid.render import save_gif, save_png
-    from qavoid.world import World
+    from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M, agent_frames, drive_with_hud
+    from qavoid.models import check_fits, load_agent, model_sensors
+    from qavoid.render import Hud, save_gif, save_png
+    from qavoid.world import Action, World
 
     if (args.model is None) == (args.policy is None):
         raise ValueError("render needs a model file or --policy random (exactly one of them)")
     if not (args.gif or args.png_dir or args.window):
         raise ValueError("render needs at least one output: --gif PATH, --png-dir DIR or --window")
+    if args.title and not args.hud:
+        raise ValueError(f"--title {args.title!r} is written on the HUD, which --no-hud turns off")
+    if args.window:
+        _check_display("--window")
+    if args.gif:
+        _check_output_file(args.gif, "--gif")
+    if args.png_dir:
+        if os.path.exists(args.png_dir) and not os.path.isdir(args.png_dir):
+            raise ValueError(f"--png-dir {args.png_dir!r} is a file; give a directory to write the frames into")
+        os.makedirs(args.png_dir, exist_ok=True)
     if args.model is not None:
         agent = load_agent(args.model)
         sensors = model_sensors(agent)
     else:
         sensors = args.sensors
+        agent = _RandomPolicy(len(Action), seed=args.seed)
     if args.window:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human",
-                      **_world_options(args))
-        if args.model is None:
-            agent = _RandomPolicy(world.n_actions, seed=args.seed)
+        camera = dict(view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M) if args.follow else {}
+        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="human", reward=args.reward,
+                      **camera, **_world_options(args))
+        hud = Hud(title=args.title) if args.hud else None
         try:
-            obs, _ = world.reset()
-            world.render()
-            for _ in range(args.steps):
-                obs, _, terminated, truncated, _ = world.step(agent.act(obs, explore=False))
-                world.render()
-                if terminated or truncated:
-                    obs, _ = world.reset()
+            check_fits(agent, world)
+            for _ in drive_with_hud(agent, world, args.steps, hud):
+                world.render(hud=hud)
         finally:
             world.close()
     if args.gif or args.png_dir:
-        world = World(layout=args.layout, sensors=sensors, seed=args.seed, render_mode="rgb_array",
-                      **_world_options(args))
         if args.model is None:
-            agent = _RandomPolicy(world.n_actions, seed=args.seed)
-        try:
-            frames = drive_frames(agent, world, args.steps)
-        finally:
-            world.close()
+            agent = _RandomPolicy(len(Action), seed=args.seed)  # the window's drive used the first one's draws
+        frames = agent_frames(agent, layout=args.layout, sensors=sensors, seed=args.seed, steps=args.steps,
+                              title=args.title, hud=args.hud, follow=args.follow, reward=args.reward,
+                              **_world_options(args))
         if args.gif:
             save_gif(frames, args.gif, fps=args.fps)
-            print(f"wrote {args.gif} ({len(frames)} frames)")
+            print(f"wrote {args.gif} ({len(frames)} frames, every step, {args.fps} frames/s)")
         if args.png_dir:
-            os.makedirs(args.png_dir, exist_ok=True)
             for i, frame in enumerate(frames):
                 save_png(frame, os.path.join(args.png_dir, f"frame_{i:04d}.png"))
             print(f"wrote {len(frames)} PNG frames to {args.png_dir}")
+    return 0
+
+
+def _window_world(args, command, sensors):
+    """The World of ``play`` or ``watch``, after refusing a missing display or a bad --record path."""
+    from qavoid.world import World
+
+    _check_display(command)
+    if args.record:
+        _check_output_file(args.record, "--record")
+    return World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward, **_world_options(args))
+
+
+def cmd_play(args):
+    from qavoid.play import play
+
+    world = _window_world(args, "play", args.sensors)
+    print(f"qavoid play: {play(world, seed=args.seed, record=args.record)}")
+    return 0
+
+
+def cmd_watch(args):
+    from qavoid.models import check_fits, load_agent, model_sensors
+    from qavoid.play import watch
+
+    _check_display("watch")  # before reading the model: the cheaper refusal first
+    agent = load_agent(args.model)
+    world = _window_world(args, "watch", model_sensors(agent))
+    check_fits(agent, world)
+    print(f"qavoid watch: {watch(agent, world, seed=args.seed, record=args.record, speed=args.speed)}")
     return 0
 
 
@@ -210,12 +293,14 @@ def cmd_reproduce(args):
     if args.traffic_study:
         return _traffic_study(args, overrides)
     config = ReproduceConfig.quick(**overrides) if args.quick else ReproduceConfig(**overrides)
-    result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr)
+    result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
     print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(args.out, 'runs')}), "
           f"{stats['trained']} trained, {len(stats['failed'])} failed")
     for text, ok in result["targets"]:
         print(f"{'PASS' if ok else 'FAIL'}: {text}")
+    for text, ok in result["drive_checks"]:
+        print(f"{'PASS' if ok else 'FAIL'} (drive): {text}")
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
 
@@ -239,7 +324,7 @@ def _traffic_study(args, overrides):
     if args.traffic_cars is not None:
         study["traffic"] = args.traffic_cars
     config = TrafficStudyConfig.quick(**study) if args.quick else TrafficStudyConfig(**study)
-    result = traffic_study(config, args.out, jobs=args.jobs, log=log_stderr)
+    result = traffic_study(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
     print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(args.out, 'runs')}), "
           f"{stats['trained']} trained, {len(stats['failed'])} failed")
@@ -251,6 +336,7 @@ def _traffic_study(args, overrides):
 
 def build_parser():
     """The argparse parser of every subcommand (the ``reproduce`` options come from ReproduceConfig)."""
+    from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M
     from qavoid.reproduce import ReproduceConfig
 
     parser = _Parser(prog="qavoid", description="Obstacle avoidance with Q-learning (Arvinda & Senthilnath 2018), "
@@ -266,7 +352,7 @@ def build_parser():
     p.add_argument("--layout", choices=layouts, default="train", help="layout to train on (default: train)")
     p.add_argument("--iterations", type=_positive_int, default=100_000,
                    help="training iterations, one car transition each (default: 100000, Table 1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the World and the agent (default: 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the World and the agent (default: 0)")
     p.add_argument("--hidden", type=_int_list, default=(256,), help="MLP hidden widths, e.g. 256 or 128,128 (default: 256)")
     p.add_argument("--batch-size", type=_positive_int, default=100, help="MLP minibatch size (default: 100)")
     p.add_argument("--buffer-size", type=_positive_int, default=50_000, help="MLP replay buffer size (default: 50000)")
@@ -279,6 +365,9 @@ def build_parser():
         group.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=_parse_like(f.default), default=None,
                            metavar=type(f.default).__name__.upper(),
                            help=f"{f.metadata.get('help', '')} (default: {f.default})")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward: 'paper' (+5 a crash-free step) or 'progress' (pays for driving on; "
+                        "chapter 07) (default: paper)")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="do not print progress lines")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     _add_world_option(p)
@@ -290,7 +379,9 @@ def build_parser():
     p.add_argument("model", help="model file written by 'qavoid train' (or a reproduce run)")
     p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
     p.add_argument("--steps", type=_positive_int, default=17_492, help="steps to score (default: 17492, Table 2)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the test World (default: 1)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of the test World (default: 1)")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward (does not change the scores, which count crashes and distance)")
     _add_world_option(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -302,19 +393,60 @@ def build_parser():
     p.add_argument("--sensors", type=int, choices=(3, 5, 7), default=7, help="sensors for --policy random (default: 7)")
     p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
     p.add_argument("--steps", type=_positive_int, default=200, help="steps to drive (default: 200)")
-    p.add_argument("--seed", type=int, default=1, help="seed of the World (default: 1)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of the World (default: 1)")
     p.add_argument("--gif", help="write an animated GIF here")
     p.add_argument("--fps", type=_positive_int, default=10, help="GIF frames per second (default: 10)")
     p.add_argument("--png-dir", help="write every frame as a PNG into this directory")
     p.add_argument("--window", action="store_true", help="show a pygame window")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward, shown on the HUD (default: paper)")
+    p.add_argument("--hud", action=argparse.BooleanOptionalAction, default=True,
+                   help="write step, action, reward, return, crashes and readings on each frame (default: on)")
+    p.add_argument("--follow", action=argparse.BooleanOptionalAction, default=True,
+                   help=f"a camera following the car ({GIF_VIEW_M:g} m at {GIF_PX_PER_M:g} px/m), or with "
+                        "--no-follow the whole town (default: follow)")
+    p.add_argument("--title", default="", help="a caption on the HUD's first line (default: none)")
     _add_world_option(p)
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("play", help="drive the car yourself in a window (arrow keys)",
+                       description="Drive the car with the arrow keys: Up FORWARD, Down REVERSE, Left LEFT, "
+                                   "Right RIGHT. A press is one step, a held key one step every 0.1 s; with no "
+                                   "key held the World waits. R restarts, Esc quits.")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--sensors", type=int, choices=(3, 5, 7), default=7, help="number of sensors (default: 7)")
+    p.add_argument("--seed", type=_seed, default=None, help="seed of the World's start positions (default: random)")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward, shown on the HUD (default: paper)")
+    p.add_argument("--record", metavar="GIF", help="write every step's frame to this GIF (10 frames/s)")
+    _add_world_option(p)
+    p.set_defaults(func=cmd_play)
+
+    from qavoid.play import SPEEDS, WATCH_SPEED
+
+    p = sub.add_parser("watch", help="watch a saved model drive, its Q-values beside the town",
+                       description="A window with the model's greedy policy driving and its Q-values for the "
+                                   "four actions, the chosen one highlighted. Space pauses, N (or Right) "
+                                   "steps while paused, + and - change the speed, R restarts, Esc quits.")
+    p.add_argument("model", help="model file written by 'qavoid train' (or a reproduce run)")
+    p.add_argument("--layout", choices=layouts, default="test", help="layout to drive (default: test)")
+    p.add_argument("--seed", type=_seed, default=1, help="seed of the World (default: 1)")
+    p.add_argument("--reward", choices=_rewards(), default="paper",
+                   help="the World's reward, shown on the HUD: the one the model was trained with (default: paper)")
+    p.add_argument("--speed", type=int, choices=SPEEDS, default=WATCH_SPEED,
+                   help=f"steps per second to start with (default: {WATCH_SPEED})")
+    p.add_argument("--record", metavar="GIF", help="write every step's frame to this GIF (10 frames/s)")
+    _add_world_option(p)
+    p.set_defaults(func=cmd_watch)
 
     p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",
                        description="Train and evaluate Table 1's grid in worker processes (cached), and write "
                                    "report.md, fig4.png, a GIF, PNG frames and results.json.")
     p.add_argument("--quick", action="store_true", help="a small grid that runs in under a minute")
     p.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS|local:N",
+                   help="train on a Dask cluster instead: a dask.distributed scheduler's address "
+                        "(tcp://HOST:8786) or local:N for N local workers; needs the 'cluster' extra")
     p.add_argument("--out", default="qavoid-results", help="output directory (default: ./qavoid-results)")
     p.add_argument("--traffic-study", action="store_true",
                    help="run the traffic study instead (qavoid.traffic_study: both agents, one sensor count, "
@@ -328,10 +460,19 @@ def build_parser():
             p.add_argument("--world-option", dest="world_options", action="append", default=None,
                            metavar="NAME=VALUE", help=f"{f.metadata['help']}; repeat for several")
             continue
-        if isinstance(f.default, tuple):
+        if f.name in ("reward", "train_layout", "test_layout"):
+            p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, default=None,
+                           choices=_rewards() if f.name == "reward" else layouts,
+                           help=f"{f.metadata['help']} (default: {f.default})")
+            continue
+        if isinstance(f.default, bool):
+            kind = _parse_bool
+        elif f.name == "curve_points":
+            kind = int
+        elif isinstance(f.default, tuple):
             kind = _int_list
         elif isinstance(f.default, int):
-            kind = int if "seed" in f.name else _positive_int
+            kind = _seed if "seed" in f.name else _positive_int
         else:
             kind = str
         p.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=kind, default=None,

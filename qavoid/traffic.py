@@ -311,16 +311,18 @@ class Movers:
             hit = self._tiles[key] = (per_mover, np.tile(per_mover, k))
         return hit[1]
 
-    def collide(self, x, y, heading, length, width):
-        """Which mover each row's car body touches: (N,) int8, 0 none, 1 a car, 2 a pedestrian.
+    def collide(self, x, y, heading, length, width, rows=None):
+        """Which mover each car body touches: (k,) int8, 0 none, 1 a car, 2 a pedestrian.
 
-        The body is a ``length`` x ``width`` box centred at ``(x, y)`` with ``heading`` (N,);
-        a car counts before a pedestrian when it touches both.
+        The body is a ``length`` x ``width`` box centred at ``(x, y)`` with ``heading`` (k,),
+        meeting the movers of row ``rows[i]`` (default: row i of all N); a car counts before a
+        pedestrian when it touches both.
         """
         out = np.zeros(len(x), dtype=np.int8)
         if self.m == 0:
             return out
-        fx, fy = (self.x - x[:, None]).ravel(), (self.y - y[:, None]).ravel()
+        px, py, ph = (self.x, self.y, self.h) if rows is None else (self.x[rows], self.y[rows], self.h[rows])
+        fx, fy = (px - x[:, None]).ravel(), (py - y[:, None]).ravel()
         reach = np.hypot(length, width) / 2 + self.radius
         f = np.flatnonzero(fx * fx + fy * fy <= self._tiled("reach2", reach * reach, len(x)))
         if len(f) == 0:
@@ -331,7 +333,7 @@ class Movers:
         a, b = length / 2, width / 2
         car = j < self.nc
         # cars: separating axes of the two boxes (our axes, then theirs)
-        rel = self.h.ravel()[f] - heading[r]
+        rel = ph.ravel()[f] - heading[r]
         cr, sr = np.abs(np.cos(rel)), np.abs(np.sin(rel))
         hl, hw = _HALF
         apart = (np.abs(ax) > a + hl * cr + hw * sr) | (np.abs(ay) > b + hl * sr + hw * cr)
@@ -343,6 +345,19 @@ class Movers:
         out[r[touch & ~car]] = 2
         out[r[touch & car]] = 1        # written last: a car counts before a pedestrian
         return out
+
+    # -- state (World.state_dict) ------------------------------------------------------------
+    _STATE = ("piece", "s", "speed", "choice", "turns", "nxt", "plen", "cross_id", "cross_s",
+              "crossing", "lateral", "direction", "wait", "walk", "waits", "walks", "x", "y", "h")
+
+    def state_dict(self):
+        """Every array that changes as the movers move or are drawn anew, by name (copies)."""
+        return {name: getattr(self, name).copy() for name in self._STATE}
+
+    def load_state_dict(self, state):
+        """Put back what :meth:`state_dict` returned (the caller checks shapes and dtypes)."""
+        for name in self._STATE:
+            getattr(self, name)[...] = state[name]
 
     def clearance(self, rows, x, y):
         """How clear points (k, C) are of the movers of rows ``rows`` (k,), metres (k, C).

@@ -238,8 +238,10 @@ def write_study_report(path, config, rows, best, stats, frame_files):
     return path
 
 
-def traffic_study(config=None, out_dir="qavoid-results", jobs=None, log=print):
+def traffic_study(config=None, out_dir="qavoid-results", jobs=None, log=print, scheduler=None):
     """Run the study (cached in ``out_dir/runs``), then write its report, plot, GIF and results.
+
+    ``jobs`` and ``scheduler`` choose where the runs train, as in :func:`qavoid.reproduce.run_grid`.
 
     Returns a dict with ``paths``, ``stats`` (from :func:`qavoid.reproduce.run_grid`), ``rows``
     (:func:`summarise_study`) and ``best`` (:func:`best_in_traffic`).
@@ -249,7 +251,7 @@ def traffic_study(config=None, out_dir="qavoid-results", jobs=None, log=print):
     config = TrafficStudyConfig() if config is None else config
     os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
-    results, stats = run_grid(config, out_dir, jobs=jobs, log=log)
+    results, stats = run_grid(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
     if not results:
         raise RuntimeError(f"no run finished; failures: {stats['failed']}")
     rows = summarise_study(results)

@@ -14,25 +14,23 @@ Example::
 
     from qavoid import World, MLPQ, train
     world = World(layout="train", sensors=7, seed=0)
-    agent = MLPQ(world.obs_dim, world.n_actions, seed=0)
+    agent = MLPQ.for_world(world, seed=0)
     history = train(agent, world, iterations=100_000, seed=0)
     print(history.episode_return[-10:].mean(), history.crashes.sum())
 """
 import dataclasses
+import json
 import os
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from qavoid.io import load_npz, save_npz
+from qavoid import checks
+from qavoid.io import load_npz, save_npz, split_state
+from qavoid.world import CRASH_BORDER, CRASH_OBSTACLE, CRASH_PEDESTRIAN, CRASH_VEHICLE, COLLISION_NAMES, Action
 
-CRASH_OBSTACLE, CRASH_BORDER, CRASH_VEHICLE, CRASH_PEDESTRIAN = 1, 2, 3, 4  # info["collision"] codes
-_REVERSE = 1  # Action.REVERSE
-_COLLISION_CODES = {None: 0, "obstacle": CRASH_OBSTACLE, "border": CRASH_BORDER, "vehicle": CRASH_VEHICLE,
-                    "pedestrian": CRASH_PEDESTRIAN}
 
 
 @dataclass
@@ -113,31 +111,6 @@ class History:
         return cls(**values)
 
 
-class _OneCar:
-    """A World seen as a BatchWorld of one car: arrays in and out, same-step autoreset.
-
-    When the car's episode ends, the World is reset inside ``step`` and the returned obs
-    is the new start, while ``info["final_obs"]`` keeps the observation it ended with,
-    exactly as BatchWorld does. This keeps one code path in :func:`train`.
-    """
-
-    def __init__(self, world):
-        self.world, self.n_cars = world, 1
-
-    def reset(self, seed=None):
-        obs, info = self.world.reset(seed=seed)
-        return obs[None], info
-
-    def step(self, actions):
-        obs, reward, terminated, truncated, info = self.world.step(int(actions[0]))
-        final_obs = obs[None]
-        if terminated or truncated:
-            obs, _ = self.world.reset()
-        code = _COLLISION_CODES[info["collision"]]
-        return (obs[None], np.array([reward]), np.array([terminated]), np.array([truncated]),
-                {"final_obs": final_obs, "collision": np.array([code], dtype=np.int8)})
-
-
 def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None, checkpoint_every=None,
           checkpoint_path=None, resume=None, curve_every=None, curve_world=None, curve_steps=1_000):
     """Train ``agent`` on ``world`` for ``iterations`` car transitions; returns a :class:`History`.
@@ -152,12 +125,17 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         log_every: window length, in iterations, of the per-window counts in the History.
         progress: print a progress line to stderr (iterations/s, epsilon, recent return,
             crashes); ``None`` prints on runs of 20,000 iterations or more.
-        checkpoint_every, checkpoint_path: every ``checkpoint_every`` iterations write the
-            agent (with its replay buffer), the History so far, the World's state and the
-            loop's state to ``checkpoint_path`` (.npz, atomic).
+        checkpoint_every, checkpoint_path: every ``checkpoint_every`` iterations, and once
+            more at the end, write the agent's state (with its replay buffer), the History so
+            far, the World's configuration and state and the loop's state to
+            ``checkpoint_path`` (.npz, atomic). A path without ``checkpoint_every`` writes only
+            the final one, from which a finished run can be extended.
         resume: a checkpoint file: restore ``agent`` and ``world`` from it (in place) and
             continue up to ``iterations`` (the total, not the number still to run; ``seed``
-            is then not used). The result equals the uninterrupted run's.
+            is then not used; it may be more than the checkpointed run's, to extend it). The
+            result equals the uninterrupted run's. The World must have the checkpoint's
+            layout, sensors and options and the agent its kind, sizes and hyperparameters;
+            anything else is a ``ValueError``, never a silent rewrite.
         curve_every, curve_world, curve_steps: every ``curve_every`` iterations, drive the
             greedy policy ``curve_steps`` steps on ``curve_world`` (a World, reseeded with
             seed 0 at each check so that checks differ only by what the agent learned) and
@@ -165,11 +143,17 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
             History's ``curve_*`` fields: the learning curve of *driving*, which the loss
             curve is not. It does not change training (the agent's generator is restored).
     """
-    for name, value in (("iterations", iterations), ("log_every", log_every)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    env = world if hasattr(world, "n_cars") else _OneCar(world)
-    n_cars = env.n_cars
+    iterations = checks.integer("iterations", iterations, 1)
+    log_every = checks.integer("log_every", log_every, 1)
+    if checkpoint_every is not None:
+        checkpoint_every = checks.integer("checkpoint_every", checkpoint_every, 1)
+    # a BatchWorld (or any env with n_cars) is stepped as it is; a World is a batch of one
+    # car, stepped through the same batched core (reset_batch / step_batch)
+    env = world
+    if hasattr(world, "n_cars"):
+        n_cars, env_reset, env_step = world.n_cars, world.reset, world.step
+    else:
+        n_cars, env_reset, env_step = 1, world.reset_batch, world.step_batch
     if iterations % n_cars:
         raise ValueError(f"iterations must be a multiple of the BatchWorld's n_cars={n_cars}, got {iterations}")
     if checkpoint_every and not checkpoint_path:
@@ -179,8 +163,8 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     if progress is None:
         progress = iterations >= 20_000
     if curve_every is not None:
-        if isinstance(curve_every, bool) or not isinstance(curve_every, (int, np.integer)) or curve_every < 1 \
-                or curve_every % n_cars:
+        curve_every = checks.integer("curve_every", curve_every, 1)
+        if curve_every % n_cars:
             raise ValueError(f"curve_every must be None or a positive multiple of n_cars={n_cars}, "
                              f"got {curve_every!r}")
         if curve_world is None or hasattr(curve_world, "n_cars") or not hasattr(curve_world, "step"):
@@ -192,7 +176,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
 
     # ---- state of the loop (all of it goes into a checkpoint) ---------------------------
     loss = np.full(iterations, np.nan)
-    crashes = np.zeros((n_windows, 5), dtype=np.int64)   # columns by collision code (0 unused)
+    crashes = np.zeros((n_windows, len(COLLISION_NAMES)), dtype=np.int64)   # columns by collision code (0 unused)
     epsilon = np.full(n_windows, np.nan)
     episodes = []                                        # (return, length, end iteration, crashed)
     ep_return = np.zeros(n_cars)
@@ -200,9 +184,9 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     it = 0
     if resume is not None:
         it, obs, ep_return, ep_length, episodes, curve = _restore_checkpoint(
-            resume, agent, env, loss, crashes, epsilon)
+            resume, agent, env, log_every, loss, crashes, epsilon)
     else:
-        obs, _ = env.reset(seed=seed)
+        obs, _ = env_reset(seed=seed)
 
     start_time, start_it = time.perf_counter(), it
     reversed_since, printed_it = 0, it
@@ -212,7 +196,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         actions = agent.act_batch(obs, explore=True)
 
         # 2. step every car; cars that ended are reset inside step (same-step autoreset)
-        next_obs, rewards, terminated, truncated, info = env.step(actions)
+        next_obs, rewards, terminated, truncated, info = env_step(actions)
         # the true next observation of every car, also of those just reset: learn from it,
         # never from the new start in next_obs (that transition crosses a reset)
         final_obs = info["final_obs"]
@@ -229,7 +213,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
                     loss[it + i] = value
 
         # 4. bookkeeping: episode returns, crashes per window, reverse steps for the progress line
-        reversed_since += int(np.count_nonzero(actions == _REVERSE))
+        reversed_since += int(np.count_nonzero(actions == Action.REVERSE))
         ep_return += rewards
         ep_length += 1
         window = (it + np.arange(n_cars)) // log_every
@@ -253,8 +237,12 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         if curve_every and it % curve_every == 0:
             curve.append(_greedy_check(agent, curve_world, curve_steps, it))
         if checkpoint_every and it % checkpoint_every == 0 and it < iterations:
-            _write_checkpoint(checkpoint_path, it, agent, env, obs, ep_return, ep_length, episodes,
+            _write_checkpoint(checkpoint_path, it, agent, env, log_every, obs, ep_return, ep_length, episodes,
                               loss, crashes, epsilon, curve)
+
+    if checkpoint_path:  # the end, before the last partial window is filled in: a run to extend
+        _write_checkpoint(checkpoint_path, it, agent, env, log_every, obs, ep_return, ep_length, episodes,
+                          loss, crashes, epsilon, curve)
 
     if n_windows and np.isnan(epsilon[-1]):
         epsilon[-1] = agent.epsilon  # a last, partial window
@@ -296,81 +284,63 @@ def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_cra
 
 
 # ---- checkpoints ---------------------------------------------------------------------------
-# A checkpoint is one .npz: the agent's own file (with its replay buffer) embedded under
-# "agent.*", the World's state under "world.*", and the loop's arrays.
+# A checkpoint is one .npz built from plain state: the agent's state_dict under "agent.*",
+# the World's under "world.*", the loop's arrays, and in its config what they belong to (the
+# agent's kind, sizes and hyperparameters, the World's layout, sensors and options).
 
-def _write_checkpoint(path, it, agent, env, obs, ep_return, ep_length, episodes, loss, crashes, epsilon, curve):
-    with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(path))) as tmp:
-        agent_file = os.path.join(tmp, "agent.npz")
-        if hasattr(agent, "replay"):
-            agent.save(agent_file, include_replay=True)
-        else:
-            agent.save(agent_file)
-        agent_arrays, agent_config = load_npz(agent_file, agent.kind)
-    world_arrays, world_meta = _world_state(env)
+def _write_checkpoint(path, it, agent, env, log_every, obs, ep_return, ep_length, episodes, loss, crashes,
+                      epsilon, curve):
+    agent_arrays, agent_meta = split_state(agent.state_dict())
+    world_arrays, world_meta = split_state(env.state_dict())
     arrays = {f"agent.{k}": v for k, v in agent_arrays.items()}
     arrays.update({f"world.{k}": v for k, v in world_arrays.items()})
-    arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss, crashes=crashes, epsilon=epsilon,
-                  episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4),
+    arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss[:it], crashes=crashes,
+                  epsilon=epsilon, episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4),
                   curve=np.array(curve, dtype=np.float64).reshape(-1, 5))
-    config = {"iteration": it, "agent_kind": agent.kind, "agent_config": agent_config, "world": world_meta}
-    save_npz(path, "checkpoint", 1, arrays, config)
+    config = {"iteration": it, "log_every": log_every,
+              "agent": {"kind": agent.kind, **agent.config_dict()}, "agent_state": agent_meta,
+              "world": _world_config(env), "world_state": world_meta}
+    save_npz(path, "checkpoint", 2, arrays, config)
 
 
-def _restore_checkpoint(path, agent, env, loss, crashes, epsilon):
-    arrays, config = load_npz(path, "checkpoint", 1)
-    if config["agent_kind"] != agent.kind:
-        raise ValueError(f"checkpoint {os.fspath(path)!r} holds a {config['agent_kind']!r} agent, "
-                         f"but train got a {agent.kind!r}")
-    for name, target in (("loss", loss), ("crashes", crashes), ("epsilon", epsilon)):
-        if arrays[name].shape != target.shape:
-            raise ValueError(f"checkpoint {os.fspath(path)!r} was written by a run with other iterations/log_every: "
-                             f"{name} has shape {arrays[name].shape}, this run needs {target.shape}")
-        target[...] = arrays[name]
-    with tempfile.TemporaryDirectory(dir=os.path.dirname(os.path.abspath(path))) as tmp:
-        agent_file = os.path.join(tmp, "agent.npz")
-        save_npz(agent_file, agent.kind, agent.format_version,
-                 {k[len("agent."):]: v for k, v in arrays.items() if k.startswith("agent.")}, config["agent_config"])
-        restored = type(agent).load(agent_file)
-    agent.__dict__.update(restored.__dict__)  # resume in place: the caller's agent object continues
-    _set_world_state(env, {k[len("world."):]: v for k, v in arrays.items() if k.startswith("world.")},
-                     config["world"])
+def _restore_checkpoint(path, agent, env, log_every, loss, crashes, epsilon):
+    arrays, config = load_npz(path, "checkpoint", 2)
+    where = f"checkpoint {os.fspath(path)!r}"
+    _same(where, "World", config["world"], _world_config(env))
+    _same(where, "agent", config["agent"], {"kind": agent.kind, **agent.config_dict()})
+    it = int(config["iteration"])
+    if config["log_every"] != log_every:
+        raise ValueError(f"{where} was written with log_every={config['log_every']}, this run has {log_every}")
+    if it > len(loss):
+        raise ValueError(f"{where} is at iteration {it:,}, past this run's iterations={len(loss):,}")
+    # the run may be longer than the checkpointed one (extending it): fill the prefix
+    loss[:it] = arrays["loss"]
+    n = min(len(arrays["crashes"]), len(crashes))
+    old = arrays["crashes"]   # a checkpoint from before traffic has 3 columns, not 5
+    crashes[:n, :old.shape[1]], epsilon[:n] = old[:n], arrays["epsilon"][:n]
+    agent.load_state_dict({**config["agent_state"], **_sub(arrays, "agent.")})
+    env.load_state_dict({**config["world_state"], **_sub(arrays, "world.")})
     episodes = [(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
-    curve = [tuple(row) for row in arrays.get("curve", np.zeros((0, 5))).tolist()]
-    return int(config["iteration"]), arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes, curve
+    curve = [tuple(row) for row in arrays["curve"].tolist()]
+    return it, arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes, curve
 
 
-def _world_state(env):
-    """The World's dynamic state (car poses, step counters, RNG) as arrays + JSON metadata.
-
-    Taken generically from the World's attributes: numpy arrays, numbers, tuples of numbers
-    and numpy Generators (stored by their bit-generator state). Layout and renderer objects
-    are rebuilt by the constructor and are not needed.
-    """
-    world = env.world if isinstance(env, _OneCar) else env
-    arrays, meta = {}, {}
-    for name, value in vars(world).items():
-        if isinstance(value, np.random.Generator):
-            meta[name] = {"rng": value.bit_generator.state}
-        elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
-            arrays[name] = value
-        elif isinstance(value, (bool, int, float, np.bool_, np.integer, np.floating)):
-            meta[name] = {"scalar": value.item() if isinstance(value, np.generic) else value}
-        elif isinstance(value, tuple) and all(isinstance(v, (int, float, np.integer, np.floating)) for v in value):
-            meta[name] = {"tuple": [float(v) for v in value]}
-    return arrays, meta
+def _same(where, what, saved, current):
+    """Refuse to restore into a set-up other than the one saved (compared as JSON)."""
+    saved, current = json.loads(json.dumps(saved)), json.loads(json.dumps(current, default=str))
+    if saved != current:
+        keys = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
+        diffs = "; ".join(f"{k}: saved {saved.get(k)!r}, given {current.get(k)!r}" for k in keys)
+        raise ValueError(f"{where} belongs to another {what}: {diffs}")
 
 
-def _set_world_state(env, arrays, meta):
-    world = env.world if isinstance(env, _OneCar) else env
-    for name, value in arrays.items():
-        setattr(world, name, value.copy())
-    for name, entry in meta.items():
-        if "rng" in entry:
-            rng = np.random.default_rng()
-            rng.bit_generator.state = entry["rng"]
-            setattr(world, name, rng)
-        elif "scalar" in entry:
-            setattr(world, name, entry["scalar"])
-        else:
-            setattr(world, name, tuple(entry["tuple"]))
+def _sub(state, prefix):
+    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+
+
+def _world_config(world):
+    """What the World is: layout, sensors, options and number of cars (JSON-able)."""
+    return {"type": type(world).__name__, "layout": world.layout_name,
+            "sensor_angles": [float(a) for a in world.sensor_angles],
+            "options": {k: v for k, v in sorted(world.options.items())},
+            "n_cars": getattr(world, "n_cars", 1)}

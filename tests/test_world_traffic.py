@@ -181,7 +181,7 @@ def test_qtable_discretiser_adds_a_closing_digit_per_older_reading(tmp_path):
 
     world = World(layout="train", sensors=7, seed=0, obs_history=2, traffic=5)
     agent = QTable.for_world(world, seed=0)
-    assert agent.n_states == 4 ** 7 * 2
+    assert agent.n_states == 3 ** 7 * 2   # the default edges (3, 8) make 3 bins a sensor
     d = Discretiser(2, (2.0, 5.0, 10.0), max_range=30.0, history=2)
     now, before = np.array([4.0, 20.0]), np.array([5.5, 20.0])      # sensor 0 fell 1.5 m
     obs = np.concatenate([now, before]) / 30.0

@@ -22,11 +22,14 @@ import math
 
 import numpy as np
 
+from qavoid.models import load_agent
+from qavoid.world import Action
+
 from .control import GO, ControlLoop, SafetyGate
 from .hcsr04 import Reading
 
-FORWARD, REVERSE, LEFT, RIGHT = 0, 1, 2, 3
-ACTION_NAMES = ("FORWARD", "REVERSE", "LEFT", "RIGHT")
+FORWARD, REVERSE, LEFT, RIGHT = Action.FORWARD, Action.REVERSE, Action.LEFT, Action.RIGHT
+ACTION_NAMES = tuple(a.name for a in Action)
 
 
 def wheel_speeds(action, cruise=0.6, inner=0.3):
@@ -42,12 +45,6 @@ def wheel_speeds(action, cruise=0.6, inner=0.3):
     raise ValueError(f"action must be 0 FORWARD, 1 REVERSE, 2 LEFT or 3 RIGHT, got {action!r}")
 
 
-def load_agent(path):
-    """Load a saved MLPQ model (``qavoid.mlpq.MLPQ.load``)."""
-    from qavoid.mlpq import MLPQ
-    return MLPQ.load(path)
-
-
 class PolicyRunner(ControlLoop):
     """Drive ``motors`` (L298N, A = left, B = right) with ``agent`` reading ``sensors`` (HCSR04 list).
 
@@ -55,7 +52,8 @@ class PolicyRunner(ControlLoop):
     model's observation); the gate watches the one nearest 0 deg. ``max_range_m`` is the World's
     sensor range (30 m) used to scale the observation. ``history`` holds
     ``(t_s, obs, action, applied, state)`` per step, where ``applied`` is the action actually
-    driven (None when the gate stopped the car).
+    driven (None when the gate stopped the car). Every way out of :meth:`run` stops the motors
+    first (the stop guarantee of :class:`~qavoid.pi.control.ControlLoop`).
     """
 
     def __init__(self, gpio, agent, sensors, motors, *, sensor_angles_deg=None, max_range_m=30.0,

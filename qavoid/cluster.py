@@ -1,0 +1,201 @@
+"""Run the experiment grid on a Dask cluster: an existing ``dask.distributed`` scheduler, or a LocalCluster.
+
+``qavoid reproduce --scheduler ADDRESS`` (or ``run_grid(..., scheduler=ADDRESS)``) sends the
+grid's runs to the scheduler at ``ADDRESS`` (``tcp://head:8786``); ``--scheduler local:N``
+starts a ``LocalCluster`` of ``N`` single-threaded worker processes on this machine. Dask is
+imported here only, and only then: without a scheduler the grid runs in local processes.
+
+What a worker does for one run is what a local worker process does,
+:func:`qavoid.reproduce.run_one`, into a scratch directory of its own; it sends back the numbers
+and the model file's bytes, and this process writes both into the cache as each run comes back.
+So the cache lives where ``qavoid reproduce`` runs, the workers need no shared filesystem, and
+an interrupted sweep resumes from the runs that came back. Runs already in the cache are never
+submitted.
+
+A run whose worker dies (or stops answering for the scheduler's ``worker-ttl``) is tried once
+more on another worker, then reported as failed; the rest of the grid goes on. Each worker
+thread holds only the run it executes (worker-saturation 1.0 for the sweep), so a worker's
+death counts against that run alone. On Ctrl-C the submitted runs are cancelled.
+"""
+import os
+import tempfile
+
+CONNECT_TIMEOUT_S = 30   # waiting longer for a scheduler that does not answer helps nobody
+ALLOWED_FAILURES = 1     # worker deaths a run survives: tried once more elsewhere, then failed
+# Runs a worker holds per thread. Dask counts a worker's death against every run it holds,
+# started or not, and its default (1.1) lets a one-thread worker hold a second, waiting run:
+# that run could be failed by two deaths of workers it never ran on.
+WORKER_SATURATION = 1.0
+INSTALL_HINT = 'pip install "qavoid[cluster]"  (or: pip install "dask[distributed]")'
+
+
+def parse_scheduler(scheduler):
+    """``"local:N"`` -> ``("local", N)``; a scheduler address -> ``("address", address)``.
+
+    Raises ValueError naming the argument for anything else (an empty text, ``local:0``, ...).
+    """
+    if not isinstance(scheduler, str) or not scheduler.strip():
+        raise ValueError(f"scheduler must be a dask scheduler address such as tcp://HOST:8786 or "
+                         f"local:N (N worker processes on this machine), got {scheduler!r}")
+    text = scheduler.strip()
+    if text.startswith("local:"):
+        n = text[len("local:"):]
+        if not n.isdigit() or int(n) < 1:
+            raise ValueError(f"scheduler local:N needs a number of workers N >= 1, got {scheduler!r}")
+        return "local", int(n)
+    if text == "local":
+        raise ValueError(f"scheduler 'local' needs a number of workers, e.g. local:2, got {scheduler!r}")
+    return "address", text
+
+
+def train_on_worker(spec):
+    """One run on a worker: ``(result, error, model_bytes, qavoid_version)``.
+
+    ``result`` and ``error`` are what a local worker process returns (reproduce's ``_worker``,
+    which calls :func:`run_one`); ``model_bytes`` is the content of the run's ``.npz``, or
+    ``None`` for a baseline policy, which is evaluated and has no model file.
+    """
+    import qavoid
+    from qavoid.reproduce import _worker
+
+    with tempfile.TemporaryDirectory(prefix="qavoid-run-") as scratch:
+        result, error = _worker((spec, scratch))
+        model = None
+        if result is not None and result["model"] is not None:
+            with open(os.path.join(scratch, result["model"]), "rb") as f:
+                model = f.read()
+    return result, error, model, qavoid.__version__
+
+
+def run_on_cluster(pending, runs_dir, scheduler, finished, log=print):
+    """Train the :class:`RunSpec` list ``pending`` on the cluster; return the workers' thread count.
+
+    Runs are submitted in one batch, in the order given (the scheduler starts them in the
+    order of their dask keys, ``qavoid-run-<position>-<run key>``). As each comes back its
+    ``<key>.json`` (and ``<key>.npz``, if it has a model) are written into ``runs_dir`` and
+    ``finished(i, result, error)`` is called (``i`` counts from 1; ``error`` a message, or
+    ``None``).
+    """
+    kind, target = parse_scheduler(scheduler)
+    distributed = _import_distributed()
+    with _Session(distributed, kind, target) as session:
+        client = session.client
+        threads = sum(w["nthreads"] for w in client.scheduler_info()["workers"].values())
+        log(f"[reproduce] dask scheduler {client.scheduler.address}: {threads} worker thread(s) now"
+            f"{'' if threads else ', waiting for workers to join'}{session.note}")
+        # one batch, so that the scheduler sees the whole group at once and queues the runs
+        # (a root-ish task group) instead of handing the first few to workers before they are free
+        keys = [dask_key(i, spec) for i, spec in enumerate(pending)]
+        futures = dict(zip(client.map(train_on_worker, pending, key=keys, pure=False), pending))
+        waiting = set(futures)
+        try:
+            for i, future in enumerate(distributed.as_completed(futures), 1):
+                waiting.discard(future)
+                result, error = _collect(future, futures[future], runs_dir, distributed)
+                future.release()  # the model's bytes need not stay in the worker's memory
+                finished(i, result, error)
+        except BaseException:  # Ctrl-C above all: leave no run of ours busy on the cluster
+            client.cancel(list(waiting))
+            raise
+    return threads
+
+
+def dask_key(position, spec):
+    """The dask key of the run ``spec`` submitted at ``position`` (0 first): ``qavoid-run-0000-<run key>``."""
+    return f"qavoid-run-{position:04d}-{spec.key()}"
+
+
+def _collect(future, spec, runs_dir, distributed):
+    """``(result, error)`` of one finished future; a result is written into the cache first."""
+    from qavoid import __version__
+    from qavoid.reproduce import _write_json
+
+    try:
+        result, error, model, version = future.result()
+    except distributed.KilledWorker:
+        return None, (f"{spec.label()}: the worker running it died {ALLOWED_FAILURES + 1} times "
+                      f"(a crash, running out of memory, or no heartbeat within the scheduler's worker-ttl)")
+    except Exception as exc:  # noqa: BLE001 (any other loss of the run: report it, go on)
+        return None, f"{spec.label()}: {type(exc).__name__}: {exc}"
+    if error is not None:
+        return None, error
+    if version != __version__ or result["key"] != spec.key():
+        # a worker with other code would give other numbers under the same cache key
+        return None, (f"{spec.label()}: the worker runs qavoid {version} (run key {result['key']}), this "
+                      f"machine qavoid {__version__} (key {spec.key()}): install the same qavoid everywhere")
+    if result["model"] is not None:  # None: a baseline policy, as run_one records it
+        path = os.path.join(runs_dir, result["model"])
+        with open(f"{path}.tmp{os.getpid()}", "wb") as f:
+            f.write(model)
+        os.replace(f"{path}.tmp{os.getpid()}", path)
+    _write_json(os.path.join(runs_dir, f"{result['key']}.json"), result)  # last: only now is it cached
+    return result, None
+
+
+def _import_distributed():
+    try:
+        import distributed
+    except ImportError as exc:
+        raise ImportError(f"--scheduler needs dask.distributed, which is not installed ({exc}); "
+                          f"install it with: {INSTALL_HINT}") from None
+    return distributed
+
+
+class _Session:
+    """``.client`` on the scheduler (or a new LocalCluster), allowed-failures and worker-saturation set.
+
+    A scheduler that is someone else's gets its own values back on exit; the client (and the
+    LocalCluster) are closed.
+    """
+
+    def __init__(self, distributed, kind, target):
+        import dask
+
+        self.cluster, self.restore = None, None
+        self.note = ""  # for the first log line, when the scheduler keeps its own retry count
+        if kind == "local":
+            # the workers' statistical profiler (a stack sample every 10 ms) made runs take
+            # 1.3-1.6x the CPU time: nobody reads its profiles here
+            with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                                  "distributed.scheduler.worker-saturation": WORKER_SATURATION,
+                                  "distributed.worker.profile.enabled": False}):
+                # single-threaded workers, as the local processes; the scheduler listens on
+                # loopback only and serves no dashboard: nothing of it is reachable from outside
+                self.cluster = distributed.LocalCluster(n_workers=target, threads_per_worker=1, processes=True,
+                                                        host="127.0.0.1", dashboard_address=None)
+            self.client = distributed.Client(self.cluster)
+            return
+        try:
+            self.client = distributed.Client(target, timeout=CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError) as exc:
+            raise OSError(f"scheduler: no dask scheduler answered at {target!r} within {CONNECT_TIMEOUT_S} s "
+                          f"({type(exc).__name__}: {exc})") from None
+
+        def set_limits(dask_scheduler, allowed_failures, saturation):
+            # nested, so it travels by value: the scheduler need not have qavoid installed
+            old = dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION
+            dask_scheduler.allowed_failures = allowed_failures
+            if old[1] != float("inf"):  # inf: no queueing at all, and switching it on live is unsafe
+                dask_scheduler.WORKER_SATURATION = saturation
+            return old
+
+        self.set_limits = set_limits
+        try:
+            self.restore = self.client.run_on_scheduler(set_limits, allowed_failures=ALLOWED_FAILURES,
+                                                        saturation=WORKER_SATURATION)
+        except Exception as exc:  # noqa: BLE001 (e.g. a scheduler that runs no code sent to it)
+            self.note = (f"; its allowed-failures could not be set ({type(exc).__name__}), so a run whose "
+                         f"worker dies is retried as often as that scheduler allows")
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        try:
+            if self.restore is not None:  # the scheduler is someone else's: leave it as it was
+                failures, saturation = self.restore  # by keyword: dask passes the scheduler as dask_scheduler=
+                self.client.run_on_scheduler(self.set_limits, allowed_failures=failures, saturation=saturation)
+        finally:
+            self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
