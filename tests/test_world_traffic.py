@@ -32,6 +32,91 @@ def _same(a, b):
     return type(a) is type(b) and a == b
 
 
+# Recorded by the code before traffic (main at bf50c8c) with _record below: the steps and kinds
+# (o obstacle, b border) of the crashes, the return, a pose every 250 steps (rounded to 1e-6),
+# and a progress-reward BatchWorld's return, collision counts and car 0's last pose.
+_BEFORE_TRAFFIC = {
+    'train': dict(
+        crash_steps=[
+            56, 69, 107, 120, 131, 140, 182, 194, 267, 350, 365, 381, 414, 430, 480, 494, 499,
+            526, 570, 593, 643, 660, 695, 707, 713, 761, 778, 790, 806, 840, 850, 879, 939, 950,
+            966, 981, 1019, 1130, 1145, 1170, 1187, 1205, 1230, 1249, 1259, 1278, 1322, 1363,
+            1371, 1395, 1415, 1425, 1438, 1486],
+        crash_kinds='bbbbbbbbbbbbbbbbobbbobbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbbb',
+        total=-19770.0, batch_total=-47505.0, batch_codes=[1719, 13, 68],
+        poses=[
+            (118.284983, 109.648783, -0.197644), (-0.056393, 34.287179, 1.28684), (128.677701,
+            16.441649, -1.742416), (1.933673, 79.01681, 1.541144), (-2.49359, 32.252021,
+            1.799019), (130.842234, 88.099423, -1.397582)],
+        final=(87.902349, 111.461809, 2.969598)),
+    'test': dict(
+        crash_steps=[
+            21, 28, 60, 107, 120, 131, 144, 161, 214, 220, 250, 257, 274, 331, 337, 357, 408, 460,
+            484, 493, 499, 523, 593, 633, 639, 658, 688, 724, 728, 746, 808, 826, 839, 850, 891,
+            898, 909, 926, 938, 957, 965, 978, 987, 1006, 1019, 1099, 1109, 1118, 1121, 1127,
+            1141, 1172, 1186, 1202, 1210, 1321, 1332, 1344, 1350, 1366, 1395, 1411, 1468, 1484],
+        crash_kinds='bobbobbbbobbbboobbbboobbobbbobbobbbbbbbbbbbobbbbobbbbbobbbbobbbb',
+        total=-24820.0, batch_total=-43480.0, batch_codes=[1727, 8, 65],
+        poses=[
+            (81.076689, 1.738632, 2.946755), (155.139291, 109.009177, -0.384826), (0.634467,
+            68.90427, -1.309989), (180.453735, 22.002206, 1.575346), (0.906621, 56.900836,
+            -1.412481), (179.958236, 80.265954, -1.33089)],
+        final=(93.341726, 109.110998, 0.063172)),
+}
+
+
+def _record(layout, **options):
+    """What _BEFORE_TRAFFIC holds, from this code: 1,500 random steps of a 7-sensor World with
+    sensor noise, 300 of a 6-car 5-sensor BatchWorld under the progress reward."""
+    world = World(layout=layout, sensors=7, seed=3, noise_std=0.05, **options)
+    world.reset()
+    steps, kinds, total, poses = [], "", 0.0, []
+    for t, a in enumerate(np.random.default_rng(5).integers(0, 4, 1500)):
+        _, r, terminated, truncated, info = world.step(int(a))
+        total += r
+        if t % 250 == 249:
+            poses.append(tuple(round(v, 6) for v in info["pose"]))
+        if terminated:
+            steps.append(t)
+            kinds += info["collision"][0]
+        if terminated or truncated:
+            world.reset()
+    batch = BatchWorld(layout=layout, sensors=5, n_cars=6, seed=3, reward="progress", **options)
+    batch.reset()
+    batch_total, codes = 0.0, np.zeros(3, dtype=np.int64)
+    for a in np.random.default_rng(6).integers(0, 4, (300, 6)):
+        _, r, _, _, info = batch.step(a)
+        batch_total += r.sum()
+        codes += np.bincount(info["collision"], minlength=3)
+    return dict(crash_steps=steps, crash_kinds=kinds, total=round(total, 6),
+                batch_total=round(float(batch_total), 6), batch_codes=codes.tolist(), poses=poses,
+                final=tuple(round(float(v), 6) for v in batch.poses[0]))
+
+
+@pytest.mark.parametrize("layout", ["train", "test"])
+@pytest.mark.parametrize("options", [{}, {"traffic": 0, "pedestrians": 0, "obs_history": 1}])
+def test_without_movers_the_world_drives_exactly_as_the_code_before_traffic(layout, options):
+    assert _record(layout, **options) == _BEFORE_TRAFFIC[layout]
+
+
+def test_a_state_saved_in_traffic_with_history_continues_exactly(tmp_path):
+    actions = np.random.default_rng(2).integers(0, 4, (120, 4))
+    world = BatchWorld(layout="train", sensors=5, n_cars=4, seed=9, traffic=6, pedestrians=4, obs_history=3)
+    world.reset()
+    for a in actions[:50]:
+        world.step(a)
+    np.savez(tmp_path / "w.npz", **world.state_dict())
+    rest = [world.step(a) for a in actions[50:]]
+    again = BatchWorld(layout="train", sensors=5, n_cars=4, seed=123, traffic=6, pedestrians=4, obs_history=3)
+    with np.load(tmp_path / "w.npz", allow_pickle=False) as state:
+        again.load_state_dict(state)
+    assert _same(rest, [again.step(a) for a in actions[50:]])
+    static = BatchWorld(layout="train", sensors=5, n_cars=4, seed=9, obs_history=3)
+    with np.load(tmp_path / "w.npz", allow_pickle=False) as state, \
+            pytest.raises(ValueError, match="traffic"):
+        static.load_state_dict(state)
+
+
 @pytest.mark.parametrize("layout", ["train", "test"])
 def test_no_traffic_and_one_reading_is_exactly_the_static_world(layout):
     actions = np.random.default_rng(0).integers(0, 4, 300)
