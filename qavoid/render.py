@@ -244,7 +244,7 @@ class Renderer:
                     pg.draw.polygon(surf, TRAFFIC, [tuple(p) for p in
                                                     self.px(box @ np.array([[c, s], [-s, c]]) + [x, y])])
                 else:
-                    pg.draw.circle(surf, PEDESTRIAN, tuple(self.px([x, y])), max(2, int(round(mr * self.scale))))
+                    pg.draw.circle(surf, PEDESTRIAN, tuple(self.px([x, y])), max(3, int(round(mr * self.scale))))
         for i, ((x, y, h), dist) in enumerate(zip(poses, distances)):
             c, s = np.cos(h), np.sin(h)
             corners = local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
