@@ -147,6 +147,22 @@ def _add_world_option(p):
                         "trained with obs_history=k needs the same k); repeat for several")
 
 
+def _model_sensors(agent, args):
+    """The sensors of a loaded model for the World of a command, given its --world-option obs_history."""
+    from qavoid.models import model_sensors
+    from qavoid.world import SENSOR_PRESETS_DEG
+
+    history = _world_options(args).get("obs_history", 1)
+    sensors = model_sensors(agent, history)
+    if sensors not in SENSOR_PRESETS_DEG:
+        stacked = [f"obs_history={sensors // n} with {n} sensors" for n in sorted(SENSOR_PRESETS_DEG)
+                   if sensors % n == 0 and sensors > n]
+        raise ValueError(f"the model takes {sensors * history} inputs, which is not 3, 5 or 7 sensors with "
+                         f"obs_history={history}" + (f"; it was trained with {' or '.join(stacked)}: pass "
+                                                     f"--world-option obs_history=K" if stacked else ""))
+    return sensors
+
+
 # ---- commands -------------------------------------------------------------------------------
 
 def cmd_train(args):
@@ -189,11 +205,11 @@ def cmd_train(args):
 
 def cmd_evaluate(args):
     from qavoid.evaluation import evaluate
-    from qavoid.models import load_agent, model_sensors
+    from qavoid.models import load_agent
     from qavoid.world import World
 
     agent = load_agent(args.model)
-    sensors = model_sensors(agent)
+    sensors = _model_sensors(agent, args)
     world = World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward,
                   **_world_options(args))
     report = evaluate(agent, world, steps=args.steps)
@@ -204,7 +220,7 @@ def cmd_evaluate(args):
 
 def cmd_render(args):
     from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M, agent_frames, drive_with_hud
-    from qavoid.models import check_fits, load_agent, model_sensors
+    from qavoid.models import check_fits, load_agent
     from qavoid.render import Hud, save_gif, save_png
     from qavoid.world import Action, World
 
@@ -224,7 +240,7 @@ def cmd_render(args):
         os.makedirs(args.png_dir, exist_ok=True)
     if args.model is not None:
         agent = load_agent(args.model)
-        sensors = model_sensors(agent)
+        sensors = _model_sensors(agent, args)
     else:
         sensors = args.sensors
         agent = _RandomPolicy(len(Action), seed=args.seed)
@@ -274,12 +290,12 @@ def cmd_play(args):
 
 
 def cmd_watch(args):
-    from qavoid.models import check_fits, load_agent, model_sensors
+    from qavoid.models import check_fits, load_agent
     from qavoid.play import watch
 
     _check_display("watch")  # before reading the model: the cheaper refusal first
     agent = load_agent(args.model)
-    world = _window_world(args, "watch", model_sensors(agent))
+    world = _window_world(args, "watch", _model_sensors(agent, args))
     check_fits(agent, world)
     print(f"qavoid watch: {watch(agent, world, seed=args.seed, record=args.record, speed=args.speed)}")
     return 0

@@ -225,7 +225,7 @@ def agent_frames(agent, layout="test", sensors=None, seed=1, steps=300, title=""
         raise ValueError(f"title {title!r} is written on the HUD: it needs hud=True")
     if follow:
         world_options = dict(world_options, view_m=GIF_VIEW_M, px_per_m=GIF_PX_PER_M)
-    sensors = model_sensors(agent) if sensors is None else sensors
+    sensors = model_sensors(agent, world_options.get("obs_history", 1)) if sensors is None else sensors
     world = World(layout=layout, sensors=sensors, seed=seed, render_mode="rgb_array", **world_options)
     try:
         check_fits(agent, world)

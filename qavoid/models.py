@@ -34,16 +34,23 @@ def load_agent(path, kind=None):
     return kinds[found].load(path)
 
 
-def model_sensors(agent):
-    """Number of sensor readings an agent takes (its discretiser's sensors or its obs_dim)."""
+def model_sensors(agent, obs_history=1):
+    """Number of sensor readings an agent takes per step: its discretiser's sensors, or its
+    obs_dim divided by ``obs_history`` (the World option it was trained with: an MLP's inputs
+    are ``n_sensors * obs_history`` readings)."""
     discretiser = getattr(agent, "discretiser", None)
     if discretiser is not None:
         return discretiser.n_sensors
-    return int(agent.obs_dim)
+    obs_dim = int(agent.obs_dim)
+    if obs_history < 1 or obs_dim % obs_history:
+        raise ValueError(f"the model has {obs_dim} inputs, which is not a whole number of readings of "
+                         f"obs_history={obs_history} stacked steps")
+    return obs_dim // obs_history
 
 
 def check_fits(agent, world):
-    """Raise ``ValueError`` unless ``agent`` can drive ``world``: same sensors, finite weights.
+    """Raise ``ValueError`` unless ``agent`` can drive ``world``: same sensors, the same stacked
+    readings (``obs_history``), finite weights.
 
     A 7-sensor model in a 3-sensor World would fail deep inside a matrix product; a model
     with NaN weights would act as action 0 everywhere and still score a high F1.
@@ -57,17 +64,28 @@ def _check_sensors(agent, world):
     if world_dim is None:
         return  # an environment that does not say: nothing to compare
     world_sensors = getattr(world, "n_sensors", world_dim)
+    world_history = getattr(world, "obs_history", 1)
     discretiser = getattr(agent, "discretiser", None)
-    if discretiser is not None:  # a QTable reads the first n_sensors entries
+    if discretiser is not None:  # a QTable reads the first n_sensors * history entries
         have, want = discretiser.n_sensors, world_sensors
+        history = discretiser.history
     elif hasattr(agent, "obs_dim"):
         have, want = int(agent.obs_dim), int(world_dim)
+        history = have // world_sensors if have % world_sensors == 0 else None
     else:
         return  # a hand-written policy
+    if discretiser is None and have != want and history is not None and history != world_history:
+        raise ValueError(f"the model has {have} inputs, {history} stacked readings of {world_sensors} sensors; "
+                         f"the World stacks obs_history={world_history}: make the World with "
+                         f"obs_history={history} (--world-option obs_history={history})")
     if have != want:
-        unit = "sensors" if world_dim == world_sensors else "inputs"
+        unit = "sensors" if world_dim == world_sensors * world_history else "inputs"
         raise ValueError(f"the model has {have} {unit}, the World has {want}: make the World with "
                          f"sensors={have} (or use a model trained for {want})")
+    if discretiser is not None and history != world_history:
+        raise ValueError(f"the model's states stack {history} readings, the World stacks obs_history="
+                         f"{world_history}: make the World with obs_history={history} "
+                         f"(--world-option obs_history={history})")
 
 
 def _check_finite(agent):

@@ -309,3 +309,21 @@ def test_gymnasium_ids_and_the_cli_take_the_traffic_options(tmp_path, capsys):
                  "--out", str(model)] + options) == 0
     assert main(["eval", str(model), "--steps", "300", "--layout", "train"] + options) == 0
     assert "crashes" in capsys.readouterr().out
+
+
+def test_a_model_trained_on_stacked_readings_is_refused_without_them_naming_obs_history(tmp_path, capsys):
+    from qavoid.cli import main
+    from qavoid.mlpq import MLPQ
+    from qavoid.qtable import QTable
+
+    world = World(layout="train", sensors=7, seed=0, obs_history=2)
+    for agent in (QTable.for_world(world, seed=0), MLPQ.for_world(world, hidden=(8,), seed=0)):
+        path = tmp_path / f"{agent.kind}.npz"
+        agent.save(path)
+        assert main(["eval", str(path), "--steps", "50"]) == 1
+        err = capsys.readouterr().err
+        assert "obs_history=2" in err and "--world-option obs_history" in err, err
+        assert main(["eval", str(path), "--steps", "50", "--world-option", "obs_history=2"]) == 0
+        capsys.readouterr()
+        with pytest.raises(ValueError, match="obs_history=2"):
+            evaluate(agent, World(layout="test", sensors=7, seed=1), steps=50)
