@@ -144,7 +144,8 @@ def summarise_study(results):
         for name in STUDY_SCORES:
             values = np.array([np.inf if r["report"][name] is None else r["report"][name] for r in rs], dtype=float)
             row[f"{name}_mean"] = float(values.mean())
-            row[f"{name}_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+            with np.errstate(invalid="ignore"):    # inf - inf: the spread of inf is nan, said so
+                row[f"{name}_std"] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
         rows.append(row)
     return rows
 
