@@ -301,6 +301,12 @@ def cmd_watch(args):
     return 0
 
 
+def _print_runs(stats, out):
+    """The line counting a grid's runs: trained, skipped because cached in ``out/runs``, failed."""
+    print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(out, 'runs')}), "
+          f"{stats['trained']} trained, {len(stats['failed'])} failed")
+
+
 def cmd_reproduce(args):
     from qavoid.reproduce import ReproduceConfig, log_stderr, reproduce
 
@@ -311,8 +317,7 @@ def cmd_reproduce(args):
     config = ReproduceConfig.quick(**overrides) if args.quick else ReproduceConfig(**overrides)
     result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
-    print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(args.out, 'runs')}), "
-          f"{stats['trained']} trained, {len(stats['failed'])} failed")
+    _print_runs(stats, args.out)
     for text, ok in result["targets"]:
         print(f"{'PASS' if ok else 'FAIL'}: {text}")
     for text, ok in result["drive_checks"]:
@@ -342,8 +347,7 @@ def _traffic_study(args, overrides):
     config = TrafficStudyConfig.quick(**study) if args.quick else TrafficStudyConfig(**study)
     result = traffic_study(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
-    print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(args.out, 'runs')}), "
-          f"{stats['trained']} trained, {len(stats['failed'])} failed")
+    _print_runs(stats, args.out)
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
 

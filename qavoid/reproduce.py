@@ -506,6 +506,18 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
 
 # ---- the whole job --------------------------------------------------------------------------
 
+def run_finished(config, out_dir, jobs=None, log=print, scheduler=None):
+    """:func:`run_grid` into ``out_dir`` (made if missing); ``RuntimeError`` if no run finished.
+
+    What :func:`reproduce` and :func:`qavoid.traffic_study.traffic_study` write their reports from.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    results, stats = run_grid(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
+    if not results:
+        raise RuntimeError(f"no run finished; failures: {stats['failed']}")
+    return results, stats
+
+
 def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, scheduler=None):
     """Run the grid (cached), then write report.md, fig4.png, the GIF, PNG frames and results.json.
 
@@ -517,11 +529,8 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, sched
     from qavoid import figures
 
     config = ReproduceConfig() if config is None else config
-    os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
-    results, stats = run_grid(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
-    if not results:
-        raise RuntimeError(f"no run finished; failures: {stats['failed']}")
+    results, stats = run_finished(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
     rows = summarise(results, config)
     best = best_result(results)
     paths = {"report": os.path.join(out_dir, "report.md"), "fig4": os.path.join(out_dir, "fig4.png"),

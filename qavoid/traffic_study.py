@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from qavoid.reproduce import RunSpec, _write_json, parse_world_options, run_grid
+from qavoid.reproduce import RunSpec, _write_json, parse_world_options, run_finished
 
 #: scores summarised per cell (keys of Report.to_dict)
 STUDY_SCORES = ("crashes_per_km", "vehicle_crashes", "pedestrian_crashes", "crashes", "distance_km",
@@ -250,11 +250,8 @@ def traffic_study(config=None, out_dir="qavoid-results", jobs=None, log=print, s
     from qavoid import figures
 
     config = TrafficStudyConfig() if config is None else config
-    os.makedirs(out_dir, exist_ok=True)
     t0 = time.perf_counter()
-    results, stats = run_grid(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
-    if not results:
-        raise RuntimeError(f"no run finished; failures: {stats['failed']}")
+    results, stats = run_finished(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
     rows = summarise_study(results)
     best = best_in_traffic(results)
     paths = {name: os.path.join(out_dir, f) for name, f in (
