@@ -40,6 +40,12 @@ WALK_EDGE_M = KERB_M + PEDESTRIAN_RADIUS_M + 0.2   # where a pedestrian waits, o
 CHOICES = 16                        # seeded junction choices / waits per mover, used in turn
 
 _HALF = np.array([CAR_LENGTH_M / 2, CAR_WIDTH_M / 2])
+_HL, _HW = (float(v) for v in _HALF)
+
+
+def _where(mask):
+    """Flat indices of the true entries of ``mask`` (``np.flatnonzero``, a few calls cheaper)."""
+    return mask.ravel().nonzero()[0]
 _CAR_RADIUS = float(np.hypot(*_HALF))
 
 
@@ -76,6 +82,14 @@ class Movers:
         self.plen = np.zeros((n, nc))
         self.cross_id = np.zeros((n, nc), dtype=np.int64)
         self.cross_s = np.zeros((n, nc))
+        # derived from those (see _enter; load_state_dict remakes them): flat (row, piece) keys
+        # of the piece and the next, the flat (row, crossing) key of the piece's crossing, and
+        # the piece's sample spacing, last segment and first sample (for locate)
+        self._n_cross = len(net.cx) + 1                    # a last column: no crossing (-1)
+        self._bucket, self._next_bucket, self._cross_key, self._last = (
+            np.zeros((n, nc), dtype=np.int64) for _ in range(4))
+        self._base = np.zeros((n, nc), dtype=np.int64)
+        self._spacing = np.ones((n, nc))
         self._rows = np.arange(n)[:, None]
         self._fans = {}            # cast's sorted table per set of ray offsets
         self._tiles = {}           # see _tiled
@@ -106,34 +120,39 @@ class Movers:
         k, nc, npd, n_slots = len(rows), self.nc, self.npd, len(self._slot_piece)
         # one draw of uniforms per row, cut into the pieces below (one call: resets are frequent)
         u = rng.random((k, n_slots + nc * (1 + CHOICES) + npd * (4 + CHOICES))) if nc or npd else None
+        # (what _enter, _face and _update_poses do, on the new values at hand: resets are frequent)
         if nc:
-            slot = np.argsort(u[:, :n_slots], axis=1)[:, :nc]     # distinct slots per row
-            self.piece[rows] = self._slot_piece[slot]
-            self.s[rows] = self._slot_s[slot]
+            slot = u[:, :n_slots].argsort(axis=1)[:, :nc]     # distinct slots per row
+            piece, s = self._slot_piece[slot], self._slot_s[slot]
+            self.piece[rows], self.s[rows] = piece, s
             lo, hi = SPEED_RANGE_MPS
             self.speed[rows] = lo + (hi - lo) * u[:, n_slots:n_slots + nc]
-            self.choice[rows] = u[:, n_slots + nc:n_slots + nc * (1 + CHOICES)].reshape(k, nc, CHOICES)
+            choice = u[:, n_slots + nc:n_slots + nc * (1 + CHOICES)].reshape(k, nc, CHOICES)
+            self.choice[rows] = choice
             self.turns[rows] = 0
-            self._enter((rows[:, None] * nc + np.arange(nc)).ravel())
+            self._enter_rows(rows, piece, choice[..., 0])
+            self.x[rows, :nc], self.y[rows, :nc], self.h[rows, :nc] = self._locate(rows, s)
         if npd:
             v = u[:, n_slots + nc * (1 + CHOICES):].reshape(k, npd, 4 + CHOICES)
-            self.crossing[rows] = (v[..., 0] * len(self.net.cx)).astype(np.int64)
-            self.direction[rows] = np.where(v[..., 1] < 0.5, 1.0, -1.0)
-            self.lateral[rows] = -self.direction[rows] * WALK_EDGE_M
+            crossing = (v[..., 0] * len(self.net.cx)).astype(np.int64)
+            direction = np.where(v[..., 1] < 0.5, 1.0, -1.0)
+            lateral = -direction * WALK_EDGE_M
+            self.crossing[rows], self.direction[rows], self.lateral[rows] = crossing, direction, lateral
             self.wait[rows] = (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 2]
             self.walk[rows] = WALK_RANGE_MPS[0] + (WALK_RANGE_MPS[1] - WALK_RANGE_MPS[0]) * v[..., 3]
             self.waits[rows] = WAIT_RANGE_S[0] + (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 4:]
             self.walks[rows] = 0
-            self._face((rows[:, None] * npd + np.arange(npd)).ravel())
-        self._update_poses(rows)
+            self.h[rows, nc:] = self._walk_heading[crossing + len(self.net.cx) * (direction > 0)]
+            self.x[rows, nc:] = self.net.cx[crossing] + lateral * self.net.nx[crossing]
+            self.y[rows, nc:] = self.net.cy[crossing] + lateral * self.net.ny[crossing]
 
     def step(self, dt):
         """Move every row's movers by ``dt`` seconds."""
         if self.npd:
             walking = self.wait <= 0.0
             self.wait -= dt
-            self.lateral += np.where(walking, self.direction * self.walk * dt, 0.0)
-            f = np.flatnonzero(self.direction * self.lateral >= WALK_EDGE_M)   # arrived
+            np.add(self.lateral, self.direction * self.walk * dt, out=self.lateral, where=walking)
+            f = _where(self.direction * self.lateral >= WALK_EDGE_M)   # arrived
             if len(f):
                 direction, lateral, wait = self.direction.ravel(), self.lateral.ravel(), self.wait.ravel()
                 walks = self.walks.ravel()
@@ -144,7 +163,7 @@ class Movers:
                 self._face(f)
         if self.nc:
             self.s += self._speeds() * dt
-            f = np.flatnonzero(self.s >= self.plen)
+            f = _where(self.s >= self.plen)
             while len(f):               # a piece is longer than a step: at most a few passes
                 s, plen, piece = self.s.ravel(), self.plen.ravel(), self.piece.ravel()
                 s[f] -= plen[f]
@@ -158,10 +177,27 @@ class Movers:
         """Cache what cars ``f`` (flat indices into (N, n_traffic)) need of their piece and the next."""
         p = self.piece.ravel()[f]
         u = self.choice.reshape(-1, CHOICES)[f, self.turns.ravel()[f] % CHOICES]
-        self.nxt.ravel()[f] = self.net.successors.ravel()[self.net.successors.shape[1] * p + (u * self.net.n_successors[p]).astype(np.int64)]
-        self.plen.ravel()[f] = self.net.length[p]
-        self.cross_id.ravel()[f] = self.net.crossing_of[p]
-        self.cross_s.ravel()[f] = self.net.crossing_s[p]
+        for name, value in zip(self._CACHE, self._of_piece(f // self.nc, p, u)):
+            getattr(self, name).ravel()[f] = value
+
+    def _enter_rows(self, rows, piece, u):
+        """:meth:`_enter` for every car of ``rows`` (k,): on pieces ``piece`` (k, n_traffic),
+        ``u`` the junction choices they use there."""
+        for name, value in zip(self._CACHE, self._of_piece(rows[:, None], piece, u)):
+            getattr(self, name)[rows] = value
+
+    _CACHE = ("nxt", "plen", "cross_id", "cross_s", "_bucket", "_next_bucket", "_cross_key",
+              "_spacing", "_last", "_base")
+
+    def _of_piece(self, row, p, u):
+        """What cars on pieces ``p`` of rows ``row`` (broadcasting) keep of them (see _CACHE),
+        choosing their next piece with uniforms ``u``."""
+        net = self.net
+        nxt = net.successors.ravel()[net.successors.shape[1] * p + (u * net.n_successors[p]).astype(np.int64)]
+        key = row * len(net.length)
+        cross = net.crossing_of[p]
+        return (nxt, net.length[p], cross, net.crossing_s[p], key + p, key + nxt,
+                row * self._n_cross + cross % self._n_cross, net.spacing[p], net.nseg[p] - 1, net.base[p])
 
     def _face(self, f):
         """Turn pedestrians ``f`` (flat indices into (N, n_pedestrians)) the way they walk next."""
@@ -176,43 +212,59 @@ class Movers:
         # next one in that order is the car ahead if it is on the same piece, and the first
         # of each (row, piece) group is the car a newcomer to that piece meets first.
         n_pieces = len(net.length)
-        bucket = (self._row_base + self.piece).ravel()
+        bucket = self._bucket.ravel()
         s_flat = self.s.ravel()
-        order = np.argsort(bucket * self._key_span + s_flat, kind="stable")
+        order = (bucket * self._key_span + s_flat).argsort(kind="stable")
         b_sorted, s_sorted = bucket[order], s_flat[order]
-        ahead = np.full(n * nc, np.inf)
-        same = b_sorted[1:] == b_sorted[:-1]
-        ahead[order[:-1][same]] = (s_sorted[1:] - s_sorted[:-1])[same]
+        starts = np.empty(n * nc, dtype=bool)   # the first of its (row, piece) group
+        starts[0] = True
+        np.not_equal(b_sorted[1:], b_sorted[:-1], out=starts[1:])
+        ahead = np.empty(n * nc)
+        ahead[order[-1]] = np.inf
+        gaps = s_sorted[1:] - s_sorted[:-1]
+        gaps[starts[1:]] = np.inf
+        ahead[order[:-1]] = gaps
         first = np.full(n * n_pieces, np.inf)
-        starts = np.concatenate([[True], ~same])
         first[b_sorted[starts]] = s_sorted[starts]
-        on_next = first[self._row_base + self.nxt] + (self.plen - self.s)
+        on_next = first[self._next_bucket] + (self.plen - self.s)
         gap = np.minimum(ahead.reshape(n, nc), on_next)
         v = np.minimum(self.speed, np.maximum((gap - CAR_LENGTH_M - MIN_GAP_M) / HEADWAY_S, 0.0))
         if self.npd:
-            n_cross = len(net.cx) + 1                       # a last column: no crossing (-1)
+            n_cross = self._n_cross
             occupied = np.zeros(n * n_cross, dtype=bool)
             on_road = np.abs(self.lateral) < KERB_M + PEDESTRIAN_RADIUS_M
             occupied[(self._rows * n_cross + self.crossing)[on_road]] = True
             to_line = self.cross_s - self.s - CAR_LENGTH_M / 2 - STOP_BEFORE_CROSSING_M
-            stop = occupied[self._rows * n_cross + self.cross_id % n_cross] & (to_line >= 0.0)
-            v = np.where(stop, np.minimum(v, to_line / HEADWAY_S), v)
+            stop = occupied[self._cross_key] & (to_line >= 0.0)
+            np.minimum(v, to_line / HEADWAY_S, out=v, where=stop)
         return v
 
     def _update_poses(self, rows):
         """Recompute the positions (and cars' headings) of ``rows`` (index array, or slice(None))."""
         nc = self.nc
         if nc:
-            x, y, h = self.net.locate(self.piece[rows], self.s[rows])
-            self.x[rows, :nc], self.y[rows, :nc], self.h[rows, :nc] = x, y, h
+            self.x[rows, :nc], self.y[rows, :nc], self.h[rows, :nc] = self._locate(rows, self.s[rows])
         if self.npd:
             c, lat = self.crossing[rows], self.lateral[rows]
             self.x[rows, nc:] = self.net.cx[c] + lat * self.net.nx[c]
             self.y[rows, nc:] = self.net.cy[c] + lat * self.net.ny[c]
 
-    def poses(self):
-        """(N, M, 3) float64 ``x, y, heading`` of every row's movers, cars first (a new array)."""
-        return np.stack([self.x, self.y, self.h], axis=-1)
+    def _locate(self, rows, s):
+        """``RoadNetwork.locate`` of the cars of ``rows`` at ``s`` along their pieces, from
+        the pieces' numbers kept in _enter."""
+        net = self.net
+        f = s / self._spacing[rows]
+        i = np.minimum(f.astype(np.int64), self._last[rows])
+        frac = f - i
+        i += self._base[rows]
+        return net.px[i] + frac * net.sx[i], net.py[i] + frac * net.sy[i], net.heading[i]
+
+    def poses(self, x=None, y=None, h=None):
+        """(N, M, 3) float64 ``x, y, heading`` of every row's movers, cars first (a new array;
+        of the arrays ``x, y, h`` (N, M) when given)."""
+        out = np.empty(self.x.shape + (3,))
+        out[..., 0], out[..., 1], out[..., 2] = (self.x, self.y, self.h) if x is None else (x, y, h)
+        return out
 
     def place(self, poses):
         """Put every row's movers at ``poses`` (N, M, 3) by hand (for tests and examples)."""
@@ -220,28 +272,35 @@ class Movers:
         self.x[:], self.y[:], self.h[:] = poses[..., 0], poses[..., 1], poses[..., 2]
 
     # -- sensing and collisions ----------------------------------------------------------
-    def cast(self, origins, headings, offsets, max_range, rows=None):
+    def cast(self, origins, headings, offsets, max_range, rows=None, poses=None):
         """Ray distances to the movers: origins (k, 2), headings (k,), offsets (U,) -> (k, U).
 
         Rays leave the origin of row ``rows[i]`` (default: row i of all N) at ``headings[i] +
         offsets``; a ray that meets no mover within ``max_range`` reads ``max_range``, one
-        starting inside a body reads 0.
+        starting inside a body reads 0. ``poses``, three (k, M) arrays ``x, y, heading``,
+        gives the movers ray i meets in place of a row's (the batched step casts, in one
+        call, its cars' rays at the movers they drove among and restarted cars' at new ones).
         """
         n, u_count = len(origins), len(offsets)
-        out = np.full(n * u_count, float(max_range))
+        out = np.empty(n * u_count)
+        out.fill(max_range)
         if self.m == 0:
             return out.reshape(n, u_count)
         m = self.m
-        if rows is None:
+        if poses is not None:
+            px, py, ph = poses
+        elif rows is None:
             px, py, ph = self.x, self.y, self.h
         else:
             px, py, ph = self.x[rows], self.y[rows], self.h[rows]
         fx, fy = (px - origins[:, :1]).ravel(), (py - origins[:, 1:]).ravel()
         d2 = fx * fx + fy * fy
-        f = np.flatnonzero(d2 < self._tiled("far2", (max_range + self.radius) ** 2, n))   # near pairs (row, mover)
+        far2 = self._tiled(("far2", max_range), n, lambda: (max_range + self.radius) ** 2)
+        f = _where(d2 < far2)   # near pairs (row, mover)
         if len(f) == 0:
             return out.reshape(n, u_count)
-        r, j = np.divmod(f, m)
+        r = f // m
+        j = f - r * m
         fx, fy = fx[f], fy[f]
         dist = np.sqrt(d2[f])
         rad = self.radius[j]
@@ -256,39 +315,40 @@ class Movers:
         bearing = np.arctan2(fy, fx) - headings[r]
         bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
         inside = dist <= rad
-        # (inside, dist may be 0: its reach is pi whatever the arcsin gives)
-        with np.errstate(divide="ignore"):
-            reach = np.where(inside, np.pi, np.arcsin(np.minimum(rad / dist, 1.0)))
-        lo = np.searchsorted(ext, bearing - reach, side="left")
-        hi = np.searchsorted(ext, bearing + reach, side="right")
-        hi = np.where(inside, lo + u_count, hi)       # every ray, once, from inside the circle
+        # (inside, dist may be 0: its reach is pi whatever the arcsin gives; the maximum only
+        # keeps 0 out of the division)
+        reach = np.arcsin(np.minimum(rad / np.maximum(dist, 1e-300), 1.0))
+        reach[inside] = np.pi
+        lo = ext.searchsorted(bearing - reach, side="left")
+        hi = ext.searchsorted(bearing + reach, side="right")
+        np.add(lo, u_count, out=hi, where=inside)     # every ray, once, from inside the circle
         count = hi - lo
-        pair = np.repeat(np.arange(len(r)), count)
+        pair = np.arange(len(r)).repeat(count)
         if len(pair) == 0:
             return out.reshape(n, u_count)
-        k = np.arange(len(pair)) - np.repeat(np.cumsum(count) - count, count) + lo[pair]
+        k = np.arange(len(pair)) + (lo - (count.cumsum() - count))[pair]
         ray = order[k % u_count]
-        rr, fp = r[pair], f[pair]
+        rr = r[pair]
         angle = headings[rr] + offsets[ray]
-        t = self._ray_hits(origins[rr, 0], origins[rr, 1], angle, px.ravel()[fp], py.ravel()[fp],
-                           ph.ravel()[fp], j[pair])
+        # the mover's centre to the ray's origin: -(fx, fy) (negation is exact)
+        t = self._ray_hits(-fx[pair], -fy[pair], angle, ph.ravel()[f[pair]], j[pair])
         np.minimum.at(out, rr * u_count + ray, np.minimum(t, max_range))
         return out.reshape(n, u_count)
 
-    def _ray_hits(self, ox, oy, angle, px, py, ph, jj):
-        """Distance along each ray to the mover ``jj`` at ``px, py, ph`` (K,) (inf: missed), (K,).
+    def _ray_hits(self, wx, wy, angle, ph, jj):
+        """Distance along each ray to the mover ``jj`` with heading ``ph`` (K,) whose centre
+        is ``(wx, wy)`` behind the ray's origin (inf: missed), (K,).
 
         Both tests run on every candidate and the mover's kind picks one: on a few thousand
         candidates, fewer numpy calls beat less arithmetic.
         """
         dx, dy = np.cos(angle), np.sin(angle)                           # ray directions
-        wx, wy = ox - px, oy - py                                       # mover centre to origin
         t = None
         if self.nc:         # slab test in the box's frame (origin (lx, ly), direction (ex, ey))
             c, s = np.cos(ph), np.sin(ph)
             lx, ly = wx * c + wy * s, wy * c - wx * s
             ex, ey = dx * c + dy * s, dy * c - dx * s
-            hl, hw = _HALF
+            hl, hw = _HL, _HW
             with np.errstate(divide="ignore", invalid="ignore"):      # rays parallel to a side
                 t1x, t2x = (-hl - lx) / ex, (hl - lx) / ex
                 t1y, t2y = (-hw - ly) / ey, (hw - ly) / ey
@@ -303,13 +363,13 @@ class Movers:
             t = tc if t is None else np.where(jj < self.nc, t, tc)
         return t
 
-    def _tiled(self, name, per_mover, k):
-        """``per_mover`` (M,) repeated for k rows, flat (k * M,); kept while name, k and values stay."""
-        key = (name, k)
-        hit = self._tiles.get(key)
-        if hit is None or not np.array_equal(hit[0], per_mover):
-            hit = self._tiles[key] = (per_mover, np.tile(per_mover, k))
-        return hit[1]
+    def _tiled(self, key, k, per_mover):
+        """``per_mover()`` (M,) repeated for k rows, flat (k * M,), made once per ``key`` and k
+        (``key`` names every number ``per_mover`` uses besides the movers' fixed radii)."""
+        hit = self._tiles.get((key, k))
+        if hit is None:
+            hit = self._tiles[key, k] = np.tile(per_mover(), k)
+        return hit
 
     def collide(self, x, y, heading, length, width, rows=None):
         """Which mover each car body touches: (k,) int8, 0 none, 1 a car, 2 a pedestrian.
@@ -323,24 +383,32 @@ class Movers:
             return out
         px, py, ph = (self.x, self.y, self.h) if rows is None else (self.x[rows], self.y[rows], self.h[rows])
         fx, fy = (px - x[:, None]).ravel(), (py - y[:, None]).ravel()
-        reach = np.hypot(length, width) / 2 + self.radius
-        f = np.flatnonzero(fx * fx + fy * fy <= self._tiled("reach2", reach * reach, len(x)))
+        def reach2():
+            reach = np.hypot(length, width) / 2 + self.radius
+            return reach * reach
+
+        reach2 = self._tiled(("reach2", length, width), len(x), reach2)
+        f = _where(fx * fx + fy * fy <= reach2)
         if len(f) == 0:
             return out
-        r, j = np.divmod(f, self.m)
-        c, s = np.cos(heading[r]), np.sin(heading[r])
-        ax, ay = fx[f] * c + fy[f] * s, -fx[f] * s + fy[f] * c   # mover in car frame
+        r = f // self.m
+        j = f - r * self.m
+        hr, fx, fy = heading[r], fx[f], fy[f]
+        c, s = np.cos(hr), np.sin(hr)
+        ax, ay = fx * c + fy * s, -fx * s + fy * c   # mover in car frame
         a, b = length / 2, width / 2
         car = j < self.nc
         # cars: separating axes of the two boxes (our axes, then theirs)
-        rel = ph.ravel()[f] - heading[r]
-        cr, sr = np.abs(np.cos(rel)), np.abs(np.sin(rel))
-        hl, hw = _HALF
+        rel = ph.ravel()[f] - hr
+        cos_rel, sin_rel = np.cos(rel), np.sin(rel)
+        cr, sr = np.abs(cos_rel), np.abs(sin_rel)
+        hl, hw = _HL, _HW
         apart = (np.abs(ax) > a + hl * cr + hw * sr) | (np.abs(ay) > b + hl * sr + hw * cr)
-        bx, by = ax * np.cos(rel) + ay * np.sin(rel), -ax * np.sin(rel) + ay * np.cos(rel)
+        bx, by = ax * cos_rel + ay * sin_rel, -ax * sin_rel + ay * cos_rel
         apart |= (np.abs(bx) > hl + a * cr + b * sr) | (np.abs(by) > hw + a * sr + b * cr)
-        # pedestrians: the body's nearest point to the circle's centre
-        qx, qy = ax - np.clip(ax, -a, a), ay - np.clip(ay, -b, b)
+        # pedestrians: the body's nearest point to the circle's centre (np.clip, cheaper)
+        qx = ax - np.minimum(np.maximum(ax, -a), a)
+        qy = ay - np.minimum(np.maximum(ay, -b), b)
         touch = np.where(car, ~apart, qx * qx + qy * qy <= PEDESTRIAN_RADIUS_M ** 2)
         out[r[touch & ~car]] = 2
         out[r[touch & car]] = 1        # written last: a car counts before a pedestrian
@@ -358,6 +426,8 @@ class Movers:
         """Put back what :meth:`state_dict` returned (the caller checks shapes and dtypes)."""
         for name in self._STATE:
             getattr(self, name)[...] = state[name]
+        if self.nc:
+            self._enter(np.arange(self.n * self.nc))
 
     def clearance(self, rows, x, y):
         """How clear points (k, C) are of the movers of rows ``rows`` (k,), metres (k, C).

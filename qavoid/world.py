@@ -268,9 +268,9 @@ class _Town:
         self._spawn = self._spawn_pool()
         # the noise-free readings at every start pose: a reset looks them up instead of casting
         sp = self._spawn
+        self._spawn_front = np.stack(self._front(sp[:, 0], sp[:, 1], sp[:, 2]), axis=1)
         self._movers = None     # made below, once the town's own readings are looked up
-        self._spawn_distances = self._sense(np.stack(self._front(sp[:, 0], sp[:, 1], sp[:, 2]),
-                                                     axis=1), sp[:, 2], noisy=False)
+        self._spawn_distances = self._sense(self._spawn_front, sp[:, 2], noisy=False)
         self._rng = np.random.default_rng(seed)
         self._renderer = None
         self._n = int(n_cars)
@@ -303,9 +303,15 @@ class _Town:
 
     def _add_noise(self, d):
         """``d`` plus seeded Gaussian noise of ``noise_std`` metres, clipped to [0, max_range]."""
-        if self.noise_std > 0:
-            d = np.clip(d + self._rng.normal(0.0, self.noise_std, d.shape), 0.0, self.max_range)
-        return d
+        return self._with_noise(d, self._noise(d.shape))
+
+    def _noise(self, shape):
+        """The seeded Gaussian noise for readings of ``shape`` (None when noise_std is 0)."""
+        return self._rng.normal(0.0, self.noise_std, shape) if self.noise_std > 0 else None
+
+    def _with_noise(self, d, noise):
+        """Readings ``d`` plus ``noise`` (from :meth:`_noise`), clipped to [0, max_range]."""
+        return d if noise is None else np.clip(d + noise, 0.0, self.max_range)
 
     def _crash_code(self, centres, headings, rows=None):
         """0 no crash, 1 obstacle, 2 border, 3 vehicle, 4 pedestrian, (N,) int8, for car bodies
@@ -432,16 +438,26 @@ class _Town:
         if self._movers is None:
             start = self._rng.integers(len(self._spawn), size=len(rows))
             return self._spawn[start], self._add_noise(self._spawn_distances[start])
+        start, origins = self._start_in_traffic(rows)
+        poses = self._spawn[start]
+        moving = self._movers.cast(origins, poses[:, 2], self._ray_offsets, self.max_range, rows)
+        return poses, self._add_noise(self._start_readings(start, moving))
+
+    def _start_in_traffic(self, rows):
+        """Draw anew the movers of cars ``rows`` (k,), then their start poses: (k,) indices
+        into the pool, and (k, 2) the sensors' origins there (see :meth:`_start`)."""
         self._start_movers(rows)
         cand = self._rng.integers(len(self._spawn), size=(len(rows), 8))
         clear = self._movers.clearance(rows, self._spawn[cand, 0], self._spawn[cand, 1])
-        pick = np.where((clear >= 0).any(axis=1), np.argmax(clear >= 0, axis=1), np.argmax(clear, axis=1))
+        ok = clear >= 0
+        pick = np.where(ok.any(axis=1), ok.argmax(axis=1), clear.argmax(axis=1))
         start = cand[np.arange(len(rows)), pick]
-        poses = self._spawn[start]
-        origins = np.stack(self._front(poses[:, 0], poses[:, 1], poses[:, 2]), axis=1)
-        moving = self._movers.cast(origins, poses[:, 2], self._ray_offsets, self.max_range, rows)
-        d = np.minimum(self._spawn_distances[start], moving[:, self._ray_of].min(axis=2))
-        return poses, self._add_noise(d)
+        return start, self._spawn_front[start]
+
+    def _start_readings(self, start, moving):
+        """Noise-free readings (k, n_sensors) at pool poses ``start`` (k,): the town's, looked
+        up, and the movers', from their rays' distances ``moving`` (k, n_rays)."""
+        return np.minimum(self._spawn_distances[start], moving[:, self._ray_of].min(axis=2))
 
     def _start_movers(self, rows):
         """Draw anew the movers of cars ``rows`` (k,) (nothing without traffic), from the
@@ -475,22 +491,26 @@ class _Town:
         p = self._poses
         code = self._drive(p, self._chord[a], self._half_turn[a], self._turn[a], self._pieces[a])
         x, y, h = p[:, 0], p[:, 1], p[:, 2]
-        distances = self._sense(np.stack(self._front(x, y, h), axis=1), h)
+        origins = np.stack(self._front(x, y, h), axis=1)
         steps = self._steps + 1
         terminated = code != NO_CRASH
         truncated = ~terminated & (steps >= self.max_steps)
+        done = terminated | truncated
+        idx = np.flatnonzero(done)
+        if self._movers is None:
+            distances, movers = self._sense(origins, h), None
+        else:
+            distances, movers, restart = self._sense_and_restart(origins, h, idx)
         rewards = np.where(terminated, REWARD_CRASH, self._reward_of_action[a])
         self._remember(distances)
         final_obs = self._obs(distances)
         info = {"final_obs": final_obs, "distances": distances, "collision": code,
                 "poses": p.copy(), "steps": steps.copy()}
-        if self._movers is not None:
-            info["movers"] = self._movers.poses()
+        if movers is not None:
+            info["movers"] = movers
         obs = final_obs.copy()
-        done = terminated | truncated
-        if done.any():
-            idx = np.flatnonzero(done)
-            p[idx], d_new = self._start(idx)
+        if len(idx):
+            p[idx], d_new = self._start(idx) if movers is None else restart
             steps[idx] = 0
             if self._history is not None:
                 self._history[idx] = d_new[:, None, :]
@@ -500,6 +520,32 @@ class _Town:
         # assigned, not changed in place: a World keeps its one car's state as numbers
         self._poses, self._steps, self._distances = p, steps, distances
         return obs, rewards, terminated, truncated, info
+
+    def _sense_and_restart(self, origins, headings, idx):
+        """The batched step's sensing in traffic, with the restart of cars ``idx`` (ended).
+
+        Returns the step's readings (as :meth:`_sense`), the movers' poses they saw (N, M, 3)
+        and the restarts' ``(poses, readings)`` (as :meth:`_start`). The ended cars' movers
+        are drawn anew before their rays are cast, so that one cast serves both: the step's
+        rays meet the movers as they were, the restarted cars' the new ones. The generator's
+        draws come in the order of :meth:`_sense` then :meth:`_start`.
+        """
+        mv, offsets = self._movers, self._ray_offsets
+        fan = self.scene.cast_fan(origins, headings, offsets)
+        noise = self._noise((len(origins), self.n_sensors))
+        if len(idx) == 0:
+            moving = mv.cast(origins, headings, offsets, self.max_range)
+            return self._with_noise(np.minimum(fan, moving)[:, self._ray_of].min(axis=2), noise), mv.poses(), None
+        seen = mv.x.copy(), mv.y.copy(), mv.h.copy()
+        start, new_origins = self._start_in_traffic(idx)
+        poses = self._spawn[start]
+        both = tuple(np.concatenate([old, now[idx]]) for old, now in zip(seen, (mv.x, mv.y, mv.h)))
+        moving = mv.cast(np.concatenate([origins, new_origins]), np.concatenate([headings, poses[:, 2]]),
+                         offsets, self.max_range, poses=both)
+        n = len(origins)
+        d = self._with_noise(np.minimum(fan, moving[:n])[:, self._ray_of].min(axis=2), noise)
+        restart = poses, self._add_noise(self._start_readings(start, moving[n:]))
+        return d, mv.poses(*seen), restart
 
     def _remember(self, distances):
         """Push the readings (N, n_sensors) onto the history (obs_history > 1; else nothing)."""
