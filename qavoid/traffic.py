@@ -93,7 +93,6 @@ class Movers:
         self._rows = np.arange(n)[:, None]
         self._fans = {}            # cast's sorted table per set of ray offsets
         self._tiles = {}           # see _tiled
-        self._row_base = self._rows * len(net.length)     # (row, piece) -> row * P + piece
         self.crossing = np.zeros((n, npd), dtype=np.int64)
         self.lateral = np.zeros((n, npd))      # metres along the crossing's normal
         self.direction = np.ones((n, npd))     # +1 / -1 along the normal
@@ -101,6 +100,11 @@ class Movers:
         self.walk = np.zeros((n, npd))
         self.waits = np.zeros((n, npd, CHOICES))
         self.walks = np.zeros((n, npd), dtype=np.int64)
+        # of each pedestrian's crossing (see _refresh_crossings): its flat (row, crossing) key,
+        # a point on it and the normal walked along
+        self._ped_key = np.zeros((n, npd), dtype=np.int64)
+        self._pcx, self._pcy, self._pnx, self._pny = (np.zeros((n, npd)) for _ in range(4))
+        self._first = np.full(n * len(net.length), np.inf)    # scratch for _speeds, kept inf
         self.radius = np.concatenate([np.full(nc, _CAR_RADIUS), np.full(npd, PEDESTRIAN_RADIUS_M)])
         # poses as three (N, M) arrays, cars then pedestrians (1-D gathers from them are fast)
         self.x, self.y, self.h = (np.zeros((n, nc + npd)) for _ in range(3))
@@ -143,8 +147,9 @@ class Movers:
             self.waits[rows] = WAIT_RANGE_S[0] + (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 4:]
             self.walks[rows] = 0
             self.h[rows, nc:] = self._walk_heading[crossing + len(self.net.cx) * (direction > 0)]
-            self.x[rows, nc:] = self.net.cx[crossing] + lateral * self.net.nx[crossing]
-            self.y[rows, nc:] = self.net.cy[crossing] + lateral * self.net.ny[crossing]
+            self._refresh_crossings(rows, crossing)
+            self.x[rows, nc:] = self._pcx[rows] + lateral * self._pnx[rows]
+            self.y[rows, nc:] = self._pcy[rows] + lateral * self._pny[rows]
 
     def step(self, dt):
         """Move every row's movers by ``dt`` seconds."""
@@ -172,6 +177,21 @@ class Movers:
                 self._enter(f)
                 f = f[s[f] >= plen[f]]
         self._update_poses(slice(None))
+
+    def _refresh_crossings(self, rows, crossing):
+        """Keep what the pedestrians of ``rows`` need of their crossings ``crossing`` (k, n_pedestrians)."""
+        net = self.net
+        self._ped_key[rows] = self._rows[rows] * self._n_cross + crossing
+        self._pcx[rows], self._pcy[rows] = net.cx[crossing], net.cy[crossing]
+        self._pnx[rows], self._pny[rows] = net.nx[crossing], net.ny[crossing]
+
+    def _refresh(self):
+        """Remake everything kept of the movers' pieces and crossings from ``piece``, ``choice``,
+        ``turns`` and ``crossing`` (after they were loaded or set by hand)."""
+        if self.nc:
+            self._enter(np.arange(self.n * self.nc))
+        if self.npd:
+            self._refresh_crossings(slice(None), self.crossing)
 
     def _enter(self, f):
         """Cache what cars ``f`` (flat indices into (N, n_traffic)) need of their piece and the next."""
@@ -211,7 +231,6 @@ class Movers:
         # The car ahead on the same piece or the next: sort all cars by (row, piece, s); the
         # next one in that order is the car ahead if it is on the same piece, and the first
         # of each (row, piece) group is the car a newcomer to that piece meets first.
-        n_pieces = len(net.length)
         bucket = self._bucket.ravel()
         s_flat = self.s.ravel()
         order = (bucket * self._key_span + s_flat).argsort(kind="stable")
@@ -224,16 +243,17 @@ class Movers:
         gaps = s_sorted[1:] - s_sorted[:-1]
         gaps[starts[1:]] = np.inf
         ahead[order[:-1]] = gaps
-        first = np.full(n * n_pieces, np.inf)
-        first[b_sorted[starts]] = s_sorted[starts]
+        first, firsts = self._first, b_sorted[starts]     # (first is inf but where written here)
+        first[firsts] = s_sorted[starts]
         on_next = first[self._next_bucket] + (self.plen - self.s)
+        first[firsts] = np.inf
         gap = np.minimum(ahead.reshape(n, nc), on_next)
         v = np.minimum(self.speed, np.maximum((gap - CAR_LENGTH_M - MIN_GAP_M) / HEADWAY_S, 0.0))
         if self.npd:
             n_cross = self._n_cross
             occupied = np.zeros(n * n_cross, dtype=bool)
             on_road = np.abs(self.lateral) < KERB_M + PEDESTRIAN_RADIUS_M
-            occupied[(self._rows * n_cross + self.crossing)[on_road]] = True
+            occupied[self._ped_key[on_road]] = True
             to_line = self.cross_s - self.s - CAR_LENGTH_M / 2 - STOP_BEFORE_CROSSING_M
             stop = occupied[self._cross_key] & (to_line >= 0.0)
             np.minimum(v, to_line / HEADWAY_S, out=v, where=stop)
@@ -245,9 +265,9 @@ class Movers:
         if nc:
             self.x[rows, :nc], self.y[rows, :nc], self.h[rows, :nc] = self._locate(rows, self.s[rows])
         if self.npd:
-            c, lat = self.crossing[rows], self.lateral[rows]
-            self.x[rows, nc:] = self.net.cx[c] + lat * self.net.nx[c]
-            self.y[rows, nc:] = self.net.cy[c] + lat * self.net.ny[c]
+            lat = self.lateral[rows]
+            self.x[rows, nc:] = self._pcx[rows] + lat * self._pnx[rows]
+            self.y[rows, nc:] = self._pcy[rows] + lat * self._pny[rows]
 
     def _locate(self, rows, s):
         """``RoadNetwork.locate`` of the cars of ``rows`` at ``s`` along their pieces, from
@@ -426,8 +446,7 @@ class Movers:
         """Put back what :meth:`state_dict` returned (the caller checks shapes and dtypes)."""
         for name in self._STATE:
             getattr(self, name)[...] = state[name]
-        if self.nc:
-            self._enter(np.arange(self.n * self.nc))
+        self._refresh()
 
     def clearance(self, rows, x, y):
         """How clear points (k, C) are of the movers of rows ``rows`` (k,), metres (k, C).

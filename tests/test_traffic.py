@@ -106,8 +106,8 @@ def test_a_car_waits_before_a_crossing_while_a_pedestrian_is_on_it():
     net = movers.net
     lane = int(np.flatnonzero(net.is_lane)[0])
     movers.piece[0, 0], movers.s[0, 0], movers.speed[0, 0] = lane, 0.0, 8.0
-    movers._enter(np.array([0]))                      # what the car knows of its new piece
     movers.crossing[0, 0] = net.crossing_of[lane]
+    movers._refresh()                    # what the movers keep of their new piece and crossing
     movers.lateral[0, 0], movers.direction[0, 0], movers.wait[0, 0] = -WALK_EDGE_M, 1.0, 0.0
     movers.walk[0, 0] = 1.0                           # 8 s to cross the 8 m
     line = net.crossing_s[lane]
