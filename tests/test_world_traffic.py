@@ -64,11 +64,45 @@ _BEFORE_TRAFFIC = {
         final=(93.341726, 109.110998, 0.063172)),
 }
 
+# Recorded by the code that ran the traffic study (main at 401828c) with _record below, in
+# traffic: the World with traffic=10, pedestrians=10, obs_history=2 (kinds: v vehicle, p
+# pedestrian too), the BatchWorld of 8 cars with traffic=20, pedestrians=20, and the sums of
+# car 0's movers' x, y, heading at the end. Faster code must keep these (the study's numbers).
+_AS_STUDIED = {
+    'train': dict(
+        crash_steps=[
+            16, 29, 58, 70, 115, 122, 151, 183, 233, 260, 323, 334, 343, 351, 410, 436, 451, 474,
+            488, 496, 518, 609, 643, 654, 663, 689, 726, 765, 806, 855, 861, 909, 925, 945, 965,
+            981, 1101, 1130, 1147, 1155, 1179, 1184, 1216, 1238, 1248, 1270, 1283, 1326, 1350,
+            1365, 1380, 1394, 1404, 1418, 1468, 1484],
+        crash_kinds='obbobbbbvbbbvbbbvbbvbbvvbbbbbbbbbbbbbbbbbopbbbbbobvbbobb',
+        total=-20780.0, batch_total=-68510.0, batch_codes=[2282, 10, 83, 23, 2],
+        poses=[
+            (130.569985, 40.005526, 1.609011), (90.791933, 0.448925, -0.293446), (130.292575,
+            26.444915, 1.380347), (64.90593, 25.181835, 1.629828), (-0.855868, 96.417786,
+            1.775894), (-0.534521, 32.028867, 1.747589)],
+        final=(40.903861, 0.005429, 2.967556), movers=[2587.916092, 1907.893489, 31.12447]),
+    'test': dict(
+        crash_steps=[
+            17, 29, 58, 100, 107, 118, 128, 148, 172, 204, 207, 260, 273, 300, 344, 361, 377, 410,
+            435, 487, 500, 508, 535, 593, 613, 617, 649, 679, 696, 709, 727, 761, 776, 793, 811,
+            820, 832, 861, 908, 964, 977, 988, 1005, 1031, 1054, 1072, 1114, 1126, 1135, 1172,
+            1186, 1196, 1222, 1238, 1252, 1258, 1283, 1292, 1322, 1333, 1345, 1366, 1414, 1487],
+        crash_kinds='obbboobbboobbbobobbbbobbbbbbbbbbbbbbbbvbbbobovbbbbbbbboboobbbbbb',
+        total=-24820.0, batch_total=-67490.0, batch_codes=[2284, 18, 79, 18, 1],
+        poses=[
+            (120.841282, 59.346672, -1.70169), (-1.435087, 60.207627, -2.176143), (98.843127,
+            -0.447506, -0.307166), (180.488242, 23.513509, 1.672142), (158.54572, 54.453844,
+            -0.111163), (76.036122, 110.230518, -2.91576)],
+        final=(148.616332, 110.041087, -0.179956), movers=[3411.816046, 2003.092602, 32.875274]),
+}
 
-def _record(layout, **options):
-    """What _BEFORE_TRAFFIC holds, from this code: 1,500 random steps of a 7-sensor World with
-    sensor noise, 300 of a 6-car 5-sensor BatchWorld under the progress reward."""
-    world = World(layout=layout, sensors=7, seed=3, noise_std=0.05, **options)
+
+def _record(layout, world_options=(), batch_options=(), n_cars=6, **options):
+    """What _BEFORE_TRAFFIC (and _AS_STUDIED) holds, from this code: 1,500 random steps of a
+    7-sensor World with sensor noise, 300 of an ``n_cars``-car 5-sensor BatchWorld under the
+    progress reward; ``options`` for both, ``world_options`` and ``batch_options`` for one."""
+    world = World(layout=layout, sensors=7, seed=3, noise_std=0.05, **options, **dict(world_options))
     world.reset()
     steps, kinds, total, poses = [], "", 0.0, []
     for t, a in enumerate(np.random.default_rng(5).integers(0, 4, 1500)):
@@ -81,22 +115,34 @@ def _record(layout, **options):
             kinds += info["collision"][0]
         if terminated or truncated:
             world.reset()
-    batch = BatchWorld(layout=layout, sensors=5, n_cars=6, seed=3, reward="progress", **options)
+    batch = BatchWorld(layout=layout, sensors=5, n_cars=n_cars, seed=3, reward="progress",
+                       **options, **dict(batch_options))
     batch.reset()
-    batch_total, codes = 0.0, np.zeros(3, dtype=np.int64)
-    for a in np.random.default_rng(6).integers(0, 4, (300, 6)):
+    n_codes = 5 if dict(batch_options).get("traffic") else 3
+    batch_total, codes = 0.0, np.zeros(n_codes, dtype=np.int64)
+    for a in np.random.default_rng(6).integers(0, 4, (300, n_cars)):
         _, r, _, _, info = batch.step(a)
         batch_total += r.sum()
-        codes += np.bincount(info["collision"], minlength=3)
-    return dict(crash_steps=steps, crash_kinds=kinds, total=round(total, 6),
-                batch_total=round(float(batch_total), 6), batch_codes=codes.tolist(), poses=poses,
-                final=tuple(round(float(v), 6) for v in batch.poses[0]))
+        codes += np.bincount(info["collision"], minlength=n_codes)
+    record = dict(crash_steps=steps, crash_kinds=kinds, total=round(total, 6),
+                  batch_total=round(float(batch_total), 6), batch_codes=codes.tolist(), poses=poses,
+                  final=tuple(round(float(v), 6) for v in batch.poses[0]))
+    if "movers" in info:
+        record["movers"] = [round(float(v), 6) for v in info["movers"][0].sum(axis=0)]
+    return record
 
 
 @pytest.mark.parametrize("layout", ["train", "test"])
 @pytest.mark.parametrize("options", [{}, {"traffic": 0, "pedestrians": 0, "obs_history": 1}])
 def test_without_movers_the_world_drives_exactly_as_the_code_before_traffic(layout, options):
     assert _record(layout, **options) == _BEFORE_TRAFFIC[layout]
+
+
+@pytest.mark.parametrize("layout", ["train", "test"])
+def test_in_traffic_the_world_drives_exactly_as_the_code_that_ran_the_traffic_study(layout):
+    got = _record(layout, world_options={"traffic": 10, "pedestrians": 10, "obs_history": 2},
+                  batch_options={"traffic": 20, "pedestrians": 20}, n_cars=8)
+    assert got == _AS_STUDIED[layout]
 
 
 def test_a_state_saved_in_traffic_with_history_continues_exactly(tmp_path):
