@@ -68,11 +68,12 @@ def main():
         b = batched_car_steps_per_s(calls, 256, layout)
         print(f"{layout:5s}: World.step one car {s:10,.0f} steps/s (target 20,000)   "
               f"BatchWorld N=256 {b:10,.0f} car-steps/s (target 300,000)")
-    # static and traffic steps alternately, so the shared machine's load hits both alike; CPU
-    # time as well as wall time, since on a loaded machine wall time also counts the waits
+    # static and traffic steps alternately, five times, the best of each kept, so the shared
+    # machine's load hits both alike; CPU time as well as wall time, since on a loaded machine
+    # wall time also counts the waits
     for clock, cpu in (("wall", False), ("CPU", True)):
         static, moving = [], []
-        for _ in range(3):
+        for _ in range(5):
             static.append(batched_car_steps_per_s(calls, 256, "train", repeats=1, cpu=cpu))
             moving.append(batched_car_steps_per_s(calls, 256, "train", repeats=1, cpu=cpu,
                                                   traffic=10, pedestrians=10))

@@ -147,9 +147,9 @@ class Movers:
             self.waits[rows] = WAIT_RANGE_S[0] + (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 4:]
             self.walks[rows] = 0
             self.h[rows, nc:] = self._walk_heading[crossing + len(self.net.cx) * (direction > 0)]
-            self._refresh_crossings(rows, crossing)
-            self.x[rows, nc:] = self._pcx[rows] + lateral * self._pnx[rows]
-            self.y[rows, nc:] = self._pcy[rows] + lateral * self._pny[rows]
+            cx, cy, nx, ny = self._refresh_crossings(rows, crossing)
+            self.x[rows, nc:] = cx + lateral * nx
+            self.y[rows, nc:] = cy + lateral * ny
 
     def step(self, dt):
         """Move every row's movers by ``dt`` seconds."""
@@ -179,11 +179,13 @@ class Movers:
         self._update_poses(slice(None))
 
     def _refresh_crossings(self, rows, crossing):
-        """Keep what the pedestrians of ``rows`` need of their crossings ``crossing`` (k, n_pedestrians)."""
+        """Keep what the pedestrians of ``rows`` need of their crossings ``crossing`` (k,
+        n_pedestrians); returns the crossings' points and normals ``cx, cy, nx, ny`` kept."""
         net = self.net
         self._ped_key[rows] = self._rows[rows] * self._n_cross + crossing
-        self._pcx[rows], self._pcy[rows] = net.cx[crossing], net.cy[crossing]
-        self._pnx[rows], self._pny[rows] = net.nx[crossing], net.ny[crossing]
+        kept = net.cx[crossing], net.cy[crossing], net.nx[crossing], net.ny[crossing]
+        self._pcx[rows], self._pcy[rows], self._pnx[rows], self._pny[rows] = kept
+        return kept
 
     def _refresh(self):
         """Remake everything kept of the movers' pieces and crossings from ``piece``, ``choice``,
