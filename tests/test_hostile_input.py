@@ -179,8 +179,9 @@ def test_the_fast_finite_check_agrees_with_isfinite_on_every_kind_of_entry():
     specials = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1e-300, 1e200, -1e200, 3e38, 1.0])
     for dtype in (np.float16, np.float32, np.float64):
         for _ in range(300):
-            x = rng.choice(specials, size=int(rng.integers(1, 9))).astype(dtype) if rng.random() < 0.7 else \
-                rng.standard_normal(int(rng.integers(1, 9))).astype(dtype)
+            with np.errstate(over="ignore"):  # 1e200 and 3e38 are inf in float16 (meant)
+                x = rng.choice(specials, size=int(rng.integers(1, 9))).astype(dtype) if rng.random() < 0.7 else \
+                    rng.standard_normal(int(rng.integers(1, 9))).astype(dtype)
             with np.errstate(over="ignore"):  # squares of 1e200 overflow; the check then asks isfinite
                 expect = bool(np.isfinite(x).all())
                 try:
