@@ -146,7 +146,7 @@ class Movers:
             self.walk[rows] = WALK_RANGE_MPS[0] + (WALK_RANGE_MPS[1] - WALK_RANGE_MPS[0]) * v[..., 3]
             self.waits[rows] = WAIT_RANGE_S[0] + (WAIT_RANGE_S[1] - WAIT_RANGE_S[0]) * v[..., 4:]
             self.walks[rows] = 0
-            self.h[rows, nc:] = self._walk_heading[crossing + len(self.net.cx) * (direction > 0)]
+            self.h[rows, nc:] = self._heading_of(crossing, direction)
             cx, cy, nx, ny = self._refresh_crossings(rows, crossing)
             self.x[rows, nc:] = cx + lateral * nx
             self.y[rows, nc:] = cy + lateral * ny
@@ -176,7 +176,7 @@ class Movers:
                 self.turns.ravel()[f] += 1
                 self._enter(f)
                 f = f[s[f] >= plen[f]]
-        self._update_poses(slice(None))
+        self._update_poses()
 
     def _refresh_crossings(self, rows, crossing):
         """Keep what the pedestrians of ``rows`` need of their crossings ``crossing`` (k,
@@ -224,8 +224,11 @@ class Movers:
     def _face(self, f):
         """Turn pedestrians ``f`` (flat indices into (N, n_pedestrians)) the way they walk next."""
         r, j = np.divmod(f, self.npd)
-        c = self.crossing.ravel()[f]
-        self.h[r, self.nc + j] = self._walk_heading[c + len(self.net.cx) * (self.direction.ravel()[f] > 0)]
+        self.h[r, self.nc + j] = self._heading_of(self.crossing.ravel()[f], self.direction.ravel()[f])
+
+    def _heading_of(self, crossing, direction):
+        """The heading of pedestrians on ``crossing`` walking ``direction`` (+1 / -1 along its normal)."""
+        return self._walk_heading[crossing + len(self.net.cx) * (direction > 0)]
 
     def _speeds(self):
         """(N, n_traffic) m/s: own speed, held back by the car ahead and occupied crossings."""
@@ -261,15 +264,14 @@ class Movers:
             np.minimum(v, to_line / HEADWAY_S, out=v, where=stop)
         return v
 
-    def _update_poses(self, rows):
-        """Recompute the positions (and cars' headings) of ``rows`` (index array, or slice(None))."""
+    def _update_poses(self):
+        """Recompute every row's positions (and cars' headings) after a step."""
         nc = self.nc
         if nc:
-            self.x[rows, :nc], self.y[rows, :nc], self.h[rows, :nc] = self._locate(rows, self.s[rows])
+            self.x[:, :nc], self.y[:, :nc], self.h[:, :nc] = self._locate(slice(None), self.s)
         if self.npd:
-            lat = self.lateral[rows]
-            self.x[rows, nc:] = self._pcx[rows] + lat * self._pnx[rows]
-            self.y[rows, nc:] = self._pcy[rows] + lat * self._pny[rows]
+            self.x[:, nc:] = self._pcx + self.lateral * self._pnx
+            self.y[:, nc:] = self._pcy + self.lateral * self._pny
 
     def _locate(self, rows, s):
         """``RoadNetwork.locate`` of the cars of ``rows`` at ``s`` along their pieces, from

@@ -298,8 +298,13 @@ class _Town:
         d = self.scene.cast_fan(origins, headings, self._ray_offsets)
         if self._movers is not None:
             d = np.minimum(d, self._movers.cast(origins, headings, self._ray_offsets, self.max_range, rows))
-        d = d[:, self._ray_of].min(axis=2)
+        d = self._per_sensor(d)
         return self._add_noise(d) if noisy else d
+
+    def _per_sensor(self, d):
+        """Readings (k, n_sensors) from the distances (k, n_rays) of the distinct rays: each
+        sensor reads the least of its cone's rays."""
+        return d[:, self._ray_of].min(axis=2)
 
     def _add_noise(self, d):
         """``d`` plus seeded Gaussian noise of ``noise_std`` metres, clipped to [0, max_range]."""
@@ -420,8 +425,7 @@ class _Town:
         self._poses, self._distances = self._start(np.arange(self._n))
         self._steps = np.zeros(self._n, dtype=np.int64)
         self._done = np.zeros(self._n, dtype=bool)
-        if self.obs_history > 1:
-            self._history = np.repeat(self._distances[:, None, :], self.obs_history, axis=1)
+        self._start_history()
         info = {"distances": self._distances.copy(), "poses": self._poses.copy()}
         if self._movers is not None:
             info["movers"] = self._movers.poses()
@@ -457,7 +461,7 @@ class _Town:
     def _start_readings(self, start, moving):
         """Noise-free readings (k, n_sensors) at pool poses ``start`` (k,): the town's, looked
         up, and the movers', from their rays' distances ``moving`` (k, n_rays)."""
-        return np.minimum(self._spawn_distances[start], moving[:, self._ray_of].min(axis=2))
+        return np.minimum(self._spawn_distances[start], self._per_sensor(moving))
 
     def _start_movers(self, rows):
         """Draw anew the movers of cars ``rows`` (k,) (nothing without traffic), from the
@@ -531,11 +535,10 @@ class _Town:
         draws come in the order of :meth:`_sense` then :meth:`_start`.
         """
         mv, offsets = self._movers, self._ray_offsets
+        if len(idx) == 0:
+            return self._sense(origins, headings), mv.poses(), None
         fan = self.scene.cast_fan(origins, headings, offsets)
         noise = self._noise((len(origins), self.n_sensors))
-        if len(idx) == 0:
-            moving = mv.cast(origins, headings, offsets, self.max_range)
-            return self._with_noise(np.minimum(fan, moving)[:, self._ray_of].min(axis=2), noise), mv.poses(), None
         seen = mv.x.copy(), mv.y.copy(), mv.h.copy()
         start, new_origins = self._start_in_traffic(idx)
         poses = self._spawn[start]
@@ -543,9 +546,14 @@ class _Town:
         moving = mv.cast(np.concatenate([origins, new_origins]), np.concatenate([headings, poses[:, 2]]),
                          offsets, self.max_range, poses=both)
         n = len(origins)
-        d = self._with_noise(np.minimum(fan, moving[:n])[:, self._ray_of].min(axis=2), noise)
+        d = self._with_noise(self._per_sensor(np.minimum(fan, moving[:n])), noise)
         restart = poses, self._add_noise(self._start_readings(start, moving[n:]))
         return d, mv.poses(*seen), restart
+
+    def _start_history(self):
+        """With obs_history k > 1, a history of k copies of the current readings (an episode's start)."""
+        if self.obs_history > 1:
+            self._history = np.repeat(self._distances[:, None, :], self.obs_history, axis=1)
 
     def _remember(self, distances):
         """Push the readings (N, n_sensors) onto the history (obs_history > 1; else nothing)."""
@@ -768,8 +776,7 @@ class World(_Town):
         self._distances = self._sense(np.array([self._front(x, y, h)]), p[2:])
         self._steps = np.zeros(1, dtype=np.int64)
         self._done = np.zeros(1, dtype=bool)
-        if self.obs_history > 1:
-            self._history = np.repeat(self._distances[:, None, :], self.obs_history, axis=1)
+        self._start_history()
         return self._obs(self._distances)[0], self._info(NO_CRASH)
 
     def step(self, action):
