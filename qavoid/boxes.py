@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from qavoid.geometry import _CACHED_CELLS, _REACH_SLOP, _near_lists, _pairs, _poses_arrays
+from qavoid.geometry import _CACHED_CELLS, _REACH_SLOP, _pairs, _poses_arrays
 
 
 class _BoxCollisions:
@@ -105,8 +105,7 @@ class _BoxCollisions:
         if radius <= self._pad - self._half_diag:
             # then a box outside the grid is > its radius from every shape: clipping is safe
             reach = (radius + self._half_diag) * (1 + _REACH_SLOP) + _REACH_SLOP
-            seg, seg_n, circ, circ_n = _near_lists(self._centres, self.segments, self.circles,
-                                                   reach)
+            seg, seg_n, circ, circ_n = self._near(reach)
             one_list = False
         else:                                     # huge box: one list holding every shape
             seg, seg_n = np.arange(S, dtype=np.intp)[None], np.array([S])

@@ -126,25 +126,6 @@ def point_in_polygon(x, y, outline):
     return bool(np.count_nonzero(straddles & (cross_x > x)) % 2)
 
 
-def _scalar_trig():
-    """cos and sin for one Python float that give numpy's array results bit for bit.
-
-    A one-car step does its trig on Python floats and a batched step on arrays; both must
-    give the same bits. Where numpy's float64 cos/sin call the C library (as ``math``'s
-    do) the fast ``math`` functions agree exactly: checked here on 4096 angles over
-    [-8 pi, 8 pi]. Where numpy uses its own SIMD versions they may differ in the last
-    bit, and the one-car step then calls numpy's (about 1 us slower a call).
-    """
-    angles = np.linspace(-8 * math.pi, 8 * math.pi, 4096) + 1e-3
-    if (np.cos(angles).tolist() == [math.cos(a) for a in angles.tolist()]
-            and np.sin(angles).tolist() == [math.sin(a) for a in angles.tolist()]):
-        return math.cos, math.sin
-    return (lambda a: float(np.cos(a))), (lambda a: float(np.sin(a)))
-
-
-scalar_cos, scalar_sin = _scalar_trig()
-
-
 # ----------------------------------------------------------------------------------
 # the clear, all-pairs version
 # ----------------------------------------------------------------------------------

@@ -1,4 +1,6 @@
-"""Gymnasium adapter: ``import qavoid.gym`` registers ``qavoid/Urban-v0`` and ``qavoid/UrbanTest-v0``.
+"""Gymnasium adapter: ``import qavoid.gym`` registers ``qavoid/Urban-v0`` (the train town),
+``qavoid/UrbanTest-v0`` (the test town) and ``qavoid/UrbanTowns-v0`` (a pool of 16 random towns,
+layout seeds 0-15, with the progress reward: the library's recipe for a driver that generalises).
 
 Only this module imports gymnasium (a ``dev`` extra), so the core stays numpy-only::
 
@@ -53,6 +55,7 @@ class UrbanEnv(gymnasium.Env):
         self.world.close()
 
 
-for _id, _layout in (("qavoid/Urban-v0", "train"), ("qavoid/UrbanTest-v0", "test")):
+for _id, _kwargs in (("qavoid/Urban-v0", {"layout": "train"}), ("qavoid/UrbanTest-v0", {"layout": "test"}),
+                     ("qavoid/UrbanTowns-v0", {"layout": "random", "towns": 16, "reward": "progress"})):
     if _id not in gymnasium.registry:
-        gymnasium.register(id=_id, entry_point="qavoid.gym:UrbanEnv", kwargs={"layout": _layout})
+        gymnasium.register(id=_id, entry_point="qavoid.gym:UrbanEnv", kwargs=_kwargs)

@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from qavoid.render import Hud, Renderer, _pygame, require_display, save_gif, surface_to_array
-from qavoid.world import Action
+from qavoid.actions import Action
 
 STEP_S = 0.1                       # one step per 0.1 s of held key: the World's dt, real time
 SPEEDS = (1, 2, 5, 10, 20, 50)     # watch: steps per second that + and - choose from
@@ -83,7 +83,7 @@ class _Session:
         """Draw the town, the HUD and (watch) the panel into the window; with ``keep``, record the frame."""
         w = self.world
         view = self.renderer.draw_surface(np.array([w.pose]), w.sensor_angles, self.distances[None, :],
-                                          w.car_length, w.car_width, self.hud, **w._mover_drawing())
+                                          w.car_length, w.car_width, self.hud, **w.mover_drawing())
         self.screen.blit(view, (0, 0))
         if draw_panel is not None:
             draw_panel(self.screen, view.get_width())

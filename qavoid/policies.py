@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from qavoid import checks
-from qavoid.world import Action
+from qavoid.actions import Action
 
 
 class _SensorPolicy:

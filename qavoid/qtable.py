@@ -21,7 +21,7 @@ import numpy as np
 
 from qavoid import checks
 from qavoid.io import load_npz, save_npz, split_state
-from qavoid.world import Action
+from qavoid.actions import Action
 
 ACTION_NAMES = tuple(a.name for a in Action)  # the paper's order
 

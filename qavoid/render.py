@@ -77,7 +77,7 @@ class Hud:
 
     def lines(self, distances_m):
         """The HUD's text lines for sensor readings ``distances_m`` (S,) in metres."""
-        from qavoid.world import Action  # here: qavoid.world imports this module
+        from qavoid.actions import Action
 
         action = "-" if self.action is None else Action(self.action).name
         reward = "-" if self.reward is None else f"{self.reward:+.3g}"  # +5, -500, or a progress reward's +0.87

@@ -67,7 +67,7 @@ class ReproduceConfig:
         from qavoid import checks
         from qavoid.layouts import LAYOUT_NAMES
         from qavoid.world import REWARDS
-        from qavoid.world import _check_options as check_world_options
+        from qavoid.options import check_options as check_world_options
 
         def put(name, value):
             object.__setattr__(self, name, value)  # the dataclass is frozen

@@ -97,6 +97,11 @@ class Scene(_BoxCollisions):
             (the World uses 0 = road border, 1 = obstacle); default all 0.
         cell: grid cell size in metres; default ``max_range / 4``, or coarser for a
             scene so big that the grid would pass ~300 cells a side.
+        groups: None, or a list of ``(segment_count, circle_count)``: the shapes come in
+            groups in that order (the towns of a World's pool), and the groups lie so far
+            apart that no query reaches from one group's shapes to another's (the World puts
+            towns ``2 * (max_range + cell)`` apart). The index is then built group by group,
+            in time proportional to the shapes of each, and is the same as without groups.
 
     Attributes (read-only): ``segments`` (S, 4), ``circles`` (C, 3) float64,
     ``segment_kind`` (S,), ``circle_kind`` (C,) int64, ``max_range``, ``cell``.
@@ -135,7 +140,7 @@ class Scene(_BoxCollisions):
     """
 
     def __init__(self, segments, circles, max_range, segment_kind=None, circle_kind=None,
-                 cell=None):
+                 cell=None, groups=None):
         self._dtype = _out_dtype(np.asarray(segments).dtype, np.asarray(circles).dtype)
         segs = _shapes_array("segments", segments, 4).copy()
         circs = _shapes_array("circles", circles, 3).copy()
@@ -173,8 +178,9 @@ class Scene(_BoxCollisions):
 
         # --- ray candidates per cell --------------------------------------------------
         reach = (self.max_range + self._half_diag) * (1 + _REACH_SLOP) + _REACH_SLOP
+        self._groups = self._check_groups(groups, len(segs), len(circs))
         (self._ray_seg, self._ray_seg_n,
-         self._ray_circ, self._ray_circ_n) = _near_lists(self._centres, segs, circs, reach)
+         self._ray_circ, self._ray_circ_n) = self._near(reach)
         self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
         listed = np.arange(self._ray_seg.shape[1]) < self._ray_seg_n[:, None]
         self._ray_seg_flat = self._ray_seg[listed]           # the lists end to end
@@ -188,6 +194,54 @@ class Scene(_BoxCollisions):
         self._fan_tables = {}
         self._checked_fans = set()                # offsets (as bytes) known finite, 1-D
         self._box_cache = {}
+
+    @staticmethod
+    def _check_groups(groups, n_segments, n_circles):
+        """``groups`` as (G, 2) int counts summing to the shapes (None: one group of all)."""
+        if groups is None:
+            return None
+        g = np.asarray(groups, dtype=np.int64).reshape(-1, 2)
+        if g.min(initial=0) < 0 or tuple(g.sum(axis=0)) != (n_segments, n_circles):
+            raise ValueError(f"groups must be (segment_count, circle_count) pairs summing to the "
+                             f"scene's {n_segments} segments and {n_circles} circles, got {groups!r}")
+        return g
+
+    def _near(self, reach):
+        """Per grid cell, the shapes within ``reach`` of its centre (as :func:`_near_lists`).
+
+        With groups, each group's lists are made from its own shapes for the cells within
+        ``reach`` of them (no other cell can list them), then joined: the same lists in the
+        same order as one pass over every shape, at a fraction of the cost.
+        """
+        segs, circs, centres = self.segments, self.circles, self._centres
+        if self._groups is None:
+            return _near_lists(centres, segs, circs, reach)
+        S, C = len(segs), len(circs)
+        parts = []
+        s0 = c0 = 0
+        for ns, nc in self._groups.tolist():
+            gs, gc = segs[s0:s0 + ns], circs[c0:c0 + nc]
+            pts = np.concatenate([gs.reshape(-1, 2), gc[:, :2] - gc[:, 2:], gc[:, :2] + gc[:, 2:]])
+            if len(pts):
+                lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
+                rows = np.flatnonzero(np.all((centres >= lo) & (centres <= hi), axis=1))
+                seg, _, circ, _ = _near_lists(centres[rows], gs, gc, reach)
+                parts.append((rows, np.where(seg == ns, S, seg + s0), np.where(circ == nc, C, circ + c0)))
+            s0, c0 = s0 + ns, c0 + nc
+        listed = np.zeros(len(centres), dtype=np.int64)
+        for rows, _, _ in parts:
+            listed[rows] += 1
+        if listed.max(initial=0) > 1:
+            raise ValueError(f"groups must lie more than 2 x {reach:.1f} m apart: a grid cell "
+                             f"reaches the shapes of two of them")
+        ws = max((p[1].shape[1] for p in parts), default=0)
+        wc = max((p[2].shape[1] for p in parts), default=0)
+        seg = np.full((len(centres), ws), S, dtype=np.intp)
+        circ = np.full((len(centres), wc), C, dtype=np.intp)
+        for rows, sg, cg in parts:
+            seg[rows, :sg.shape[1]] = sg
+            circ[rows, :cg.shape[1]] = cg
+        return seg, (seg != S).sum(axis=1), circ, (circ != C).sum(axis=1)
 
     @staticmethod
     def _ray_coefficients(segs, circs):

@@ -446,8 +446,46 @@ class Movers:
         """Every array that changes as the movers move or are drawn anew, by name (copies)."""
         return {name: getattr(self, name).copy() for name in self._STATE}
 
+    # derived from the others, remade by _refresh on load: any value of the right shape is accepted
+    _DERIVED = ("nxt", "plen", "cross_id", "cross_s")
+
+    def check_state(self, state):
+        """``state`` (name -> array, as :meth:`state_dict`) checked whole, as arrays to load.
+
+        Shapes and dtypes as this Movers' own; pieces and crossings that exist; speeds,
+        positions and times finite, speeds and drawn waits >= 0; choices in [0, 1]; directions +-1.
+        The derived arrays (next piece, its length, crossing id and place, inf on a piece with
+        no crossing) are remade from the others on load, so only their shapes are checked.
+        Raises ValueError naming the entry.
+        """
+        out = {}
+        for name in self._STATE:
+            like, value = getattr(self, name), state.get(name)
+            if value is None:
+                raise ValueError(f"state has no entry 'movers.{name}'")
+            value = np.asarray(value)
+            kind_ok = value.dtype.kind in ("iu" if like.dtype.kind == "i" else "fiu")
+            if value.shape != like.shape or not kind_ok:
+                raise ValueError(f"state['movers.{name}'] must be an array of shape {like.shape} and "
+                                 f"dtype {like.dtype}, got shape {value.shape} and dtype {value.dtype}")
+            value = value.astype(like.dtype)
+            if name not in self._DERIVED and value.dtype.kind == "f" and not np.isfinite(value).all():
+                raise ValueError(f"state['movers.{name}'] must be finite")
+            out[name] = value
+        net = self.net
+        for name, lo, hi in (("piece", 0, len(net.length) - 1), ("crossing", 0, len(net.cx) - 1),
+                             ("speed", 0.0, np.inf),
+                             ("turns", 0, np.inf), ("walks", 0, np.inf),
+                             ("choice", 0.0, 1.0), ("waits", 0.0, np.inf)):
+            v = out[name]
+            if v.size and not ((v >= lo) & (v <= hi)).all():
+                raise ValueError(f"state['movers.{name}'] must lie in [{lo}, {hi}], got {v!r}")
+        if out["direction"].size and not np.isin(out["direction"], (-1.0, 1.0)).all():
+            raise ValueError(f"state['movers.direction'] must be +1 or -1, got {out['direction']!r}")
+        return out
+
     def load_state_dict(self, state):
-        """Put back what :meth:`state_dict` returned (the caller checks shapes and dtypes)."""
+        """Put back what :meth:`state_dict` returned (checked by :meth:`check_state` first)."""
         for name in self._STATE:
             getattr(self, name)[...] = state[name]
         self._refresh()

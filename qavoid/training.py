@@ -29,7 +29,7 @@ import numpy as np
 
 from qavoid import checks
 from qavoid.io import load_npz, save_npz, split_state
-from qavoid.world import CRASH_BORDER, CRASH_OBSTACLE, CRASH_PEDESTRIAN, CRASH_VEHICLE, COLLISION_NAMES, Action
+from qavoid.actions import CRASH_BORDER, CRASH_OBSTACLE, CRASH_PEDESTRIAN, CRASH_VEHICLE, COLLISION_NAMES, Action
 
 
 

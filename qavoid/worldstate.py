@@ -8,14 +8,17 @@ and ``np.load(path, allow_pickle=False)`` reads it back; ``load_state_dict`` acc
 - configuration: ``kind`` ("World" or "BatchWorld"), ``layout``, ``n_cars``,
   ``sensor_angles`` (n_sensors,) radians, and one ``option.NAME`` per World option
   (``None`` is stored as the string ``"None"``, the only option that may be None being
-  ``layout_seed``). A state loads only into a World of the same configuration.
+  ``view_m``). A state loads only into a World of the same configuration.
 - generator: ``rng.bit_generator`` (its class name, e.g. "PCG64") and one ``rng.PATH``
   per leaf of numpy's ``bit_generator.state`` (a nested dict): integers as decimal
   strings, since PCG64's are 128-bit and no numpy integer holds them; arrays as arrays.
 - cars: ``started`` (bool: reset has been called), ``poses`` (N, 3) float64 x, y, heading
-  (metres, radians), ``steps`` (N,) int64, ``distances`` (N, n_sensors) float64 metres,
-  ``done`` (N,) bool.
+  (metres, radians, in the car's own town's coordinates), ``town`` (N,) int64 (the car's
+  town, an index into the World's pool of option ``towns``), ``steps`` (N,) int64,
+  ``distances`` (N, n_sensors) float64 metres, ``done`` (N,) bool.
 """
+
+from typing import NamedTuple
 
 import numpy as np
 
@@ -123,24 +126,49 @@ def check_config(expected, given, kind):
                      f"Make a {kind} with the state's configuration to load it")
 
 
-def cars_from_state(state, n_cars, n_sensors):
-    """The checked car arrays of a state: (started, poses, steps, distances, done)."""
-    for key in ("started", "poses", "steps", "distances", "done"):
+class Cars(NamedTuple):
+    """The checked car arrays of a state (see :func:`cars_from_state`)."""
+
+    started: bool
+    poses: np.ndarray
+    town: np.ndarray
+    steps: np.ndarray
+    distances: np.ndarray
+    done: np.ndarray
+
+
+def array_entry(state, key, like):
+    """``state[key]`` as an array of ``like``'s shape and dtype, finite if a float (ValueError)."""
+    if key not in state:
+        raise ValueError(f"state has no entry {key!r}")
+    value = np.asarray(state[key])
+    kinds = {"f": "f", "i": "iu", "u": "iu", "b": "b"}[like.dtype.kind]
+    if value.shape != like.shape or value.dtype.kind not in kinds \
+            or (value.dtype.kind == "f" and not np.isfinite(value).all()):
+        raise ValueError(f"state[{key!r}] must be a finite array of shape {like.shape} and "
+                         f"dtype {like.dtype}, got shape {value.shape} and dtype {value.dtype}")
+    return value.astype(like.dtype)
+
+
+def cars_from_state(state, n_cars, n_sensors, n_towns, max_range, max_steps):
+    """The checked car arrays of a state, as :class:`Cars`: ``started`` a bool, towns in
+    0..n_towns-1, steps in 0..max_steps, readings in [0, max_range] metres (ValueError)."""
+    for key in ("started", "poses", "town", "steps", "distances", "done"):
         if key not in state:
             raise ValueError(f"state has no entry {key!r}")
-    started = bool(plain(state["started"]))
-    shapes = {"poses": ((n_cars, 3), "f"), "steps": ((n_cars,), "iu"),
-              "distances": ((n_cars, n_sensors), "f"), "done": ((n_cars,), "b")}
-    arrays = {}
-    for key, (shape, kinds) in shapes.items():
-        value = np.asarray(state[key])
-        if value.shape != shape or value.dtype.kind not in kinds:
-            raise ValueError(f"state[{key!r}] must be an array of shape {shape} and kind "
-                             f"{kinds!r}, got shape {value.shape} and dtype {value.dtype}")
-        if kinds == "f" and started and not np.isfinite(value).all():
-            raise ValueError(f"state[{key!r}] must be finite, got {value!r}")
-        arrays[key] = value.copy()
-    if started and (arrays["steps"] < 0).any():
-        raise ValueError(f"state['steps'] must be >= 0, got {arrays['steps']!r}")
-    return (started, arrays["poses"].astype(np.float64), arrays["steps"].astype(np.int64),
-            arrays["distances"].astype(np.float64), arrays["done"].astype(bool))
+    started = plain(state["started"])
+    if not isinstance(started, (bool, np.bool_)):
+        raise ValueError(f"state['started'] must be a bool, got {started!r}")
+    started = bool(started)
+    like = {"poses": np.zeros((n_cars, 3)), "town": np.zeros(n_cars, dtype=np.int64),
+            "steps": np.zeros(n_cars, dtype=np.int64), "distances": np.zeros((n_cars, n_sensors)),
+            "done": np.zeros(n_cars, dtype=bool)}
+    arrays = {key: array_entry(state, key, value) for key, value in like.items()}
+    for key, lo, hi in (("town", 0, n_towns - 1), ("steps", 0, max_steps),
+                        ("distances", 0.0, max_range)):
+        v = arrays[key]
+        if not ((v >= lo) & (v <= hi)).all():
+            raise ValueError(f"state[{key!r}] must lie in [{lo}, {hi}], got {v!r}")
+    if (np.abs(arrays["poses"][:, 2]) > np.pi).any():
+        raise ValueError(f"state['poses'] headings must lie in [-pi, pi], got {arrays['poses'][:, 2]!r}")
+    return Cars(started, **arrays)

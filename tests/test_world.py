@@ -402,9 +402,12 @@ def test_a_thin_wall_stops_a_car_that_would_jump_over_it_in_one_step():
 
 
 def test_default_speed_is_one_piece_per_step_and_a_fast_step_is_cut_in_pieces():
-    assert World()._pieces.tolist() == [1, 1, 1, 1]
+    from qavoid.kinematics import pieces_of
+
+    v, w = np.array([10.0, -10.0, 10.0, 10.0]), np.array([0.0, 0.0, 1.5, -1.5])
+    assert pieces_of(v, w, 0.1, 4.5).tolist() == [1, 1, 1, 1]
     # 10 m a step, pieces of at most half the 4.5 m car: 5 pieces
-    assert World(speed=100.0)._pieces.tolist() == [5, 5, 5, 5]
+    assert pieces_of(10 * v, w, 0.1, 4.5).tolist() == [5, 5, 5, 5]
 
 
 @pytest.mark.parametrize("pose, where", [((1e4, 1e4, 0.0), "outside the town"),

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from qavoid.models import load_agent
-from qavoid.world import Action
+from qavoid.actions import Action
 
 from .control import GO, ControlLoop, SafetyGate
 from .hcsr04 import Reading
