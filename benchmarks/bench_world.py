@@ -7,7 +7,8 @@ on a ~700-segment town (that part is ``bench_geometry.py``, run from here too). 
 obstacles (``traffic=10, pedestrians=10`` per car), the batched step should keep at least 50%
 of the static batched step's car-steps/s; both are measured in the same run, alternately, per
 second of wall time and per second of the process's CPU time (the fairer figure on a shared,
-loaded machine).
+loaded machine). A pool of ``towns=16`` random towns should keep at least 90% of one random
+town's batched car-steps/s (CPU time, alternately).
 
 Actions are uniformly random, so cars crash often and the reset path is included.
 """
@@ -80,6 +81,14 @@ def main():
         print(f"train: BatchWorld N=256 static {max(static):10,.0f} car-steps per {clock} s, with "
               f"traffic=10, pedestrians=10 {max(moving):10,.0f}: {100 * max(moving) / max(static):.0f}% "
               f"(target 50%)")
+    # a pool of 16 random towns against one (layout seeds 0-15 against 0): each car in its own
+    # town, one merged Scene; target: at least 90% of the one town's car-steps/s
+    one, pool = [], []
+    for _ in range(5):
+        one.append(batched_car_steps_per_s(calls, 256, "random", repeats=1, cpu=True, towns=1))
+        pool.append(batched_car_steps_per_s(calls, 256, "random", repeats=1, cpu=True, towns=16))
+    print(f"random: BatchWorld N=256 towns=1 {max(one):10,.0f} car-steps per CPU s, towns=16 "
+          f"{max(pool):10,.0f}: {100 * max(pool) / max(one):.0f}% (target 90%)")
     print("ray casting (bench_geometry):")
     bench_geometry.print_report(bench_geometry.run(quick=args.quick))
 

@@ -210,11 +210,25 @@ def cmd_evaluate(args):
 
     agent = load_agent(args.model)
     sensors = _model_sensors(agent, args)
+    if args.suite is not None:
+        return _evaluate_suite(agent, sensors, args)
     world = World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward,
                   **_world_options(args))
     report = evaluate(agent, world, steps=args.steps)
     print(f"{args.model}: {agent.kind}, {sensors} sensors, layout {args.layout}, seed {args.seed}")
     print(report)
+    return 0
+
+
+def _evaluate_suite(agent, sensors, args):
+    """``qavoid eval MODEL --suite heldout``: every town of the suite, a line each as it is scored."""
+    from qavoid.evaluation import evaluate_suite
+
+    print(f"{args.model}: {agent.kind}, {sensors} sensors, suite {args.suite} "
+          f"(the test town and random towns 1000-1019, never trained on), seed {args.seed}, "
+          f"{args.steps:,} steps a town", flush=True)
+    print(evaluate_suite(agent, args.suite, sensors=sensors, steps=args.steps, seed=args.seed,
+                         progress=args.progress, reward=args.reward, **_world_options(args)))
     return 0
 
 
@@ -314,6 +328,8 @@ def cmd_reproduce(args):
                  if getattr(args, f.name, None) is not None}
     if args.traffic_study:
         return _traffic_study(args, overrides)
+    if args.generalization_study:
+        return _generalization_study(args, overrides)
     config = ReproduceConfig.quick(**overrides) if args.quick else ReproduceConfig(**overrides)
     result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
@@ -350,6 +366,21 @@ def _traffic_study(args, overrides):
     _print_runs(stats, args.out)
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
+
+
+def _generalization_study(args, overrides):
+    from qavoid.generalization import GeneralizationConfig, generalization_study
+    from qavoid.reproduce import log_stderr
+
+    taken = sorted(set(overrides) - {"iterations", "seeds", "eval_steps", "eval_seed"})
+    if taken or args.scheduler is not None or args.traffic_study:
+        raise ValueError(f"--generalization-study takes --iterations, --seeds, --eval-steps, --eval-seed, --jobs "
+                         f"and --quick, got {['--' + t.replace('_', '-') for t in taken] or '--scheduler/--traffic-study'}")
+    config = GeneralizationConfig.quick(**overrides) if args.quick else GeneralizationConfig(**overrides)
+    paths = generalization_study(config, args.out, jobs=args.jobs, log=log_stderr)
+    print(f"report: {paths['report']}")
+    print(f"the recipe, seed by seed: {paths['recipe']}")
+    return 0
 
 
 # ---- the parser -----------------------------------------------------------------------------
@@ -402,6 +433,11 @@ def build_parser():
     p.add_argument("--seed", type=_seed, default=1, help="seed of the test World (default: 1)")
     p.add_argument("--reward", choices=_rewards(), default="paper",
                    help="the World's reward (does not change the scores, which count crashes and distance)")
+    p.add_argument("--suite", choices=["heldout"], default=None,
+                   help="score every town of a suite instead of --layout: 'heldout' is the test town and the "
+                        "random towns of layout seeds 1000-1019, which nothing in the library trains on")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="with --suite, do not print a line as each town is scored")
     _add_world_option(p)
     p.set_defaults(func=cmd_evaluate)
 
@@ -473,6 +509,10 @@ def build_parser():
                         "other cars 0/5/10/20 with as many pedestrians, obs_history 1 and 2, rewards "
                         "progress and paper); --sensors takes one count, --table2-batch-size and "
                         "--table2-buffer-size set the MLP's")
+    p.add_argument("--generalization-study", action="store_true",
+                   help="run the generalization study instead (qavoid.generalization: MLPQ-7 and QTable-5 "
+                        "trained on 1, 4, 16 and 64 random towns, scored on them and on the held-out suite; "
+                        "about an hour on 2 cores)")
     p.add_argument("--traffic-cars", type=_int_list, default=None,
                    help="with --traffic-study: the numbers of other cars (default: 0,5,10,20)")
     for f in dataclasses.fields(ReproduceConfig):

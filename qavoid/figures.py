@@ -30,7 +30,7 @@ def moving_average(values, window):
         return np.where(n > 0, (sums[idx] - sums[lo]) / np.maximum(n, 1), np.nan)
 
 
-def _pyplot():
+def pyplot():
     try:
         import matplotlib
     except ImportError as exc:  # pragma: no cover - depends on the environment
@@ -100,7 +100,7 @@ def drive_curves(results, config, path, sensors=7):
         groups.setdefault((s["agent"], run_reward(r)), []).append(curve)
     if not groups:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(14, 4))
     panels = (("crashes_per_km", "crashes per km"), ("net_km_per_1000", "net forward km per 1,000 steps"),
               ("reverse_share", "reverse share"))
@@ -134,7 +134,7 @@ def fig4(results, config, path, window_bins=20):
     ``window_bins``: moving-average window in cached loss bins (a bin is iterations/1000,
     so the default 20 averages over 2% of the run: 2,000 iterations of a 100,000 run).
     """
-    plt = _pyplot()
+    plt = pyplot()
     curves, agent = loss_curves(results, config)
     zoom = min(ZOOM_ITERATIONS, config.iterations)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))

@@ -184,10 +184,10 @@ def study_table(rows):
 def plot_study(rows, path):
     """Crashes per km against the number of other cars, one line per (agent, obs_history), one
     panel per reward; error bars are the spread over seeds. Writes ``path`` (PNG)."""
-    from qavoid.figures import _pyplot
+    from qavoid.figures import pyplot
     from qavoid.report import AGENT_NAMES
 
-    plt = _pyplot()
+    plt = pyplot()
     rewards = sorted({r["reward"] for r in rows})
     fig, axes = plt.subplots(1, len(rewards), figsize=(5.5 * len(rewards), 4), squeeze=False, sharey=True)
     for ax, reward in zip(axes[0], rewards):

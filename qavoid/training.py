@@ -24,6 +24,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -70,13 +71,8 @@ class History:
     curve_net_km_per_1000: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     curve_reverse_share: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     curve_cells_visited: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-    crashes_vehicle: np.ndarray = None
-    crashes_pedestrian: np.ndarray = None
-
-    def __post_init__(self):
-        for name in ("crashes_vehicle", "crashes_pedestrian"):   # histories saved before traffic
-            if getattr(self, name) is None:
-                setattr(self, name, np.zeros_like(self.crashes_border))
+    crashes_vehicle: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
+    crashes_pedestrian: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
 
     @property
     def crashes(self):
@@ -99,10 +95,8 @@ class History:
 
     @classmethod
     def _from_arrays(cls, arrays, path):
-        # the curve_* and crashes_vehicle/pedestrian fields are optional: files written
-        # before they existed have none
-        names = [f.name for f in dataclasses.fields(cls)
-                 if f.name in arrays or f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+        # the curve_* fields are empty for a run without greedy checks
+        names = [f.name for f in dataclasses.fields(cls) if f.name in arrays or not f.name.startswith("curve_")]
         missing = [n for n in names if n not in arrays]
         if missing:
             raise ValueError(f"file {os.fspath(path)!r} has no history array(s) {missing}")
@@ -111,25 +105,63 @@ class History:
         return cls(**values)
 
 
+class Episode(NamedTuple):
+    """One finished episode: its return, length (steps), the iteration it ended at, and
+    whether it ended in a crash (else a time-limit truncation)."""
+
+    ret: float
+    length: int
+    end: int
+    crashed: bool
+
+
+class CurvePoint(NamedTuple):
+    """One greedy check of the driving curve (``train(..., curve_every=k)``)."""
+
+    iteration: int
+    crashes_per_km: float
+    net_km_per_1000: float
+    reverse_share: float
+    cells_visited: int
+
+
+@dataclass
+class _Loop:
+    """Everything the training loop carries from one iteration to the next (a checkpoint holds it all)."""
+
+    it: int
+    obs: np.ndarray
+    ep_return: np.ndarray
+    ep_length: np.ndarray
+    loss: np.ndarray
+    crashes: np.ndarray          # (windows, collision codes): crashes per window, by kind
+    epsilon: np.ndarray
+    episodes: list = dataclasses.field(default_factory=list)
+    curve: list = dataclasses.field(default_factory=list)
+
+
 def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None, checkpoint_every=None,
           checkpoint_path=None, resume=None, curve_every=None, curve_world=None, curve_steps=1_000):
     """Train ``agent`` on ``world`` for ``iterations`` car transitions; returns a :class:`History`.
 
     Args:
         agent: a QTable (made with ``QTable.for_world``) or an MLPQ: anything with
-            ``act_batch(obs, explore)`` and ``observe(...)`` (or ``observe_batch``).
+            ``act_batch(obs, explore)`` and ``observe_batch(...)`` (or ``observe``).
         world: a World, or a BatchWorld (``iterations`` must then be a multiple of ``n_cars``).
+            A World is driven as a batch of one car that restarts when its episode ends,
+            through the same engine step as ``World.step``.
         iterations: total number of transitions, counted over all cars.
         seed: seeds the World's reset (the agent is seeded when it is made). Same seeds,
             same History, bit for bit.
         log_every: window length, in iterations, of the per-window counts in the History.
-        progress: print a progress line to stderr (iterations/s, epsilon, recent return,
-            crashes); ``None`` prints on runs of 20,000 iterations or more.
+        progress: print a progress line to stderr (iterations/s, elapsed time and ETA,
+            epsilon, recent return, crashes); ``None`` prints on runs of 20,000 iterations or more.
         checkpoint_every, checkpoint_path: every ``checkpoint_every`` iterations, and once
             more at the end, write the agent's state (with its replay buffer), the History so
             far, the World's configuration and state and the loop's state to
             ``checkpoint_path`` (.npz, atomic). A path without ``checkpoint_every`` writes only
-            the final one, from which a finished run can be extended.
+            the final one, from which a finished run can be extended. The path's folder must
+            exist: it is checked before the run starts.
         resume: a checkpoint file: restore ``agent`` and ``world`` from it (in place) and
             continue up to ``iterations`` (the total, not the number still to run; ``seed``
             is then not used; it may be more than the checkpointed run's, to extend it). The
@@ -143,60 +175,30 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
             History's ``curve_*`` fields: the learning curve of *driving*, which the loss
             curve is not. It does not change training (the agent's generator is restored).
     """
-    iterations = checks.integer("iterations", iterations, 1)
-    log_every = checks.integer("log_every", log_every, 1)
-    if checkpoint_every is not None:
-        checkpoint_every = checks.integer("checkpoint_every", checkpoint_every, 1)
-    # a BatchWorld (or any env with n_cars) is stepped as it is; a World is a batch of one
-    # car, stepped through the same batched core (reset_batch / step_batch)
-    env = world
-    if hasattr(world, "n_cars"):
-        n_cars, env_reset, env_step = world.n_cars, world.reset, world.step
-    else:
-        n_cars, env_reset, env_step = 1, world.reset_batch, world.step_batch
-    if iterations % n_cars:
-        raise ValueError(f"iterations must be a multiple of the BatchWorld's n_cars={n_cars}, got {iterations}")
-    if checkpoint_every and not checkpoint_path:
-        raise ValueError("checkpoint_every needs a checkpoint_path to write to")
-    if checkpoint_every and checkpoint_every % n_cars:
-        raise ValueError(f"checkpoint_every must be a multiple of n_cars={n_cars}, got {checkpoint_every}")
+    n_cars = _check_train_arguments(world, iterations, log_every, checkpoint_every, checkpoint_path,
+                                    curve_every, curve_world)
+    iterations = int(iterations)
     if progress is None:
         progress = iterations >= 20_000
-    if curve_every is not None:
-        curve_every = checks.integer("curve_every", curve_every, 1)
-        if curve_every % n_cars:
-            raise ValueError(f"curve_every must be None or a positive multiple of n_cars={n_cars}, "
-                             f"got {curve_every!r}")
-        if curve_world is None or hasattr(curve_world, "n_cars") or not hasattr(curve_world, "step"):
-            raise ValueError(f"curve_every needs curve_world, a one-car World to drive the checks on, "
-                             f"got {curve_world!r}")
-    curve = []  # (iteration, crashes per km, net km per 1000 steps, reverse share, cells)
-    n_windows = -(-iterations // log_every)
+    printer = _Progress(iterations) if progress else None
     learn_batch = getattr(agent, "observe_batch", None)
-
-    # ---- state of the loop (all of it goes into a checkpoint) ---------------------------
-    loss = np.full(iterations, np.nan)
-    crashes = np.zeros((n_windows, len(COLLISION_NAMES)), dtype=np.int64)   # columns by collision code (0 unused)
-    epsilon = np.full(n_windows, np.nan)
-    episodes = []                                        # (return, length, end iteration, crashed)
-    ep_return = np.zeros(n_cars)
-    ep_length = np.zeros(n_cars, dtype=np.int64)
-    it = 0
+    # a BatchWorld (or any env with n_cars) is stepped as it is; a World as a batch of one car
+    batched = hasattr(world, "n_cars")
+    reset_batch = world.reset if batched else world.reset_batch
+    step_batch = world.step if batched else world.step_batch
     if resume is not None:
-        it, obs, ep_return, ep_length, episodes, curve = _restore_checkpoint(
-            resume, agent, env, log_every, loss, crashes, epsilon)
+        loop = _restore_checkpoint(resume, agent, world, iterations, log_every)
     else:
-        obs, _ = env_reset(seed=seed)
+        loop = _new_loop(reset_batch, iterations, log_every, n_cars, seed)
+    start_it = loop.it
 
-    start_time, start_it = time.perf_counter(), it
-    reversed_since, printed_it = 0, it
-    last_print = start_time
-    while it < iterations:
+    while loop.it < iterations:
+        it = loop.it
         # 1. act: epsilon-greedy, one action per car
-        actions = agent.act_batch(obs, explore=True)
+        actions = agent.act_batch(loop.obs, explore=True)
 
-        # 2. step every car; cars that ended are reset inside step (same-step autoreset)
-        next_obs, rewards, terminated, truncated, info = env_step(actions)
+        # 2. step every car; cars that ended are reset inside the step (same-step autoreset)
+        next_obs, rewards, terminated, truncated, info = step_batch(actions)
         # the true next observation of every car, also of those just reset: learn from it,
         # never from the new start in next_obs (that transition crosses a reset)
         final_obs = info["final_obs"]
@@ -205,48 +207,135 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         # a crash has no future, a time-limit truncation does, so pass `terminated`, not
         # `terminated | truncated`
         if learn_batch is not None:
-            loss[it:it + n_cars] = learn_batch(obs, actions, rewards, final_obs, terminated)
+            loop.loss[it:it + n_cars] = learn_batch(loop.obs, actions, rewards, final_obs, terminated)
         else:
             for i in range(n_cars):
-                value = agent.observe(obs[i], int(actions[i]), float(rewards[i]), final_obs[i], bool(terminated[i]))
-                if value is not None:
-                    loss[it + i] = value
+                value = agent.observe(loop.obs[i], int(actions[i]), float(rewards[i]), final_obs[i],
+                                      bool(terminated[i]))
+                loop.loss[it + i] = np.nan if value is None else value
 
-        # 4. bookkeeping: episode returns, crashes per window, reverse steps for the progress line
-        reversed_since += int(np.count_nonzero(actions == Action.REVERSE))
-        ep_return += rewards
-        ep_length += 1
-        window = (it + np.arange(n_cars)) // log_every
-        np.add.at(crashes, (window, info["collision"]), 1)
-        for i in np.flatnonzero(terminated | truncated):
-            episodes.append((ep_return[i], ep_length[i], it + i, bool(terminated[i])))
-            ep_return[i], ep_length[i] = 0.0, 0
+        # 4. bookkeeping: episode returns and lengths, crashes per window by kind
+        _count(loop, rewards, terminated, truncated, info["collision"], log_every)
+        if printer:
+            printer.actions(actions)
 
         # 5. the easy-to-miss line: carry on from the new observation (reset starts included)
-        obs = next_obs
-        it += n_cars
+        loop.obs = next_obs
+        loop.it += n_cars
 
-        # 6. logging and checkpoints
-        for w in range((it - n_cars) // log_every, it // log_every):
-            epsilon[w] = agent.epsilon  # windows that ended during this step
-        if progress and (time.perf_counter() - last_print > 2.0 or it >= iterations):
-            last_print = time.perf_counter()
-            _print_progress(it, iterations, start_it, start_time, agent, episodes, crashes[:, 1:].sum(),
-                            reversed_since / max(it - printed_it, 1), curve[-1] if curve else None)
-            reversed_since, printed_it = 0, it
-        if curve_every and it % curve_every == 0:
-            curve.append(_greedy_check(agent, curve_world, curve_steps, it))
-        if checkpoint_every and it % checkpoint_every == 0 and it < iterations:
-            _write_checkpoint(checkpoint_path, it, agent, env, log_every, obs, ep_return, ep_length, episodes,
-                              loss, crashes, epsilon, curve)
+        # 6. logging, greedy checks and checkpoints
+        _record_epsilon(loop, agent, n_cars, log_every)
+        if printer:
+            printer.maybe_print(loop, start_it, agent)
+        if curve_every and loop.it % curve_every == 0:
+            loop.curve.append(_greedy_check(agent, curve_world, curve_steps, loop.it))
+        if checkpoint_every and loop.it % checkpoint_every == 0 and loop.it < iterations:
+            _write_checkpoint(checkpoint_path, loop, agent, world, log_every)
 
     if checkpoint_path:  # the end, before the last partial window is filled in: a run to extend
-        _write_checkpoint(checkpoint_path, it, agent, env, log_every, obs, ep_return, ep_length, episodes,
-                          loss, crashes, epsilon, curve)
+        _write_checkpoint(checkpoint_path, loop, agent, world, log_every)
+    if len(loop.epsilon) and np.isnan(loop.epsilon[-1]):
+        loop.epsilon[-1] = agent.epsilon  # a last, partial window
+    if printer:
+        printer.done(loop, start_it)
+    return _history(log_every, loop)
 
-    if n_windows and np.isnan(epsilon[-1]):
-        epsilon[-1] = agent.epsilon  # a last, partial window
-    return _history(log_every, loss, crashes, epsilon, episodes, curve)
+
+def _check_train_arguments(world, iterations, log_every, checkpoint_every, checkpoint_path, curve_every,
+                           curve_world):
+    """Check train's arguments before anything runs; returns the number of cars."""
+    iterations = checks.integer("iterations", iterations, 1)
+    checks.integer("log_every", log_every, 1)
+    if not hasattr(world, "step_batch") and not hasattr(world, "n_cars"):
+        raise TypeError(f"world must be a World or a BatchWorld, got {type(world).__name__}")
+    n_cars = getattr(world, "n_cars", 1)
+    if iterations % n_cars:
+        raise ValueError(f"iterations must be a multiple of the BatchWorld's n_cars={n_cars}, got {iterations}")
+    if checkpoint_every is not None:
+        checkpoint_every = checks.integer("checkpoint_every", checkpoint_every, 1)
+        if not checkpoint_path:
+            raise ValueError("checkpoint_every needs a checkpoint_path to write to")
+        if checkpoint_every % n_cars:
+            raise ValueError(f"checkpoint_every must be a multiple of n_cars={n_cars}, got {checkpoint_every}")
+    if checkpoint_path:
+        folder = os.path.dirname(os.path.abspath(os.fspath(checkpoint_path)))
+        if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
+            raise ValueError(f"checkpoint_path {os.fspath(checkpoint_path)!r}: its folder {folder!r} does not "
+                             f"exist or is not writable (checked before training starts)")
+    if curve_every is not None:
+        curve_every = checks.integer("curve_every", curve_every, 1)
+        if curve_every % n_cars:
+            raise ValueError(f"curve_every must be None or a positive multiple of n_cars={n_cars}, "
+                             f"got {curve_every!r}")
+        if curve_world is None or hasattr(curve_world, "n_cars") or not hasattr(curve_world, "step"):
+            raise ValueError(f"curve_every needs curve_world, a one-car World to drive the checks on, "
+                             f"got {curve_world!r}")
+    return n_cars
+
+
+def _new_loop(reset_batch, iterations, log_every, n_cars, seed):
+    obs, _ = reset_batch(seed=seed)
+    n_windows = -(-iterations // log_every)
+    return _Loop(it=0, obs=obs, ep_return=np.zeros(n_cars), ep_length=np.zeros(n_cars, dtype=np.int64),
+                 loss=np.full(iterations, np.nan),
+                 crashes=np.zeros((n_windows, len(COLLISION_NAMES)), dtype=np.int64),
+                 epsilon=np.full(n_windows, np.nan))
+
+
+def _count(loop, rewards, terminated, truncated, collision, log_every):
+    """Add a step to the episodes' returns and lengths and the crash counts; close ended episodes."""
+    loop.ep_return += rewards
+    loop.ep_length += 1
+    n = len(rewards)
+    if n == 1:                                  # one car: no need for add.at's machinery
+        loop.crashes[loop.it // log_every, collision[0]] += 1
+    else:
+        window = (loop.it + np.arange(n)) // log_every
+        np.add.at(loop.crashes, (window, collision), 1)
+    ended = terminated | truncated
+    if ended.any():
+        for i in np.flatnonzero(ended):
+            loop.episodes.append(Episode(float(loop.ep_return[i]), int(loop.ep_length[i]), loop.it + int(i),
+                                         bool(terminated[i])))
+            loop.ep_return[i], loop.ep_length[i] = 0.0, 0
+
+
+def _record_epsilon(loop, agent, n_cars, log_every):
+    """The exploration rate at the end of each window that ended during this step."""
+    for w in range((loop.it - n_cars) // log_every, loop.it // log_every):
+        loop.epsilon[w] = agent.epsilon
+
+
+class _Progress:
+    """The progress line, every 2 s: speed, elapsed time and ETA, exploration, returns, crashes."""
+
+    def __init__(self, iterations):
+        self.iterations = iterations
+        self.start = self.last = time.perf_counter()
+        self.reversed = 0
+        self.counted = 0
+
+    def actions(self, actions):
+        self.reversed += int(np.count_nonzero(actions == Action.REVERSE))
+        self.counted += len(actions)
+
+    def maybe_print(self, loop, start_it, agent):
+        now = time.perf_counter()
+        if now - self.last > 2.0 or loop.it >= self.iterations:
+            self.last = now
+            _print_progress(loop, self.iterations, start_it, self.start, agent,
+                            self.reversed / max(self.counted, 1))
+            self.reversed = self.counted = 0
+
+    def done(self, loop, start_it):
+        elapsed = time.perf_counter() - self.start
+        print(f"[train] done: {loop.it - start_it:,} iterations in {_clock(elapsed)}", file=sys.stderr, flush=True)
+
+
+def _clock(seconds):
+    """``"1 min 05 s"`` / ``"42 s"``: a duration for the progress line."""
+    seconds = int(round(seconds))
+    return f"{seconds // 60} min {seconds % 60:02d} s" if seconds >= 60 else f"{seconds} s"
 
 
 def _greedy_check(agent, world, steps, it):
@@ -254,32 +343,38 @@ def _greedy_check(agent, world, steps, it):
     from qavoid.evaluation import evaluate
 
     report = evaluate(agent, world, steps=steps, seed=0)
-    return (it, report.crashes_per_km, 1000.0 * report.net_forward_km / steps, report.reverse_share,
-            report.cells_visited)
+    return CurvePoint(it, report.crashes_per_km, 1000.0 * report.net_forward_km / steps, report.reverse_share,
+                      report.cells_visited)
 
 
-def _history(log_every, loss, crashes, epsilon, episodes, curve=()):
-    ep = np.array(episodes, dtype=np.float64).reshape(-1, 4)
-    c = np.array(curve, dtype=np.float64).reshape(-1, 5)
-    return History(window=log_every, loss=loss, episode_return=ep[:, 0], episode_length=ep[:, 1].astype(np.int64),
-                   episode_end=ep[:, 2].astype(np.int64), episode_crashed=ep[:, 3].astype(bool),
-                   crashes_obstacle=crashes[:, CRASH_OBSTACLE].copy(), crashes_border=crashes[:, CRASH_BORDER].copy(),
-                   epsilon=epsilon, curve_iteration=c[:, 0].astype(np.int64), curve_crashes_per_km=c[:, 1],
+def _history(log_every, loop):
+    ep = np.array(loop.episodes, dtype=np.float64).reshape(-1, 4)
+    c = np.array(loop.curve, dtype=np.float64).reshape(-1, 5)
+    crashes = loop.crashes
+    return History(window=log_every, loss=loop.loss, episode_return=ep[:, 0],
+                   episode_length=ep[:, 1].astype(np.int64), episode_end=ep[:, 2].astype(np.int64),
+                   episode_crashed=ep[:, 3].astype(bool), crashes_obstacle=crashes[:, CRASH_OBSTACLE].copy(),
+                   crashes_border=crashes[:, CRASH_BORDER].copy(), crashes_vehicle=crashes[:, CRASH_VEHICLE].copy(),
+                   crashes_pedestrian=crashes[:, CRASH_PEDESTRIAN].copy(), epsilon=loop.epsilon,
+                   curve_iteration=c[:, 0].astype(np.int64), curve_crashes_per_km=c[:, 1],
                    curve_net_km_per_1000=c[:, 2], curve_reverse_share=c[:, 3],
-                   curve_cells_visited=c[:, 4].astype(np.int64),
-                   crashes_vehicle=crashes[:, CRASH_VEHICLE].copy(),
-                   crashes_pedestrian=crashes[:, CRASH_PEDESTRIAN].copy())
+                   curve_cells_visited=c[:, 4].astype(np.int64))
 
 
-def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_crashes, reverse_share, check):
-    """One line: speed, exploration, return and crashes, and what the car does (reversing, driving)."""
-    rate = (it - start_it) / max(time.perf_counter() - start_time, 1e-9)
-    recent = np.mean([e[0] for e in episodes[-20:]]) if episodes else float("nan")
-    line = (f"[train] {it:>9,}/{iterations:,} it  {rate:8.0f} it/s  epsilon {agent.epsilon:.3f}  "
-            f"return(last 20 ep) {recent:9.1f}  crashes {n_crashes:,}  reversing {100 * reverse_share:3.0f}%")
-    if check is not None:  # the last greedy check (curve_every)
-        line += (f"  | greedy at {int(check[0]):,}: {check[1]:.2f} crashes/km, "
-                 f"net {check[2]:.2f} km/1000 steps, reversing {100 * check[3]:.0f}%, {int(check[4])} cells")
+def _print_progress(loop, iterations, start_it, start_time, agent, reverse_share):
+    """One line: speed, elapsed and remaining time, exploration, return and crashes, what the car does."""
+    elapsed = time.perf_counter() - start_time
+    rate = (loop.it - start_it) / max(elapsed, 1e-9)
+    eta = (iterations - loop.it) / max(rate, 1e-9)
+    recent = np.mean([e.ret for e in loop.episodes[-20:]]) if loop.episodes else float("nan")
+    line = (f"[train] {loop.it:>9,}/{iterations:,} it  {rate:7.0f} it/s  elapsed {_clock(elapsed)}, "
+            f"eta {_clock(eta)}  epsilon {agent.epsilon:.3f}  return(last 20 ep) {recent:9.1f}  "
+            f"crashes {int(loop.crashes[:, 1:].sum()):,}  reversing {100 * reverse_share:3.0f}%")
+    if loop.curve:  # the last greedy check (curve_every)
+        check = loop.curve[-1]
+        line += (f"  | greedy at {check.iteration:,}: {check.crashes_per_km:.2f} crashes/km, "
+                 f"net {check.net_km_per_1000:.2f} km/1000 steps, reversing {100 * check.reverse_share:.0f}%, "
+                 f"{check.cells_visited} cells")
     print(line, file=sys.stderr, flush=True)
 
 
@@ -288,22 +383,23 @@ def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_cra
 # the World's under "world.*", the loop's arrays, and in its config what they belong to (the
 # agent's kind, sizes and hyperparameters, the World's layout, sensors and options).
 
-def _write_checkpoint(path, it, agent, env, log_every, obs, ep_return, ep_length, episodes, loss, crashes,
-                      epsilon, curve):
+def _write_checkpoint(path, loop, agent, env, log_every):
     agent_arrays, agent_meta = split_state(agent.state_dict())
     world_arrays, world_meta = split_state(env.state_dict())
     arrays = {f"agent.{k}": v for k, v in agent_arrays.items()}
     arrays.update({f"world.{k}": v for k, v in world_arrays.items()})
-    arrays.update(obs=obs, ep_return=ep_return, ep_length=ep_length, loss=loss[:it], crashes=crashes,
-                  epsilon=epsilon, episodes=np.array(episodes, dtype=np.float64).reshape(-1, 4),
-                  curve=np.array(curve, dtype=np.float64).reshape(-1, 5))
-    config = {"iteration": it, "log_every": log_every,
+    arrays.update(obs=loop.obs, ep_return=loop.ep_return, ep_length=loop.ep_length, loss=loop.loss[:loop.it],
+                  crashes=loop.crashes, epsilon=loop.epsilon,
+                  episodes=np.array(loop.episodes, dtype=np.float64).reshape(-1, 4),
+                  curve=np.array(loop.curve, dtype=np.float64).reshape(-1, 5))
+    config = {"iteration": loop.it, "log_every": log_every,
               "agent": {"kind": agent.kind, **agent.config_dict()}, "agent_state": agent_meta,
               "world": _world_config(env), "world_state": world_meta}
     save_npz(path, "checkpoint", 2, arrays, config)
 
 
-def _restore_checkpoint(path, agent, env, log_every, loss, crashes, epsilon):
+def _restore_checkpoint(path, agent, env, iterations, log_every):
+    """The loop's state of a checkpoint, with ``agent`` and ``env`` restored from it (checked first)."""
     arrays, config = load_npz(path, "checkpoint", 2)
     where = f"checkpoint {os.fspath(path)!r}"
     _same(where, "World", config["world"], _world_config(env))
@@ -311,18 +407,22 @@ def _restore_checkpoint(path, agent, env, log_every, loss, crashes, epsilon):
     it = int(config["iteration"])
     if config["log_every"] != log_every:
         raise ValueError(f"{where} was written with log_every={config['log_every']}, this run has {log_every}")
-    if it > len(loss):
-        raise ValueError(f"{where} is at iteration {it:,}, past this run's iterations={len(loss):,}")
+    if it > iterations:
+        raise ValueError(f"{where} is at iteration {it:,}, past this run's iterations={iterations:,}")
+    loop = _Loop(it=it, obs=arrays["obs"], ep_return=arrays["ep_return"], ep_length=arrays["ep_length"],
+                 loss=np.full(iterations, np.nan), crashes=None, epsilon=None)
+    n_windows = -(-iterations // log_every)
+    loop.crashes = np.zeros((n_windows, len(COLLISION_NAMES)), dtype=np.int64)
+    loop.epsilon = np.full(n_windows, np.nan)
     # the run may be longer than the checkpointed one (extending it): fill the prefix
-    loss[:it] = arrays["loss"]
-    n = min(len(arrays["crashes"]), len(crashes))
-    old = arrays["crashes"]   # a checkpoint from before traffic has 3 columns, not 5
-    crashes[:n, :old.shape[1]], epsilon[:n] = old[:n], arrays["epsilon"][:n]
+    loop.loss[:it] = arrays["loss"]
+    n = min(len(arrays["crashes"]), n_windows)
+    loop.crashes[:n], loop.epsilon[:n] = arrays["crashes"][:n], arrays["epsilon"][:n]
     agent.load_state_dict({**config["agent_state"], **_sub(arrays, "agent.")})
     env.load_state_dict({**config["world_state"], **_sub(arrays, "world.")})
-    episodes = [(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
-    curve = [tuple(row) for row in arrays["curve"].tolist()]
-    return it, arrays["obs"], arrays["ep_return"], arrays["ep_length"], episodes, curve
+    loop.episodes = [Episode(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
+    loop.curve = [CurvePoint(int(i), c, k, r, int(v)) for i, c, k, r, v in arrays["curve"].tolist()]
+    return loop
 
 
 def _same(where, what, saved, current):
