@@ -62,3 +62,20 @@ def check(name):
 def missing(value, what):
     """The "not yet" reason for an answer that is still None (the student's part left out), or ''."""
     return f"{what} is still None: write your code where it says '# <- your code here'" if value is None else ""
+
+
+def diagnose(mine, mistakes):
+    """The hint of the first known mistake whose result equals ``mine``, or None.
+
+    ``mistakes`` is a list of ``(result, hint)``: what a particular wrong answer gives on the same
+    input, and the sentence that names that mistake. A check computes the typical wrong answers
+    itself, so that its "not yet" says which mistake was made instead of only that the numbers differ.
+    """
+    import numpy as np
+
+    mine = np.asarray(mine, dtype=float)
+    for result, hint in mistakes:
+        result = np.asarray(result, dtype=float)
+        if result.shape == mine.shape and np.allclose(mine, result):
+            return hint
+    return None

@@ -1,7 +1,7 @@
 """Checks for chapter 3 (the MLP): the ReLU backward step, the MSE gradient, momentum SGD."""
 import numpy as np
 
-from checks import check, missing
+from checks import check, diagnose, missing
 from qavoid.mlp import MLP, mse
 from qavoid.optim import Momentum
 
@@ -38,8 +38,17 @@ def check_mse_grad(mse_grad, trials=20):
             bump = np.zeros_like(pred)
             bump[0, 0] = 1e-6
             fd = (np.mean((pred + bump - target) ** 2) - np.mean((pred - bump - target) ** 2)) / 2e-6
-            return False, (f"d loss / d pred[0, 0] is {fd:.5f} by finite differences, yours {np.asarray(mine)[0, 0]:.5f}: "
-                           f"the mean divides by pred.size = {pred.size}")
+            e, n = pred - target, pred.size
+            hint = diagnose(mine, [
+                (e / n, "the factor 2 is missing: d(e**2)/de = 2 e"),
+                (2 * e, f"the mean's 1 / pred.size is missing: the loss averages over all {n} entries"),
+                (e, f"both the factor 2 (d(e**2)/de = 2 e) and the mean's 1 / pred.size = 1 / {n} are missing"),
+                (2 * e / len(pred), f"you divided by the {len(pred)} rows; the mean is over all pred.size = {n} entries"),
+                (-2 * e / n, "the sign is flipped: the loss grows as pred moves away from target, so the gradient is 2 (pred - target) / pred.size"),
+                (e**2 / n, "that is the loss's terms, not its gradient: differentiate (pred - target)**2 with respect to pred"),
+            ]) or "the gradient of mean(e**2) over all pred.size entries is 2 e / pred.size, with e = pred - target"
+            return False, (f"d loss / d pred[0, 0] is {fd:.5f} by finite differences, yours {np.asarray(mine, float).ravel()[0]:.5f}: "
+                           f"{hint}")
     return True, f"equals the library's MSE gradient on {trials} random batches"
 
 

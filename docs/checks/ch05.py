@@ -30,16 +30,37 @@ def check_smallest_k(k):
 
 @check("steps_per_crash")
 def check_steps_per_crash(value):
-    """Mean steps between crashes of the paper's Q-learning with 3 sensors (TP, FP, FN of its Table 2)."""
+    """Mean steps between crashes of the paper's Q-learning with 3 sensors (TP, FP, FN of its Table 2).
+
+    The chapter's Background gives two ways to read the paper's counts, and each has its answer:
+    as a partition of the steps (every step one of TP, FP, FN: steps = TP + FP + FN, as our
+    ``Report`` counts) or as the paper's own sums (TP + FP = the 17,492 steps, FN on top). Both
+    divide the steps by the crashes, FP + FN; the check accepts either and says which it is.
+    """
     if missing(value, "steps_per_crash"):
         return False, missing(value, "steps_per_crash")
     paper = PAPER_TABLE2[("qtable", 3)]
-    crashes = paper["fp"] + paper["fn"]
-    expected = (paper["tp"] + crashes) / crashes
-    if not math.isclose(value, expected, rel_tol=1e-3):
-        return False, (f"{value:.2f} is not it: every step is one of TP, FP (obstacle crash) or FN (border crash), "
-                       f"so the steps are TP + FP + FN; divide by the crashes")
-    return True, f"one crash every {expected:.1f} steps ({expected / 10:.1f} s at 10 steps a second), for F1 {0.9782}"
+    tp, fp, fn = paper["tp"], paper["fp"], paper["fn"]
+    crashes = fp + fn
+    readings = {
+        (tp + fp + fn) / crashes: (f"(TP + FP + FN) / (FP + FN) = {tp + fp + fn:,} / {crashes}: the steps read as a "
+                                   "partition, as our Report counts them"),
+        (tp + fp) / crashes: (f"(TP + FP) / (FP + FN) = {tp + fp:,} / {crashes}: the steps read the paper's way, "
+                              "TP + FP = 17,492 with FN on top"),
+    }
+    value = float(value)
+    for expected, how in readings.items():
+        if math.isclose(value, expected, rel_tol=1e-3):
+            return True, (f"one crash every {expected:.1f} steps ({expected / 10:.1f} s at 10 steps a second), "
+                          f"for F1 0.9782; {how}")
+    guesses = {tp / crashes: "TP / (FP + FN) leaves the crash steps out of the steps",
+               (tp + fp + fn) / fp: "FP alone counts only the obstacle crashes; border crashes (FN) are crashes too",
+               (tp + fp + fn) / fn: "FN alone counts only the border crashes; obstacle crashes (FP) are crashes too",
+               crashes / (tp + fp + fn): "that is crashes per step; the question asks for steps per crash"}
+    why = next((hint for guess, hint in guesses.items() if math.isclose(value, guess, rel_tol=1e-3)),
+               "divide the steps by the crashes")
+    return False, (f"{value:.2f} is not it: {why}. The crashes are FP + FN; the steps are TP + FP + FN if every "
+                   f"step is one of the three (our Report), or TP + FP = 17,492 the paper's way (Background)")
 
 
 @check("rocking_policy")

@@ -5,6 +5,8 @@ from checks import check, missing
 from qavoid import Action, World
 from qavoid.policies import LaneKeeper, Rocking
 
+TIE = 1e-9  # a mean pay within this of 0 is 0: sums of floats such as 0.1 * k leave ~1e-15
+
 
 def _moves(policy, steps=1_000):
     """(forward_m, turned_rad) of each crash-free step of ``policy`` driving the test town, 7 sensors, seed 1."""
@@ -22,6 +24,19 @@ def _moves(policy, steps=1_000):
             continue
         moves.append((forward[a] * world.dt, turned[a] * world.dt))
     return moves, world
+
+
+def _whole_cycles(rock_moves):
+    """The rocking moves cut to whole forward-back pairs: as many steps forward as back.
+
+    A rock is a two-step cycle; a drive cut at an odd number of steps (or at a restart) holds one
+    forward step more than back, which would pay a reward that makes the cycle exactly 0 a
+    little more than 0 a step.
+    """
+    ahead = [m for m in rock_moves if m[0] > 0]
+    back = [m for m in rock_moves if m[0] < 0]
+    n = min(len(ahead), len(back))
+    return ahead[:n] + back[:n]
 
 
 def _mean_pay(my_reward, moves):
@@ -49,13 +64,13 @@ def check_reward_design(my_reward, margin=1.0):
     rock_moves, _ = _moves(Rocking.for_world(world))
     pay = {
         "driving (the lane keeper)": _mean_pay(my_reward, drive_moves),
-        "rocking on the spot": _mean_pay(my_reward, rock_moves),
+        "rocking on the spot": _mean_pay(my_reward, _whole_cycles(rock_moves)),
         "circling at full lock": float(my_reward(world.speed * world.dt, world.turn_rate * world.dt)),
         "standing still": float(my_reward(0.0, 0.0)),
     }
     table = ", ".join(f"{name} {round(value, 9) + 0.0:+.2f}" for name, value in pay.items())  # no -0.00
     drive = pay.pop("driving (the lane keeper)")
-    gamed = [name for name, value in pay.items() if value > 0]
+    gamed = [name for name, value in pay.items() if value > TIE]
     if gamed:
         worst = max(pay, key=pay.get)
         return False, (f"per crash-free step: {table}; {' and '.join(gamed)} {'earns' if len(gamed) == 1 else 'earn'} more than nothing, so an agent can "
@@ -63,8 +78,10 @@ def check_reward_design(my_reward, margin=1.0):
     if drive <= margin:
         return False, (f"per crash-free step: {table}; driving earns only {drive:+.2f} a step (need more than "
                        f"{margin:g}): nothing much is worth the risk of the -500 crash")
+    note = ("; rocking earns exactly 0, a tie with standing still: the chapter measured such a tie letting the "
+            "MLP keep rocking (a margin below 0 is safer)" if abs(pay["rocking on the spot"]) <= TIE else "")
     return True, (f"per crash-free step: {table}: only driving pays, so the best an agent can do with this reward "
-                  "is drive (measured on 1,000 steps of each behaviour on the test town)")
+                  f"is drive (measured on 1,000 steps of each behaviour on the test town){note}")
 
 
 @check("rocking_value")
