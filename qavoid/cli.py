@@ -75,11 +75,12 @@ def _check_output_file(path, option="--out"):
 
 
 def _check_display(what):
-    """Refuse, before any work, a window where none can open (Linux without X11 or Wayland)."""
-    from qavoid.render import require_display
+    """Refuse, before any work, a window where none can be seen: no X11 or Wayland, a display that
+    does not answer (SDL would fall back to drawing off-screen), or SDL_VIDEODRIVER=dummy."""
+    from qavoid.render import check_display
 
     try:
-        require_display()
+        check_display(screen=True)
     except RuntimeError as exc:
         raise ValueError(f"{what} needs a display: {exc}") from None
 

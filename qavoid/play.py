@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from qavoid.render import Hud, Renderer, _pygame, require_display, save_gif, surface_to_array
+from qavoid.render import Hud, Renderer, _pygame, init_display, save_gif, surface_to_array
 from qavoid.world import Action
 
 STEP_S = 0.1                       # one step per 0.1 s of held key: the World's dt, real time
@@ -44,8 +44,7 @@ class _Session:
         w, h = self.renderer.size
         self.window = window
         if window:
-            require_display()
-            pg.display.init()
+            init_display(pg, screen=True)  # a person drives or watches: a headless driver would hang
             self.screen = pg.display.set_mode((w + panel_w, h))
             pg.display.set_caption(title)
         else:  # off-screen: the same pictures, for GIFs and the docs

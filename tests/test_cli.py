@@ -173,9 +173,10 @@ def test_console_script_is_the_same_command_line():
     assert result.returncode == 0 and "--steps" in result.stdout
 
 
-def test_render_window_runs_headless_with_the_dummy_video_driver():
-    result = run("render", "--policy", "random", "--window", "--steps", 3)
-    assert result.returncode == 0, result.stderr
+def test_render_window_refuses_the_dummy_video_driver_which_shows_nothing():
+    # SDL_VIDEODRIVER=dummy draws into nothing: a window there used to run and exit 0 unseen
+    line = assert_one_line_error(run("render", "--policy", "random", "--window", "--steps", 3), 1)
+    assert "--window needs a display" in line and "SDL_VIDEODRIVER=dummy" in line
 
 
 def test_train_exposes_every_mlpq_config_field_as_an_option(tmp_path):

@@ -225,3 +225,40 @@ def test_a_window_without_a_display_is_a_one_line_error():
                              timeout=120)
         assert run.returncode == 1
         assert run.stderr.count("\n") == 1 and "no display" in run.stderr, run.stderr
+
+
+def _without_display(**extra):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}
+    env["XDG_RUNTIME_DIR"] = env.get("XDG_RUNTIME_DIR", "/nonexistent-runtime-dir")
+    return dict(env, **extra)
+
+
+WINDOW_COMMANDS = (["play"], ["watch", "no-such-model.npz"], ["render", "--policy", "random", "--window", "--steps", "2"])
+
+
+@pytest.mark.parametrize("setting", [{"DISPLAY": ":97"}, {"WAYLAND_DISPLAY": "wayland-97"},
+                                     {"DISPLAY": ":97", "WAYLAND_DISPLAY": "wayland-97"},
+                                     {"SDL_VIDEODRIVER": "dummy"}, {"SDL_VIDEODRIVER": "offscreen"},
+                                     {"SDL_VIDEODRIVER": "x11", "DISPLAY": ":97"}],
+                         ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()))
+@pytest.mark.parametrize("args", WINDOW_COMMANDS, ids=lambda a: a[0])
+def test_a_display_that_shows_nothing_is_a_one_line_error_in_under_10_s(setting, args):
+    # no X server on :97 and no Wayland socket: SDL would fall back to drawing off-screen, and
+    # play would wait for keys for ever; the dummy and offscreen drivers show nothing either
+    start = time.monotonic()
+    run = subprocess.run([sys.executable, "-m", "qavoid", *args], env=_without_display(**setting),
+                         capture_output=True, text=True, timeout=60)
+    seconds = time.monotonic() - start
+    assert run.returncode == 1, (run.returncode, run.stdout, run.stderr)
+    assert run.stderr.count("\n") == 1 and "needs a display" in run.stderr, run.stderr
+    named = [f"{k}={v}" for k, v in setting.items()]
+    assert all(n in run.stderr for n in named), (named, run.stderr)  # says what was tried
+    assert seconds < 10, f"took {seconds:.1f} s to refuse"
+
+
+def test_a_window_opens_on_a_real_display_when_sdl_picks_the_driver_itself(display):
+    # no SDL_VIDEODRIVER: SDL chooses x11 for the Xvfb display, and the refusal above stays out of the way
+    env = {k: v for k, v in os.environ.items() if k not in ("WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}
+    run = subprocess.run([sys.executable, "-m", "qavoid", "render", "--policy", "random", "--window", "--steps", "3"],
+                         env=dict(env, DISPLAY=display), capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
