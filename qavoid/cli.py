@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -101,6 +102,14 @@ def _mlpq_option_names():
     from qavoid.mlpq import MLPQConfig
 
     return [f.name for f in dataclasses.fields(MLPQConfig) if f.name not in _MLPQ_SET_ELSEWHERE]
+
+
+def _train_default(field):
+    """The value ``train`` gives an MLPQConfig field it is not told: MLPQ.for_world's, which scales the
+    World's rewards (-500 a crash) by WORLD_REWARD_SCALE, not MLPQConfig's own 1.0."""
+    from qavoid.mlpq import WORLD_REWARD_SCALE
+
+    return WORLD_REWARD_SCALE if field.name == "reward_scale" else field.default
 
 
 def _parse_bool(text):
@@ -189,19 +198,45 @@ def cmd_train(args):
         agent = make_agent(spec, world)
     check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward, **_world_options(args))
     every = max(args.iterations // 20, 1)
+    started = time.perf_counter()
     history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False,
                     curve_every=every, curve_world=check, curve_steps=min(1_000, every))
+    from qavoid.training import _duration
+
+    elapsed = time.perf_counter() - started
     agent.save(args.out)
     crashes = int(history.crashes.sum())
     print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, reward {args.reward}, "
-          f"seed {args.seed}) for {args.iterations:,} iterations: {len(history.episode_return)} episodes, "
-          f"{crashes} training crashes; saved {args.out}")
+          f"seed {args.seed}) for {args.iterations:,} iterations in {_duration(elapsed)}: "
+          f"{len(history.episode_return)} episodes, {crashes} training crashes; saved {args.out}")
+    net, reversing = history.curve_net_km_per_1000[-1], history.curve_reverse_share[-1]
     print(f"greedy check on the test town ({len(history.curve_iteration)} checks of "
           f"{min(1_000, every)} steps, the last at {int(history.curve_iteration[-1]):,}): "
-          f"{history.curve_crashes_per_km[-1]:.2f} crashes/km, net {history.curve_net_km_per_1000[-1]:.2f} km "
-          f"per 1,000 steps, reversing {100 * history.curve_reverse_share[-1]:.0f}%, "
+          f"{history.curve_crashes_per_km[-1]:.2f} crashes/km, net {net:.2f} km "
+          f"per 1,000 steps, reversing {100 * reversing:.0f}%, "
           f"{int(history.curve_cells_visited[-1])} cells (score it in full with 'qavoid eval {args.out}')")
+    if not _drives(net, reversing):
+        print(_why_not_driving(args.reward, net, reversing))
     return 0
+
+
+#: a greedy check "drives" above this net km per 1,000 steps (a car that never stops makes 1.0)
+#: and below this reverse share (rocking on the spot is 0.5)
+DRIVING_NET_KM_PER_1000, DRIVING_REVERSE_SHARE = 0.3, 0.3
+
+
+def _drives(net_km_per_1000, reverse_share):
+    return net_km_per_1000 >= DRIVING_NET_KM_PER_1000 and reverse_share <= DRIVING_REVERSE_SHARE
+
+
+def _why_not_driving(reward, net_km_per_1000, reverse_share):
+    """The one line ``train`` ends with when its last greedy check did not drive: why, and what to add."""
+    did = f"the car does not drive yet ({net_km_per_1000:.2f} km net per 1,000 steps, reversing {100 * reverse_share:.0f}%)"
+    if reward == "paper":
+        return (f"note: {did}: the paper's reward pays +5 for every crash-free step, backwards too, so rocking "
+                "on the spot earns as much as driving; add --reward progress to train a driver (chapter 07)")
+    return (f"note: {did}: train longer (--iterations), or see chapter 07 for the settings that drove "
+            "(--agent mlpq --sensors 7 --iterations 100000)")
 
 
 def cmd_evaluate(args):
@@ -385,7 +420,7 @@ def build_parser():
             continue
         group.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=_parse_like(f.default), default=None,
                            metavar=type(f.default).__name__.upper(),
-                           help=f"{f.metadata.get('help', '')} (default: {f.default})")
+                           help=f"{f.metadata.get('help', '')} (default: {_train_default(f)})")
     p.add_argument("--reward", choices=_rewards(), default="paper",
                    help="the World's reward: 'paper' (+5 a crash-free step) or 'progress' (pays for driving on; "
                         "chapter 07) (default: paper)")

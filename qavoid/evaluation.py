@@ -163,19 +163,23 @@ class Report:
         return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in out.items()}
 
     def __str__(self):
-        between = self.mean_km_between_crashes
-        between = "no crash" if math.isinf(between) else f"{between:.3f} km"
-        per_km = self.crashes_per_km
-        per_km = "inf" if math.isinf(per_km) else f"{per_km:.3f}"
+        """The paper's counts and scores, then what the car did (net km, reversing, cells), then its
+        crashes against the odometer, each number with what it measures."""
         movers = (f" ({self.vehicle_crashes} into cars, {self.pedestrian_crashes} into pedestrians)"
                   if self.vehicle_crashes or self.pedestrian_crashes else "")
+        if self.crashes:
+            rate = (f"{self.crashes_per_km:.3f} per km, one every {self.mean_km_between_crashes:.3f} km"
+                    if self.distance_km else "all before the car moved")
+        else:
+            rate = "no crash"
         return "\n".join([
             f"{'steps':>7} {'TP':>7} {'FP':>6} {'FN':>6} {'precision':>10} {'recall':>8} {'F1':>8}",
             f"{self.steps:>7d} {self.tp:>7d} {self.fp:>6d} {self.fn:>6d} "
             f"{self.precision:>10.4f} {self.recall:>8.4f} {self.f1:>8.4f}",
-            f"crashes {self.crashes}{movers} in {self.distance_km:.3f} km: {per_km} per km, "
-            f"mean distance between crashes {between}, reversing {100 * self.reverse_share:.1f}% of steps "
-            f"(net forward {self.net_forward_km:.3f} km), {self.cells_visited} cells of 10 m visited",
+            f"net forward {self.net_forward_km:.3f} km (metres forwards minus metres backwards), reversing on "
+            f"{100 * self.reverse_share:.1f}% of the steps, {self.cells_visited} cells of 10 m x 10 m entered",
+            f"crashes {self.crashes}{movers} in an odometer of {self.distance_km:.3f} km (every metre driven, "
+            f"forwards or backwards): {rate}",
         ])
 
     def summary(self):

@@ -271,11 +271,23 @@ def _history(log_every, loss, crashes, epsilon, episodes, curve=()):
                    crashes_pedestrian=crashes[:, CRASH_PEDESTRIAN].copy())
 
 
+def _duration(seconds):
+    """'42 s', '3 min 05 s' or '1 h 02 min': a time a person reads at a glance."""
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {seconds // 60 % 60:02d} min"
+
+
 def _print_progress(it, iterations, start_it, start_time, agent, episodes, n_crashes, reverse_share, check):
     """One line: speed, exploration, return and crashes, and what the car does (reversing, driving)."""
-    rate = (it - start_it) / max(time.perf_counter() - start_time, 1e-9)
+    elapsed = max(time.perf_counter() - start_time, 1e-9)
+    rate = (it - start_it) / elapsed
     recent = np.mean([e[0] for e in episodes[-20:]]) if episodes else float("nan")
-    line = (f"[train] {it:>9,}/{iterations:,} it  {rate:8.0f} it/s  epsilon {agent.epsilon:.3f}  "
+    line = (f"[train] {it:>9,}/{iterations:,} it  {rate:8.0f} it/s  elapsed {_duration(elapsed)}  "
+            f"ETA {_duration((iterations - it) / max(rate, 1e-9))}  epsilon {agent.epsilon:.3f}  "
             f"return(last 20 ep) {recent:9.1f}  crashes {n_crashes:,}  reversing {100 * reverse_share:3.0f}%")
     if check is not None:  # the last greedy check (curve_every)
         line += (f"  | greedy at {int(check[0]):,}: {check[1]:.2f} crashes/km, "

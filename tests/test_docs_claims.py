@@ -1,0 +1,136 @@
+"""Numbers the chapters state in prose, computed again from the library and looked for in the text.
+
+A code block's printed output cannot drift from the code (tests/test_docs.py runs it), but a
+sentence that repeats one of its numbers, or a count the reader is told without a block, can.
+Each test here computes one such claim in its own way (a formula solved by search, a drive
+counted by hand, the paper's table summed) and checks that the chapter says exactly that.
+"""
+import math
+import pathlib
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from qavoid import Action, BatchWorld, World
+
+DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
+
+
+def prose(name):
+    """A chapter's text with its lines joined, so that a sentence broken over lines is found whole."""
+    return re.sub(r"\s+", " ", (DOCS / name).read_text())
+
+
+def test_ch07_driving_then_a_crash_turns_positive_at_the_step_the_chapter_names():
+    gamma = 0.95  # MLPQ's, as the chapter says
+    value = lambda n: sum(5 * gamma**k for k in range(n)) + gamma**n * -500  # noqa: E731 - summed, not the closed form
+    first = next(n for n in range(1, 1000) if value(n) > 0)
+    text = prose("07-reward-design.md")
+    assert f"sure of at least {first} crash-free steps" in text
+    assert all(value(n) < 100 for n in range(1, 2000)), "the chapter says no drive that crashes reaches rocking's 100"
+    assert f"{value(10):.1f}, {value(20):.1f}, {value(50):.1f} for driving 10, 20 and 50 steps" in text
+    assert f"leaves only {value(50):.1f} of the 100" in text
+
+
+def test_ch05_the_papers_mlp_rows_add_up_to_the_range_the_chapter_names():
+    from qavoid.report import PAPER_TABLE2
+
+    rows = [v for (agent, _), v in PAPER_TABLE2.items() if agent == "mlpq"]
+    total = sorted(v["tp"] + v["fp"] + v["fn"] for v in rows)
+    tp_fp = sorted(v["tp"] + v["fp"] for v in rows)
+    text = prose("05-reproducing-the-paper.md")
+    assert f"the MLP rows add up to between {total[0]:,} and {total[-1]:,}" in text
+    assert f"their TP + FP to between {tp_fp[0]:,} and {tp_fp[-1]:,}" in text
+
+
+def test_ch01_cars_driving_straight_on_crash_as_many_times_as_the_chapter_says():
+    cars = BatchWorld(layout="train", sensors=7, n_cars=32, seed=0)
+    cars.reset()
+    per_car = np.zeros(32, dtype=int)
+    for _ in range(30):
+        per_car += cars.step(np.full(32, int(Action.FORWARD)))[2]
+    twice = int((per_car >= 2).sum())
+    text = prose("01-world.md")
+    assert f"{int((per_car > 0).sum())} of the 32 cars crash within 30 steps (30 m)" in text
+    assert f"one of them twice ({per_car.sum()} crashes)" in text and twice == 1 and per_car.max() == 2
+
+
+def test_ch01_and_ch00_cite_only_functions_that_exist():
+    import qavoid.world as world_module
+
+    text = prose("01-world.md")
+    for name in re.findall(r"\(`?(_\w+)`? in qavoid/world\.py\)", text):
+        assert hasattr(world_module, name), f"01-world.md cites {name} in qavoid/world.py, which has no such name"
+    for cls, attr in re.findall(r"\b(World|BatchWorld)\.(_?[a-z]\w*)\b", text):
+        owner = World if cls == "World" else BatchWorld
+        assert hasattr(owner, attr), f"01-world.md cites {cls}.{attr}, which does not exist"
+
+
+def test_ch08_the_walk_through_and_the_check_put_the_car_at_the_same_gap():
+    # the walk-through's placement, by hand: 6 m bumper to bumper behind the first other car
+    world = World(layout="train", sensors=7, seed=0, traffic=5)
+    x, y, h = world.reset(seed=0)[1]["movers"][0]
+    back = 6 + (world.car_length + 4.2) / 2
+    world.reset(seed=0, options={"pose": (x - back * math.cos(h), y - back * math.sin(h), h)})
+    steps = next(k for k in range(1, 100) if world.step(Action.FORWARD)[2])
+    sys.path.insert(0, str(DOCS))
+    from checks.ch08 import _behind_the_first_car
+
+    same = _behind_the_first_car(6.0)
+    assert np.allclose(same.pose, world.reset(seed=0, options={"pose": tuple(same.pose)})[1]["pose"])
+    assert steps == 13  # what the check's verdict reports as driven from 6 m
+    assert "6 m behind another car in its lane (bumper to bumper" in prose("08-moving-obstacles.md")
+
+
+@pytest.fixture(scope="module")
+def qtable7(tmp_path_factory):
+    """Chapter 2's command-line run: the Q-table it trains, and what train, eval and render print."""
+    folder = tmp_path_factory.mktemp("ch02")
+    cli = lambda *args: subprocess.run([sys.executable, "-m", "qavoid", *args], capture_output=True,  # noqa: E731
+                                       text=True, check=True, cwd=folder).stdout
+    out = {"train": cli("train", "--agent", "qtable", "--sensors", "7", "--iterations", "10000", "--no-progress",
+                        "--out", "qtable7.npz"),
+           "eval": cli("eval", "qtable7.npz", "--steps", "2000"),
+           "render": cli("render", "qtable7.npz", "--steps", "100", "--gif", "qtable7.gif")}
+    return folder / "qtable7.npz", out
+
+
+def test_ch02_render_prints_the_line_the_chapter_quotes(qtable7):
+    _, out = qtable7
+    assert f"It prints `{out['render'].strip()}`" in prose("02-q-learning.md")
+
+
+def test_ch02_the_rendered_car_rocks_from_the_step_the_chapter_names(qtable7):
+    from qavoid.models import load_agent
+
+    agent = load_agent(qtable7[0])
+    world = World(layout="test", sensors=7, seed=1)
+    obs, _ = world.reset()
+    actions = []
+    for _ in range(100):
+        actions.append(int(agent.act(obs, explore=False)))
+        obs, _, terminated, truncated, _ = world.step(actions[-1])
+        assert not (terminated or truncated)
+    back = actions.index(int(Action.REVERSE))  # the first step back: from there on, back and forth
+    assert actions[:back] == [int(Action.RIGHT), int(Action.FORWARD), int(Action.FORWARD)]
+    assert actions[back::2] == [int(Action.REVERSE)] * len(actions[back::2])
+    assert actions[back + 1::2] == [int(Action.FORWARD)] * len(actions[back + 1::2])
+    assert ("turns right once, drives two steps forward, and from its fourth step on it stays on one spot, "
+            "one step back and one forward") in prose("02-q-learning.md")
+    assert back + 1 == 4  # the chapter counts steps from 1
+
+
+def test_ch02_the_train_and_eval_numbers_in_the_prose_are_the_printed_ones(qtable7):
+    _, out = qtable7
+    text = prose("02-q-learning.md")
+    episodes, crashes = re.search(r"(\d+) episodes, (\d+) training crashes", out["train"]).groups()
+    assert f"they are equal ({episodes} and {crashes})" in text and episodes == crashes
+    assert "add --reward progress" in out["train"]
+    net = re.search(r"net forward (-?[\d.]+) km", out["eval"]).group(1)
+    reversing = re.search(r"reversing on ([\d.]+)%", out["eval"]).group(1)
+    cells = re.search(r"(\d+) cells of 10 m", out["eval"]).group(1)
+    assert f"{net} km net forward, reversing on {reversing}% of the steps and {cells} cells entered" in text
+    assert f"the {reversing}% reversing of the report above" in text
