@@ -241,11 +241,13 @@ def document(qualname, obj, module):
 
 
 def package_modules():
-    """Names of every importable module of qavoid, sorted (``__main__`` modules, which run, left out)."""
+    """Names of every importable module of qavoid, sorted (``__main__`` modules and the
+    ``qavoid.examples`` scripts, which run, left out)."""
     import qavoid
 
     return sorted(info.name for info in pkgutil.walk_packages(qavoid.__path__, "qavoid.")
-                  if "__main__" not in info.name.split("."))
+                  if "__main__" not in info.name.split(".")
+                  and info.name.split(".")[1:2] != ["examples"])  # scripts to run, not an API
 
 
 def all_sections():

@@ -1,4 +1,4 @@
-"""The ``qavoid`` command line: train, eval, render, play, watch and reproduce.
+"""The ``qavoid`` command line: train, eval, render, play, watch, reproduce and docs.
 
 ::
 
@@ -9,6 +9,7 @@
     qavoid watch car.npz                      # the agent drives, its Q-values beside the town
     qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
     qavoid reproduce --scheduler tcp://head:8786   # ... on a Dask cluster
+    qavoid docs                               # where the tutorial's chapters are
 
 Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
 setting) prints one line, ``qavoid COMMAND: error: ...``, to stderr and exits with status 2
@@ -343,6 +344,21 @@ def _print_runs(stats, out):
           f"{stats['trained']} trained, {len(stats['failed'])} failed")
 
 
+def _print_checks(config, targets, drive):
+    """reproduce's summary: what was compared, a PASS or FAIL line per check, and how to read them."""
+    from qavoid.report import what_checks_mean
+
+    seeds = f"mean over {config.seeds} seed{'s' if config.seeds > 1 else ''}"
+    for title, checks in ((f"Checks against the paper's Table 2 ({seeds}):", targets),
+                          ("Does the learned car drive? (the drive study, progress reward)", drive)):
+        if checks:
+            print(title)
+            for text, ok in checks:
+                print(f"  {'PASS' if ok else 'FAIL'}  {text}")
+    if targets or drive:
+        print(what_checks_mean(config))
+
+
 def cmd_reproduce(args):
     from qavoid.reproduce import ReproduceConfig, log_stderr, reproduce
 
@@ -354,10 +370,7 @@ def cmd_reproduce(args):
     result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
     _print_runs(stats, args.out)
-    for text, ok in result["targets"]:
-        print(f"{'PASS' if ok else 'FAIL'}: {text}")
-    for text, ok in result["drive_checks"]:
-        print(f"{'PASS' if ok else 'FAIL'} (drive): {text}")
+    _print_checks(config, result["targets"], result["drive_checks"])
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
 
@@ -389,6 +402,38 @@ def _traffic_study(args, overrides):
 
 
 # ---- the parser -----------------------------------------------------------------------------
+
+def docs_folder():
+    """The folder of the tutorial's chapters: a clone's ``docs/``, else the copy a wheel installs
+    in ``<prefix>/share/qavoid/docs``; None when neither is there."""
+    import site
+    import sysconfig
+
+    import qavoid
+
+    clone = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(qavoid.__file__))), "docs")
+    prefixes = [sys.prefix, sysconfig.get_path("data"), getattr(site, "USER_BASE", None) or ""]
+    for folder in [clone] + [os.path.join(p, "share", "qavoid", "docs") for p in prefixes if p]:
+        if os.path.isfile(os.path.join(folder, "00-install.md")):
+            return folder
+    return None
+
+
+def cmd_docs(args):
+    folder = docs_folder()
+    if folder is None:
+        raise RuntimeError("the tutorial's chapters are not installed here: they come with the wheel "
+                           "(<prefix>/share/qavoid/docs) and in a clone's docs/ folder")
+    chapters = sorted(n for n in os.listdir(folder) if n[:2].isdigit() and n.endswith(".md"))
+    print(f"The tutorial's chapters are in {folder}:")
+    for name in chapters:
+        with open(os.path.join(folder, name), encoding="utf-8") as f:
+            title = f.readline().lstrip("# ").strip()
+        print(f"  {name:<32} {title}")
+    print("Read a chapter's .md, or open its notebook (.ipynb, pip install \"qavoid[docs]\"), from that folder: "
+          "the exercise cells import their checks from it (checks/), and solutions/ has the answers.")
+    return 0
+
 
 def build_parser():
     """The argparse parser of every subcommand (the ``reproduce`` options come from ReproduceConfig)."""
@@ -464,6 +509,10 @@ def build_parser():
     p.add_argument("--title", default="", help="a caption on the HUD's first line (default: none)")
     _add_world_option(p)
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("docs", help="say where the tutorial's chapters are (they come with the package)",
+                       description="Print the folder of the tutorial's chapters and their titles.")
+    p.set_defaults(func=cmd_docs)
 
     p = sub.add_parser("play", help="drive the car yourself in a window (arrow keys)",
                        description="Drive the car with the arrow keys: Up FORWARD, Down REVERSE, Left LEFT, "

@@ -128,6 +128,13 @@ def drive_curves(results, config, path, sensors=7):
     return path
 
 
+def zoom_iterations(iterations):
+    """The span of Fig. 4's panel (b): the paper's first 20,000 iterations of its 100,000; a run of
+    20,000 or fewer (``--quick``) shows its first fifth, as the paper's panel does, so that the two
+    panels never draw the same plot."""
+    return ZOOM_ITERATIONS if iterations > ZOOM_ITERATIONS else max(iterations // 5, 1)
+
+
 def fig4(results, config, path, window_bins=20):
     """Write the paper's Fig. 4 to ``path`` (PNG): moving-average loss, full run and 20,000-iteration zoom.
 
@@ -136,7 +143,7 @@ def fig4(results, config, path, window_bins=20):
     """
     plt = _pyplot()
     curves, agent = loss_curves(results, config)
-    zoom = min(ZOOM_ITERATIONS, config.iterations)
+    zoom = zoom_iterations(config.iterations)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for sensors, (x, y) in curves.items():
         smooth = moving_average(y, window_bins)

@@ -14,7 +14,7 @@ try:
     import gymnasium
     from gymnasium import spaces
 except ImportError as exc:  # pragma: no cover - depends on the environment
-    raise ImportError("qavoid.gym needs gymnasium: pip install gymnasium (or qavoid[dev])") from exc
+    raise ImportError("qavoid.gym needs gymnasium: pip install \"qavoid[gym]\" (or pip install gymnasium)") from exc
 
 import numpy as np
 

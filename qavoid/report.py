@@ -7,6 +7,7 @@ checks of our Table 2 against the paper's claims (:func:`targets`), the best run
 Markdown report (:func:`write_report`).
 """
 import json
+import math
 import os
 
 import numpy as np
@@ -109,33 +110,46 @@ def targets(rows, config):
     """Our Table 2 cells checked against the paper's claims: list of (text, agrees).
 
     Three claims, each line saying which: our MLP crashes no more than the paper's MLP at 7
-    sensors (its FP + FN, scaled to our number of test steps), and likewise the Q-table; the MLP
-    crashes less than the Q-table at each sensor count (the paper's Table 2); and more sensors
-    do not crash more (the paper's Fig. 4 text: "more sensors will help"). They describe the
-    result; they are not a test of the code: a run with a failing check still succeeds.
+    sensors (its FP + FN, scaled to our number of test steps and rounded to a whole crash:
+    :func:`whole_crashes`), and likewise the Q-table; the MLP crashes no more than the Q-table
+    at each sensor count (the paper's Table 2 has it crash less; a tie does not contradict it);
+    and more sensors do not crash more (the paper's Fig. 4 text: "more sensors will help").
+    Each text names what was compared and both numbers. They describe the result; they are
+    not a test of the code: a run with a failing check still succeeds.
     """
     t2 = {(r["agent"], r["sensors"]): r for r in table2_rows(rows, config)}
-    scale = config.eval_steps / PAPER_EVAL_STEPS  # the targets are counts over 17,492 steps
+    steps = f"{config.eval_steps:,} test steps"
     checks = []
-    if ("mlpq", 7) in t2:
-        c = t2[("mlpq", 7)]["crashes_mean"]
-        checks.append((f"7 sensors: MLPQ crashes <= {12 * scale:.1f}, the paper's MLP (8 + 4): ours {c:.1f}",
-                       c <= 12 * scale))
-    if ("qtable", 7) in t2:
-        c = t2[("qtable", 7)]["crashes_mean"]
-        checks.append((f"7 sensors: QTable crashes <= {333 * scale:.1f}, the paper's Q-table (162 + 171): ours {c:.1f}",
-                       c <= 333 * scale))
+    for agent, paper in (("mlpq", (8, 4)), ("qtable", (162, 171))):
+        if (agent, 7) in t2:
+            c = t2[(agent, 7)]["crashes_mean"]
+            allowed = whole_crashes(sum(paper), config)
+            checks.append((f"{AGENT_SHORT[agent]}, 7 sensors: {c:.1f} crashes in {steps}, at most {allowed} allowed "
+                           f"(the paper's: {paper[0]} + {paper[1]} = {sum(paper)} in {PAPER_EVAL_STEPS:,})",
+                           c <= allowed))
     for s in config.sensors:
         if ("mlpq", s) in t2 and ("qtable", s) in t2:
             m, q = t2[("mlpq", s)]["crashes_mean"], t2[("qtable", s)]["crashes_mean"]
-            checks.append((f"{s} sensors: MLPQ crashes less than QTable, as in the paper: {m:.1f} vs {q:.1f}", m < q))
+            verdict = "a tie" if m == q else ("fewer" if m < q else "more")
+            # the paper's MLP crashes less than its Q-table; a tie (0 and 0 in a short run) does not say otherwise
+            checks.append((f"{s} sensors: MLPQ {m:.1f} crashes, QTable {q:.1f}: {verdict} "
+                           f"(the paper: the MLP crashes less)", m <= q))
     for agent in ("qtable", "mlpq"):
         cs = [t2[(agent, s)]["crashes_mean"] for s in sorted(config.sensors) if (agent, s) in t2]
         if len(cs) > 1:
             ok = all(b <= a * 1.1 + 1 for a, b in zip(cs, cs[1:]))  # within noise: 10% + 1 crash
-            checks.append((f"{agent}: more sensors do not crash more, as the paper says (crashes by sensors "
-                           f"{', '.join(f'{c:.1f}' for c in cs)}; 10% + 1 tolerance)", ok))
+            checks.append((f"{AGENT_SHORT[agent]}: crashes by sensors {', '.join(f'{c:.1f}' for c in cs)} "
+                           f"(the paper: more sensors do not crash more; 10% + 1 crash of noise allowed)", ok))
     return checks
+
+
+AGENT_SHORT = {"qtable": "QTable", "mlpq": "MLPQ"}
+
+
+def whole_crashes(paper_crashes, config):
+    """The paper's crash count over its 17,492 steps, scaled to ``config.eval_steps`` and rounded to a
+    whole crash (half up): a threshold a run can meet or miss (a car crashes 0 or 1 times, never 0.6)."""
+    return math.floor(paper_crashes * config.eval_steps / PAPER_EVAL_STEPS + 0.5)
 
 
 def _seed0(results, agent, sensors, reward, config):
@@ -152,7 +166,8 @@ def _seed0(results, agent, sensors, reward, config):
 def drive_checks(results, rows, config):
     """Does the learned car drive? Checks of the drive study: list of (text, passed).
 
-    On MLPQ with 7 sensors, seed 0, under the progress reward: at most 5 crashes, at least
+    On MLPQ with 7 sensors, seed 0, under the progress reward: at most 5 crashes (a whole
+    number after scaling, :func:`whole_crashes`), at least
     12 km net forward, reversing on at most 15% of the steps, at least 100 cells of 10 m
     visited (counts and km over 17,492 steps, scaled to ``eval_steps``). The Q-table with the
     same reward must get at least as far as the reflex policy.
@@ -161,21 +176,24 @@ def drive_checks(results, rows, config):
     checks = []
     r = _seed0(results, "mlpq", 7, "progress", config)
     if r is not None:
+        allowed = whole_crashes(5, config)
         checks += [
-            (f"MLPQ, 7 sensors, progress reward, seed 0: crashes <= {5 * scale:.1f}: {r['crashes']}",
-             r["crashes"] <= 5 * scale),
-            (f"... net forward >= {12 * scale:.2f} km: {r['net_forward_km']:.2f} km",
+            (f"MLPQ, 7 sensors, progress reward, seed 0: {r['crashes']} crashes in {config.eval_steps:,} test steps, "
+             f"at most {allowed} allowed", r["crashes"] <= allowed),
+            (f"... {r['net_forward_km']:.2f} km net forward, at least {12 * scale:.2f} wanted",
              r["net_forward_km"] >= 12 * scale),
-            (f"... reversing on <= 15% of steps: {100 * r['reverse_share']:.1f}%", r["reverse_share"] <= 0.15),
-            (f"... cells visited >= {100 * scale:.0f}: {r['cells_visited']}", r["cells_visited"] >= 100 * scale),
+            (f"... reversing on {100 * r['reverse_share']:.1f}% of the steps, at most 15% wanted",
+             r["reverse_share"] <= 0.15),
+            (f"... {r['cells_visited']} cells of 10 m entered, at least {100 * scale:.0f} wanted",
+             r["cells_visited"] >= 100 * scale),
         ]
     reflex = {row["sensors"]: row for row in baseline_rows(rows) if row["agent"] == "reflex"}
     for row in table2_rows(rows, config, reward="progress"):
         if row["agent"] == "qtable" and row["sensors"] in reflex:
             ref = reflex[row["sensors"]]["net_forward_km_mean"]
             got = row["net_forward_km_mean"]
-            checks.append((f"QTable, {row['sensors']} sensors, progress reward: net forward km (mean) >= the "
-                           f"reflex policy's {ref:.2f}: {got:.2f}", got >= ref))
+            checks.append((f"QTable, {row['sensors']} sensors, progress reward: {got:.2f} km net forward (mean), "
+                           f"at least the reflex policy's {ref:.2f} wanted", got >= ref))
     return checks
 
 
@@ -287,9 +305,26 @@ def deviations(config):
     ]
 
 
+def small_settings(config):
+    """True for settings below the paper's (``--quick``): a smoke test, whose agents have not learnt."""
+    return config.iterations < 100_000 or config.eval_steps < PAPER_EVAL_STEPS
+
+
+def what_checks_mean(config):
+    """One sentence on how to read the PASS/FAIL lines for these settings (printed under them)."""
+    if small_settings(config):
+        return (f"These checks describe results, not the code (the exit status ignores them). With "
+                f"{config.iterations:,} iterations and {config.eval_steps:,} test steps the agents have not "
+                "learnt to drive yet, so a FAIL here is expected and says nothing about the code: run "
+                "'qavoid reproduce' without --quick for results to compare with the paper.")
+    return (f"These checks describe results, not the code (the exit status ignores them). With a handful "
+            f"of crashes per {config.eval_steps:,} steps, a FAIL on the sensor ordering is usually seed noise: "
+            "compare the ± columns in report.md.")
+
+
 def write_report(path, config, rows, results, best, stats, checks, frame_files, drive=()):
     """Write ``report.md``: Table 2 beside the paper's, the grid, the targets, deviations, discussion."""
-    quick = config.iterations < 100_000 or config.eval_steps < PAPER_EVAL_STEPS
+    quick = small_settings(config)
     out = ["# qavoid: reproducing Arvinda & Senthilnath (2018)", ""]
     if quick:
         out += [f"> **Small settings** ({config.iterations:,} iterations, {config.eval_steps:,} test steps): "
@@ -315,10 +350,9 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files, 
                    f"{_pm(row, 'reverse_share', '.3f')} | {_pm(row, 'net_forward_km', '.2f')} | {p.get('tp', '')} | {p.get('fp', '')} | {p.get('fn', '')} | "
                    f"{p.get('precision', '')} | {p.get('recall', '')} | {p.get('f1', '')} |")
     out += ["", "## Checks against the paper", "",
-            "Each line compares our Table 2 with one claim of the paper: PASS where ours agrees, FAIL "
-            "where it does not. They describe the result, they do not test the code: `qavoid reproduce` "
-            "exits 0 whatever they say (non-zero only when a run fails). With a handful of crashes per "
-            "17,492 steps, a FAIL on the sensor ordering is usually seed noise (compare the ± columns).", ""]
+            "Each line compares our Table 2 with one claim of the paper, with both numbers: PASS where "
+            "ours agrees, FAIL where it does not. `qavoid reproduce` exits 0 whatever they say (non-zero "
+            "only when a run fails). " + what_checks_mean(config), ""]
     out += [f"- {'PASS' if ok else 'FAIL'}: {text}" for text, ok in checks] or ["- (no Table 2 cells ran)"]
     out += [""] + drive_study_lines(results, rows, config, drive)
     out += ["## The full grid (Table 1)", "",
