@@ -178,7 +178,7 @@ def drive_checks(results, rows, config):
     if r is not None:
         allowed = whole_crashes(5, config)
         checks += [
-            (f"MLPQ, 7 sensors, progress reward, seed 0: {r['crashes']} crashes in {config.eval_steps:,} test steps, "
+            (f"MLPQ, 7 sensors, progress reward, seed 0: {r['crashes']} crash{'' if r['crashes'] == 1 else 'es'} in {config.eval_steps:,} test steps, "
              f"at most {allowed} allowed", r["crashes"] <= allowed),
             (f"... {r['net_forward_km']:.2f} km net forward, at least {12 * scale:.2f} wanted",
              r["net_forward_km"] >= 12 * scale),
