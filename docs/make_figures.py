@@ -11,7 +11,7 @@ figure             file                        what it shows
 world_train        world-train.png             the train town (the paper's Fig. 3), a car in it
 world_test         world-test.png              the test town (Fig. 5): more, and varied, obstacles
 sensor_fan         sensor-fan.png              close-up: 7 sensors, each a cone of 3 rays
-drive_reflex       drive-reflex.gif            the hand-written reflex of examples/drive.py driving
+drive_reflex       drive-reflex.gif            the hand-written reflex of the drive example driving
 hud_frame          hud-frame.png               a follow-camera frame with the heads-up display
 watch_frame        watch-frame.png             what ``qavoid watch`` shows: a Q-table's values
 =================  ==========================  ==============================================
@@ -21,7 +21,6 @@ docs/05-reproducing-the-paper.md), not from this script.
 """
 
 import argparse
-import importlib.util
 import os
 import pathlib
 import sys
@@ -35,7 +34,6 @@ from qavoid import World
 from qavoid.render import Renderer, save_gif, save_png
 
 HERE = pathlib.Path(__file__).resolve().parent
-ROOT = HERE.parent
 FIGURES = HERE / "figures"
 
 # a car in the west arm of the train town's junction, heading east into the roundabout
@@ -86,18 +84,22 @@ def sensor_fan(out=FIGURES, px_per_m=16.0):
 
 
 def _reflex():
-    """The reflex policy of examples/drive.py (loaded from the file, so there is one copy of it)."""
-    spec = importlib.util.spec_from_file_location("drive_example", ROOT / "examples" / "drive.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.reflex
+    """The reflex policy of the drive example (qavoid/examples/drive.py: one copy of it)."""
+    from qavoid.examples.drive import reflex
+
+    return reflex
 
 
-def drive_reflex(out=FIGURES, steps=120, every=2):
+#: the start of the reflex GIF: a seed where the reflex drives all 120 steps (no crash, no step
+#: back, never where it was two steps before), so the GIF never shows it stuck (tests check it)
+REFLEX_SEED = 30
+
+
+def drive_reflex(out=FIGURES, steps=120, every=2, seed=REFLEX_SEED):
     """A GIF of the reflex policy driving the train town (every 2nd step, 12 s of driving)."""
     reflex = _reflex()
-    world = World(layout="train", sensors=7, seed=3, render_mode="rgb_array")
-    obs, info = world.reset(seed=3)
+    world = World(layout="train", sensors=7, seed=seed, render_mode="rgb_array")
+    obs, info = world.reset(seed=seed)
     frames = [world.render()]
     for t in range(steps):
         obs, reward, terminated, truncated, info = world.step(reflex(info["distances"], world.sensor_angles))
