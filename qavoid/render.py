@@ -111,7 +111,7 @@ def require_display(screen=False):
     ``x11``, ...) is trusted, unless ``screen=True``: a window that a person must see or type
     into (``qavoid play``, ``watch``, ``render --window``) refuses the drivers that draw to no
     screen (:data:`HEADLESS_DRIVERS`) even when chosen. This looks at the environment only;
-    :func:`open_window` also refuses SDL's silent fallback when the variables name a display
+    :func:`init_display` also refuses SDL's silent fallback when the variables name a display
     that does not answer.
     """
     chosen = os.environ.get("SDL_VIDEODRIVER", "")
@@ -131,7 +131,11 @@ def _quiet_stderr():
     """Hold back what SDL's drivers print to the process's stderr while they probe (for example
     Wayland's "XDG_RUNTIME_DIR is invalid"), so a refusal stays one line."""
     sys.stderr.flush()
-    saved = os.dup(2)
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr to protect (closed): nothing to hold back
+        yield
+        return
     try:
         with open(os.devnull, "wb") as null:
             os.dup2(null.fileno(), 2)
