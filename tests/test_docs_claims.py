@@ -134,3 +134,30 @@ def test_ch02_the_train_and_eval_numbers_in_the_prose_are_the_printed_ones(qtabl
     cells = re.search(r"(\d+) cells of 10 m", out["eval"]).group(1)
     assert f"{net} km net forward, reversing on {reversing}% of the steps and {cells} cells entered" in text
     assert f"the {reversing}% reversing of the report above" in text
+
+
+def _local_cluster_calls_outside_a_main_guard(source):
+    """Line numbers of calls given scheduler="local:N" that do not sit under ``if __name__ == "__main__":``."""
+    import ast
+
+    tree = ast.parse(source)
+    guarded = set()
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.If) and isinstance(node.test, ast.Compare)
+                and getattr(node.test.left, "id", None) == "__name__"):
+            guarded |= {id(n) for n in ast.walk(node)}
+    return [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call) and id(n) not in guarded
+            and any(k.arg == "scheduler" and isinstance(k.value, ast.Constant)
+                    and str(k.value.value).startswith("local:") for k in n.keywords)]
+
+
+def test_a_chapter_saved_as_one_script_starts_its_local_dask_workers_only_under_a_main_guard():
+    # Dask's local workers import the script that started them: unguarded, they run the chapter again
+    from test_docs import code_blocks
+
+    assert _local_cluster_calls_outside_a_main_guard('run_grid(c, "out", scheduler="local:2")') == [1]
+    assert _local_cluster_calls_outside_a_main_guard(
+        'if __name__ == "__main__":\n    run_grid(c, "out", scheduler="local:2")') == []
+    for chapter in sorted(DOCS.glob("0*-*.md")):
+        script = "\n".join(code_blocks(chapter))
+        assert not _local_cluster_calls_outside_a_main_guard(script), f"{chapter.name}: scheduler='local:N' unguarded"
