@@ -72,7 +72,9 @@ def test_report_prints_a_fixed_precision_table():
     lines = text.splitlines()
     assert lines[0].split() == ["steps", "TP", "FP", "FN", "precision", "recall", "F1"]
     assert lines[1].split() == ["1000", "990", "4", "6", "0.9960", "0.9940", "0.9950"]
-    assert "10.000 per km" in lines[2] and "0.100 km" in lines[2] and "10.0%" in lines[2]
+    driving, crashes = lines[2], lines[3]  # what the car did, then its crashes against the odometer
+    assert "net forward 0.800 km" in driving and "10.0%" in driving   # 1 km - 2 x 0.1 km driven back
+    assert "10.000 per km" in crashes and "one every 0.100 km" in crashes
 
 
 def test_report_to_dict_holds_every_count_and_score():
