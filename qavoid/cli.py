@@ -1,4 +1,4 @@
-"""The ``qavoid`` command line: train, eval, render, play, watch and reproduce.
+"""The ``qavoid`` command line: train, eval, render, play, watch, reproduce and docs.
 
 ::
 
@@ -9,6 +9,7 @@
     qavoid watch car.npz                      # the agent drives, its Q-values beside the town
     qavoid reproduce [--quick] [--jobs N]     # the paper's whole experiment
     qavoid reproduce --scheduler tcp://head:8786   # ... on a Dask cluster
+    qavoid docs                               # where the tutorial's chapters are
 
 Every failure the user can cause (a bad option, a missing or corrupt model file, a bad
 setting) prints one line, ``qavoid COMMAND: error: ...``, to stderr and exits with status 2
@@ -19,6 +20,7 @@ import argparse
 import dataclasses
 import os
 import sys
+import time
 
 import numpy as np
 
@@ -75,11 +77,12 @@ def _check_output_file(path, option="--out"):
 
 
 def _check_display(what):
-    """Refuse, before any work, a window where none can open (Linux without X11 or Wayland)."""
-    from qavoid.render import require_display
+    """Refuse, before any work, a window where none can be seen: no X11 or Wayland, a display that
+    does not answer (SDL would fall back to drawing off-screen), or SDL_VIDEODRIVER=dummy."""
+    from qavoid.render import check_display
 
     try:
-        require_display()
+        check_display(screen=True)
     except RuntimeError as exc:
         raise ValueError(f"{what} needs a display: {exc}") from None
 
@@ -100,6 +103,14 @@ def _mlpq_option_names():
     from qavoid.mlpq import MLPQConfig
 
     return [f.name for f in dataclasses.fields(MLPQConfig) if f.name not in _MLPQ_SET_ELSEWHERE]
+
+
+def _train_default(field):
+    """The value ``train`` gives an MLPQConfig field it is not told: MLPQ.for_world's, which scales the
+    World's rewards (-500 a crash) by WORLD_REWARD_SCALE, not MLPQConfig's own 1.0."""
+    from qavoid.mlpq import WORLD_REWARD_SCALE
+
+    return WORLD_REWARD_SCALE if field.name == "reward_scale" else field.default
 
 
 def _parse_bool(text):
@@ -188,19 +199,45 @@ def cmd_train(args):
         agent = make_agent(spec, world)
     check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward, **_world_options(args))
     every = max(args.iterations // 20, 1)
+    started = time.perf_counter()
     history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False,
                     curve_every=every, curve_world=check, curve_steps=min(1_000, every))
+    from qavoid.training import duration_text
+
+    elapsed = time.perf_counter() - started
     agent.save(args.out)
     crashes = int(history.crashes.sum())
     print(f"trained {args.agent} ({args.sensors} sensors, layout {args.layout}, reward {args.reward}, "
-          f"seed {args.seed}) for {args.iterations:,} iterations: {len(history.episode_return)} episodes, "
-          f"{crashes} training crashes; saved {args.out}")
+          f"seed {args.seed}) for {args.iterations:,} iterations in {duration_text(elapsed)}: "
+          f"{len(history.episode_return)} episodes, {crashes} training crashes; saved {args.out}")
+    net, reversing = history.curve_net_km_per_1000[-1], history.curve_reverse_share[-1]
     print(f"greedy check on the test town ({len(history.curve_iteration)} checks of "
           f"{min(1_000, every)} steps, the last at {int(history.curve_iteration[-1]):,}): "
-          f"{history.curve_crashes_per_km[-1]:.2f} crashes/km, net {history.curve_net_km_per_1000[-1]:.2f} km "
-          f"per 1,000 steps, reversing {100 * history.curve_reverse_share[-1]:.0f}%, "
+          f"{history.curve_crashes_per_km[-1]:.2f} crashes/km, net {net:.2f} km "
+          f"per 1,000 steps, reversing {100 * reversing:.0f}%, "
           f"{int(history.curve_cells_visited[-1])} cells (score it in full with 'qavoid eval {args.out}')")
+    if not _drives(net, reversing):
+        print(_why_not_driving(args.reward, net, reversing))
     return 0
+
+
+#: a greedy check "drives" above this net km per 1,000 steps (a car that never stops makes 1.0)
+#: and below this reverse share (rocking on the spot is 0.5)
+DRIVING_NET_KM_PER_1000, DRIVING_REVERSE_SHARE = 0.3, 0.3
+
+
+def _drives(net_km_per_1000, reverse_share):
+    return net_km_per_1000 >= DRIVING_NET_KM_PER_1000 and reverse_share <= DRIVING_REVERSE_SHARE
+
+
+def _why_not_driving(reward, net_km_per_1000, reverse_share):
+    """The one line ``train`` ends with when its last greedy check did not drive: why, and what to add."""
+    did = f"the car does not drive yet ({net_km_per_1000:.2f} km net per 1,000 steps, reversing {100 * reverse_share:.0f}%)"
+    if reward == "paper":
+        return (f"note: {did}: the paper's reward pays +5 for every crash-free step, backwards too, so rocking "
+                "on the spot earns as much as driving; add --reward progress to train a driver (chapter 07)")
+    return (f"note: {did}: train longer (--iterations), or see chapter 07 for the settings that drove "
+            "(--agent mlpq --sensors 7 --iterations 100000)")
 
 
 def cmd_evaluate(args):
@@ -321,6 +358,21 @@ def _print_runs(stats, out):
           f"{stats['trained']} trained, {len(stats['failed'])} failed")
 
 
+def _print_checks(config, targets, drive):
+    """reproduce's summary: what was compared, a PASS or FAIL line per check, and how to read them."""
+    from qavoid.report import what_checks_mean
+
+    seeds = f"mean over {config.seeds} seed{'s' if config.seeds > 1 else ''}"
+    for title, checks in ((f"Checks against the paper's Table 2 ({seeds}):", targets),
+                          ("Does the learned car drive? (the drive study, progress reward)", drive)):
+        if checks:
+            print(title)
+            for text, ok in checks:
+                print(f"  {'PASS' if ok else 'FAIL'}  {text}")
+    if targets or drive:
+        print(what_checks_mean(config))
+
+
 def cmd_reproduce(args):
     from qavoid.reproduce import ReproduceConfig, log_stderr, reproduce
 
@@ -334,10 +386,7 @@ def cmd_reproduce(args):
     result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
     _print_runs(stats, args.out)
-    for text, ok in result["targets"]:
-        print(f"{'PASS' if ok else 'FAIL'}: {text}")
-    for text, ok in result["drive_checks"]:
-        print(f"{'PASS' if ok else 'FAIL'} (drive): {text}")
+    _print_checks(config, result["targets"], result["drive_checks"])
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
 
@@ -385,6 +434,38 @@ def _generalization_study(args, overrides):
 
 # ---- the parser -----------------------------------------------------------------------------
 
+def docs_folder():
+    """The folder of the tutorial's chapters: a clone's ``docs/``, else the copy a wheel installs
+    in ``<prefix>/share/qavoid/docs``; None when neither is there."""
+    import site
+    import sysconfig
+
+    import qavoid
+
+    clone = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(qavoid.__file__))), "docs")
+    prefixes = [sys.prefix, sysconfig.get_path("data"), getattr(site, "USER_BASE", None) or ""]
+    for folder in [clone] + [os.path.join(p, "share", "qavoid", "docs") for p in prefixes if p]:
+        if os.path.isfile(os.path.join(folder, "00-install.md")):
+            return folder
+    return None
+
+
+def cmd_docs(args):
+    folder = docs_folder()
+    if folder is None:
+        raise RuntimeError("the tutorial's chapters are not installed here: they come with the wheel "
+                           "(<prefix>/share/qavoid/docs) and in a clone's docs/ folder")
+    chapters = sorted(n for n in os.listdir(folder) if n[:2].isdigit() and n.endswith(".md"))
+    print(f"The tutorial's chapters are in {folder}:")
+    for name in chapters:
+        with open(os.path.join(folder, name), encoding="utf-8") as f:
+            title = f.readline().lstrip("# ").strip()
+        print(f"  {name:<32} {title}")
+    print("Read a chapter's .md, or open its notebook (.ipynb, pip install \"qavoid[docs]\"), from that folder: "
+          "the exercise cells import their checks from it (checks/), and solutions/ has the answers.")
+    return 0
+
+
 def build_parser():
     """The argparse parser of every subcommand (the ``reproduce`` options come from ReproduceConfig)."""
     from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M
@@ -415,7 +496,7 @@ def build_parser():
             continue
         group.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=_parse_like(f.default), default=None,
                            metavar=type(f.default).__name__.upper(),
-                           help=f"{f.metadata.get('help', '')} (default: {f.default})")
+                           help=f"{f.metadata.get('help', '')} (default: {_train_default(f)})")
     p.add_argument("--reward", choices=_rewards(), default="paper",
                    help="the World's reward: 'paper' (+5 a crash-free step) or 'progress' (pays for driving on; "
                         "chapter 07) (default: paper)")
@@ -464,6 +545,10 @@ def build_parser():
     p.add_argument("--title", default="", help="a caption on the HUD's first line (default: none)")
     _add_world_option(p)
     p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("docs", help="say where the tutorial's chapters are (they come with the package)",
+                       description="Print the folder of the tutorial's chapters and their titles.")
+    p.set_defaults(func=cmd_docs)
 
     p = sub.add_parser("play", help="drive the car yourself in a window (arrow keys)",
                        description="Drive the car with the arrow keys: Up FORWARD, Down REVERSE, Left LEFT, "

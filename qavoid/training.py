@@ -329,13 +329,7 @@ class _Progress:
 
     def done(self, loop, start_it):
         elapsed = time.perf_counter() - self.start
-        print(f"[train] done: {loop.it - start_it:,} iterations in {_clock(elapsed)}", file=sys.stderr, flush=True)
-
-
-def _clock(seconds):
-    """``"1 min 05 s"`` / ``"42 s"``: a duration for the progress line."""
-    seconds = int(round(seconds))
-    return f"{seconds // 60} min {seconds % 60:02d} s" if seconds >= 60 else f"{seconds} s"
+        print(f"[train] done: {loop.it - start_it:,} iterations in {duration_text(elapsed)}", file=sys.stderr, flush=True)
 
 
 def _greedy_check(agent, world, steps, it):
@@ -361,14 +355,24 @@ def _history(log_every, loop):
                    curve_cells_visited=c[:, 4].astype(np.int64))
 
 
+def duration_text(seconds):
+    """'42 s', '3 min 05 s' or '1 h 02 min': a time a person reads at a glance."""
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    if seconds < 3600:
+        return f"{seconds // 60} min {seconds % 60:02d} s"
+    return f"{seconds // 3600} h {seconds // 60 % 60:02d} min"
+
+
 def _print_progress(loop, iterations, start_it, start_time, agent, reverse_share):
     """One line: speed, elapsed and remaining time, exploration, return and crashes, what the car does."""
     elapsed = time.perf_counter() - start_time
     rate = (loop.it - start_it) / max(elapsed, 1e-9)
     eta = (iterations - loop.it) / max(rate, 1e-9)
     recent = np.mean([e.ret for e in loop.episodes[-20:]]) if loop.episodes else float("nan")
-    line = (f"[train] {loop.it:>9,}/{iterations:,} it  {rate:7.0f} it/s  elapsed {_clock(elapsed)}, "
-            f"eta {_clock(eta)}  epsilon {agent.epsilon:.3f}  return(last 20 ep) {recent:9.1f}  "
+    line = (f"[train] {loop.it:>9,}/{iterations:,} it  {rate:7.0f} it/s  elapsed {duration_text(elapsed)}  "
+            f"ETA {duration_text(eta)}  epsilon {agent.epsilon:.3f}  return(last 20 ep) {recent:9.1f}  "
             f"crashes {int(loop.crashes[:, 1:].sum()):,}  reversing {100 * reverse_share:3.0f}%")
     if loop.curve:  # the last greedy check (curve_every)
         check = loop.curve[-1]
