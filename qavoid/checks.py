@@ -101,19 +101,25 @@ def actions(name, values, n_actions, shape=None):
     return a
 
 
-def observation(name, value, obs_dim, batch=False):
+def observation(name, value, obs_dim, batch=False, dtype=None):
     """A finite float observation: shape ``(obs_dim,)``, or ``(B, obs_dim)`` with ``batch=True``.
 
     Returns it as an array (no copy when it already is one). Refuses other shapes, non-number
     dtypes and NaN or infinite entries (one NaN would turn every weight of a network NaN).
+    ``dtype``: the float type it will be stored in; an entry finite here but not there (1e40
+    for float32) is refused too.
     """
     x = np.asarray(value)
     want = (obs_dim,) if not batch else ("B", obs_dim)
     if x.dtype.kind not in "fiub" or x.ndim != len(want) or x.shape[-1] != obs_dim:
         raise ValueError(f"{name} must be a number array of shape {_shape_text(want)}, got "
                          f"dtype {x.dtype} with shape {x.shape}")
-    if x.dtype.kind == "f" and not _all_finite(x):
-        raise ValueError(f"{name} must be finite, got {_first_bad(x)} in {name}")
+    if x.dtype.kind == "f":
+        narrower = dtype is not None and np.dtype(dtype).itemsize < x.dtype.itemsize
+        if not _all_finite(x, np.dtype(dtype) if narrower else None):
+            if not _all_finite(x):
+                raise ValueError(f"{name} must be finite, got {_first_bad(x)} in {name}")
+            stored_numbers(name, x, dtype)  # finite, but not in the narrower type: says so
     return x
 
 
@@ -128,16 +134,23 @@ def finite_numbers(name, value, shape=None):
     return x
 
 
-def _all_finite(x):
-    """True when every entry of the float array ``x`` is finite.
+def _all_finite(x, stored=None):
+    """True when every entry of the float array ``x`` is finite (and, given ``stored``, fits that float type).
 
     The sum of squares is finite exactly when every entry is, unless the squares overflow
     (entries beyond about 1e19 in float32, where numpy also warns of the overflow): one dot
     product (about 1 us, a third of ``np.isfinite(x).all()`` on an observation) decides the
-    common case, ``np.isfinite`` the rare rest.
+    common case, ``np.isfinite`` the rare rest. With ``stored`` (a narrower float dtype), a sum
+    of squares up to that type's largest value squared proves every entry fits in it.
     """
     flat = x.reshape(-1)
-    return math.isfinite(float(flat.dot(flat))) or bool(np.isfinite(flat).all())
+    total = float(flat.dot(flat))
+    if stored is not None:
+        largest = float(np.finfo(stored).max)
+        if total <= largest * largest:  # (3.4e38)^2 = 1.2e77: still a float64
+            return True
+        return bool(np.isfinite(flat).all()) and float(np.abs(flat).max()) <= largest
+    return math.isfinite(total) or bool(np.isfinite(flat).all())
 
 
 def int_sequence(name, value, low=1, allow_empty=True):
@@ -152,14 +165,105 @@ def int_sequence(name, value, low=1, allow_empty=True):
     return out
 
 
-def state_keys(what, state, keys):
-    """``state`` after checking it is a dict holding ``keys`` (for ``load_state_dict``)."""
+def state_keys(what, state, keys, optional=(), exact=False):
+    """``state`` after checking it is a dict holding ``keys`` (for ``load_state_dict``).
+
+    With ``exact=True`` it may hold nothing but ``keys`` and ``optional``: an unknown key is
+    refused, naming it (a typo or another object's state is never ignored). Every
+    ``load_state_dict`` of the library follows that policy.
+    """
     if not isinstance(state, dict):
         raise TypeError(f"{what} must be a dict (from state_dict()), got {type(state).__name__}")
     missing = [k for k in keys if k not in state]
     if missing:
-        raise ValueError(f"{what} is missing {missing}; it holds {sorted(state)}")
+        raise ValueError(f"{what} is missing {missing}; it holds {sorted(map(str, state))}")
+    if exact:
+        known = set(keys) | set(optional)
+        unknown = sorted(str(k) for k in state if k not in known)
+        if unknown:
+            raise ValueError(f"{what} holds unknown key(s) {unknown}; it holds exactly {sorted(known)}")
     return state
+
+
+def boolean(name, value):
+    """``value`` as a ``bool``: ``True``/``False``, numpy booleans, or the integers 0 and 1.
+
+    Anything else is refused: ``"no"`` (a non-empty string, which ``bool()`` calls True),
+    ``None``, ``7``, ``0.5``, floats even when whole.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, np.ndarray) and value.shape == () and value.dtype.kind in "biu":
+        value = value[()]
+        if isinstance(value, np.bool_):
+            return bool(value)
+    if isinstance(value, (int, np.integer)) and value in (0, 1):
+        return bool(value)
+    raise TypeError(f"{name} must be True or False (or 0 / 1), got {type(value).__name__} {value!r}")
+
+
+def flags(name, value, shape=None):
+    """An array of 0/1 flags (``terminated``): booleans, or integers or floats that are all 0 or 1."""
+    x = np.asarray(value)
+    if x.dtype.kind not in "biuf" or (shape is not None and x.shape != tuple(shape)):
+        want = "an array of booleans (0 / 1)" + ("" if shape is None else f" of shape {tuple(shape)}")
+        raise ValueError(f"{name} must be {want}, got dtype {x.dtype} with shape {x.shape}")
+    if x.dtype.kind != "b" and x.size:
+        bad = np.flatnonzero((x != 0) & (x != 1))
+        if bad.size:
+            raise ValueError(f"{name} must hold only 0 and 1 (True / False), got {x.ravel()[bad[0]]!r} "
+                             f"at flat index {bad[0]}")
+    return x.astype(bool)
+
+
+def integers(name, value, shape=None, low=None, high=None):
+    """An integer array (dtype kind ``i``/``u``; not bool, not float) in ``[low, high]``."""
+    x = np.asarray(value)
+    if x.dtype.kind not in "iu" or (shape is not None and x.shape != tuple(shape)):
+        want = "an integer array" + ("" if shape is None else f" of shape {tuple(shape)}")
+        raise ValueError(f"{name} must be {want}, got dtype {x.dtype} with shape {x.shape}")
+    if x.size and ((low is not None and x.min() < low) or (high is not None and x.max() > high)):
+        raise ValueError(f"{name} must hold integers{_range_text(low, high)}, got values from "
+                         f"{x.min()} to {x.max()}")
+    return x
+
+
+def stored_numbers(name, value, dtype, shape=None, low=None):
+    """A number array that is finite once stored as ``dtype`` (float32: ``|x| <= 3.4e38``), ``>= low``.
+
+    ``1e40`` is finite in float64 and ``inf`` in a float32 array: it is refused here, naming the
+    dtype, instead of turning into ``inf`` where it is stored.
+    """
+    x = finite_numbers(name, value, shape)
+    dtype = np.dtype(dtype)
+    if x.size and x.dtype.kind in "fiu" and dtype.kind == "f":
+        biggest = float(np.abs(x).max())
+        if biggest > float(np.finfo(dtype).max):
+            raise ValueError(f"{name} must fit in {dtype} (|x| <= {float(np.finfo(dtype).max):.3g}), "
+                             f"got a value of magnitude {biggest:.3g}")
+    if low is not None and x.size and x.min() < low:
+        raise ValueError(f"{name} must be >= {low}, got {x.min()!r} at flat index {int(np.argmin(x))}")
+    return x
+
+
+def generator_state(name, value, bit_generator):
+    """A ``bit_generator.state`` dict that ``bit_generator`` can take, checked on a fresh copy of it.
+
+    ``bit_generator`` is left untouched: the state is tried on a new bit generator of the same
+    class, so a load can check it before assigning anything. numpy's own errors ("state must
+    be for a PCG64 PRNG", a missing key) become a ``ValueError`` naming ``name``.
+    """
+    kind = type(bit_generator).__name__
+    want = (f"{name} must be the state of a {kind} generator, a dict such as "
+            f"Generator.bit_generator.state")
+    if not isinstance(value, dict):
+        raise ValueError(f"{want}, got {type(value).__name__} {value!r:.80}")
+    try:
+        probe = type(bit_generator)()
+        probe.state = value
+    except (TypeError, ValueError, KeyError, OverflowError) as exc:
+        raise ValueError(f"{want}; numpy refused it: {type(exc).__name__}: {exc}") from None
+    return value
 
 
 # ---- message helpers -------------------------------------------------------------------

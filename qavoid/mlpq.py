@@ -34,6 +34,7 @@ TARGET_UPDATES = ("hard", "polyak", "none")
 #: reward_scale for the World's rewards (-500 a crash, +5 a step): TD errors of order 1,
 #: inside the Huber loss's quadratic zone. Set by MLPQ.for_world; the generic default is 1.
 WORLD_REWARD_SCALE = 0.01
+_GENERIC_REWARD_SCALE = 1.0  # MLPQConfig's default, for rewards of about unit size
 
 
 def _field(default, help_text):
@@ -76,7 +77,7 @@ class MLPQConfig:
         True, "Double DQN target: argmax by the online network, value by the target network.")
     grad_clip: float = _field(10.0, "Maximum global L2 norm of the gradient (0 or None: no clipping).")
     reward_scale: float = _field(
-        1.0, "Rewards are multiplied by this before learning; MLPQ.for_world sets 0.01 (World's -500/+5).")
+        _GENERIC_REWARD_SCALE, "Rewards are multiplied by this before learning; MLPQ.for_world sets 0.01 (World's -500/+5).")
     dtype: str = _field(
         "float32", 'Float type of the network: "float32" (fast) or "float64" (gradient checks).')
     seed: int = _field(None, "Seed of the weights, replay sampling and exploration (None: fresh randomness).")
@@ -102,7 +103,7 @@ class MLPQConfig:
         self.reward_scale = checks.positive("reward_scale", self.reward_scale)
         if self.grad_clip is not None:
             self.grad_clip = checks.number("grad_clip", self.grad_clip, 0.0)
-        self.double_dqn = bool(self.double_dqn)
+        self.double_dqn = checks.boolean("double_dqn", self.double_dqn)  # "no" is not True
         self.seed = checks.seed("seed", self.seed)
 
     @classmethod
@@ -171,10 +172,20 @@ class MLPQ:
         """An MLPQ sized for ``world`` (obs_dim inputs, n_actions outputs), on the World's reward scale.
 
         The World pays -500 for a crash and +5 a step, so rewards are scaled by
-        :data:`WORLD_REWARD_SCALE` (0.01) unless ``reward_scale`` is given; every other field
-        keeps :class:`MLPQConfig`'s default or what ``config`` / ``fields`` say.
+        :data:`WORLD_REWARD_SCALE` (0.01) unless the caller chose a scale: ``reward_scale`` given
+        as a keyword always wins, and so does a ``config`` whose ``reward_scale`` is not the
+        generic default 1.0. (A config left at 1.0 gets 0.01: a config cannot tell a 1.0 set on
+        purpose from the default, so ask for 1.0 with the keyword.) Every other field keeps
+        :class:`MLPQConfig`'s default or what ``config`` / ``fields`` say.
         """
-        if config is None and "reward_scale" not in fields:
+        for name in ("obs_dim", "n_actions"):
+            if not isinstance(getattr(world, name, None), (int, np.integer)):
+                raise TypeError(f"world must be a World or BatchWorld (with int obs_dim and n_actions), got "
+                                f"{type(world).__name__} {world!r:.80}")
+        if config is not None and not isinstance(config, MLPQConfig):
+            raise TypeError(f"config must be an MLPQConfig, got {type(config).__name__} {config!r:.80}")
+        default_scale = config is None or config.reward_scale == _GENERIC_REWARD_SCALE
+        if "reward_scale" not in fields and default_scale:
             fields["reward_scale"] = WORLD_REWARD_SCALE
         return cls(world.obs_dim, world.n_actions, config=config, **fields)
 
@@ -309,30 +320,53 @@ class MLPQ:
         state.update(steps=self.steps, updates=self.updates, rng=self.rng.bit_generator.state)
         return state
 
-    def load_state_dict(self, state):
-        """Restore what :meth:`state_dict` returned; without ``"replay.*"`` keys the buffer is kept.
+    def check_state(self, state):
+        """The checked values of a :meth:`state_dict` for this agent; raises before anything changes.
 
-        Weights must have this agent's shapes and be finite (a NaN network acts as action 0
-        everywhere and would still score well on the paper's F1).
+        Every key is known (``online.<i>``, ``target.<i>`` unless ``target_update="none"``,
+        ``optim.*``, optionally all of ``replay.*``, ``steps``, ``updates``, ``rng``; anything
+        else is refused, naming it); weights have this agent's shapes and are finite in the
+        network's dtype (a NaN network acts as action 0 everywhere and would still score well
+        on the paper's F1; 1e300 is ``inf`` in float32); the optimiser's and the buffer's parts
+        pass their own ``check_state`` (replayed actions in ``0..n_actions-1``).
         """
-        checks.state_keys("MLPQ state", state, ("steps", "updates", "rng"))
         nets = [("online", self.online)] + ([("target", self.target)] if self.target is not self.online else [])
-        weights = {}
+        weight_keys = [f"{prefix}.{i}" for prefix, net in nets for i in range(len(net.params))]
+        optim_keys = [f"optim.{k}" for k in self.optimiser.state_dict()]
+        replay_keys = [f"replay.{k}" for k in self.replay.state_dict()]
+        checks.state_keys("MLPQ state", state, ["steps", "updates", "rng"] + weight_keys + optim_keys,
+                          optional=replay_keys, exact=True)
+        values = {"weights": {}}
         for prefix, net in nets:
             for i, p in enumerate(net.params):
                 key = f"{prefix}.{i}"
-                checks.state_keys("MLPQ state", state, (key,))
-                weights[key] = checks.finite_numbers(f"weights {key!r}", state[key], p.shape)
-        steps = checks.integer("state['steps']", state["steps"], 0)
-        updates = checks.integer("state['updates']", state["updates"], 0)
-        self.optimiser.load_state_dict(_sub(state, "optim."))
+                values["weights"][key] = checks.stored_numbers(f"weights {key!r}", state[key],
+                                                               p.dtype, p.shape)
+        for key in ("steps", "updates"):
+            value = state[key]
+            values[key] = checks.integer(f"state[{key!r}]", value[()] if isinstance(value, np.ndarray) else value, 0)
+        values["optim"] = self.optimiser.check_state(_sub(state, "optim."))
         replay = _sub(state, "replay.")
-        if replay:
-            self.replay.load_state_dict(replay)
+        values["replay"] = self.replay.check_state(replay, n_actions=self.n_actions) if replay else None
+        values["rng"] = checks.generator_state("state['rng']", state["rng"], self.rng.bit_generator)
+        return values
+
+    def load_state_dict(self, state):
+        """Restore what :meth:`state_dict` returned; without ``"replay.*"`` keys the buffer is kept.
+
+        All or nothing: the whole state is checked (:meth:`check_state`) before anything is
+        assigned, so a refused state leaves the agent, its networks, optimiser and buffer as
+        they were.
+        """
+        values = self.check_state(state)
+        self.optimiser.assign_state(values["optim"])
+        if values["replay"] is not None:
+            self.replay.assign_state(values["replay"])
+        nets = [("online", self.online)] + ([("target", self.target)] if self.target is not self.online else [])
         for prefix, net in nets:
-            net.load_params([weights[f"{prefix}.{i}"] for i in range(len(net.params))])
-        self.steps, self.updates = steps, updates
-        self.rng.bit_generator.state = state["rng"]
+            net.load_params([values["weights"][f"{prefix}.{i}"] for i in range(len(net.params))])
+        self.steps, self.updates = values["steps"], values["updates"]
+        self.rng.bit_generator.state = values["rng"]
 
     def config_dict(self):
         """What it takes to build this agent again (JSON-able): sizes and the config."""

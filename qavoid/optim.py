@@ -35,6 +35,7 @@ class Optimizer:
     """
 
     _slots = ()  # names of the per-parameter moment arrays, e.g. ("m", "v")
+    _nonnegative = ()  # the slots that hold means of squares, never below 0
 
     def __init__(self, params, lr):
         self.params = _check_params(params)
@@ -63,28 +64,46 @@ class Optimizer:
                 out[f"{name}.{i}"] = a.copy()
         return out
 
-    def load_state_dict(self, state):
-        """Restore what ``state_dict`` returned (for example read back from an .npz file)."""
+    def check_state(self, state):
+        """The checked values of a :meth:`state_dict` for this optimiser; raises before anything changes.
+
+        Exactly this optimiser's keys (an unknown one is refused, naming it); every moment array
+        of its parameter's shape, finite in the parameter's dtype (a float32 network refuses
+        1e40), and ``>= 0`` where the rule keeps a mean of squares (Adam's ``v``, RMSprop's
+        ``s``: a negative one would make ``sqrt`` NaN); ``t`` an integer >= 0.
+        """
         expected = set(self.state_dict())
-        got = set(state)
-        if got != expected:
-            raise ValueError(f"state must have exactly the keys {sorted(expected)}, got "
-                             f"{sorted(got)} (missing {sorted(expected - got)}, unexpected "
-                             f"{sorted(got - expected)})")
+        checks.state_keys(f"{type(self).__name__} state", state, sorted(expected), exact=True)
+        values = {}
         for name, arrays in self.state.items():
             for i, a in enumerate(arrays):
-                new = np.asarray(state[f"{name}.{i}"])
-                if new.shape != a.shape:
-                    raise ValueError(f"state[{name + '.' + str(i)!r}] must have shape "
-                                     f"{a.shape}, got {new.shape}")
-                checks.finite_numbers(f"state[{name + '.' + str(i)!r}]", new)
-        t = np.asarray(state["t"])
-        if t.shape != () or t.dtype.kind not in "iu" or int(t) < 0:
-            raise ValueError(f"state['t'] must be a non-negative integer scalar, got {state['t']!r}")
+                key = f"{name}.{i}"
+                if np.shape(state[key]) != a.shape:
+                    raise ValueError(f"state[{key!r}] must have shape {a.shape}, got {np.shape(state[key])}")
+                values[key] = checks.stored_numbers(f"state[{key!r}]", state[key], a.dtype, a.shape,
+                                                    low=0.0 if name in self._nonnegative else None)
+        t = state["t"]
+        t = t[()] if isinstance(t, np.ndarray) and t.shape == () else t
+        if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)) or not 0 <= t <= _MAX_STEPS:
+            raise ValueError(f"state['t'] must be a non-negative integer (at most {_MAX_STEPS}), "
+                             f"got {type(t).__name__} {t!r}")
+        values["t"] = int(t)
+        return values
+
+    def load_state_dict(self, state):
+        """Restore what ``state_dict`` returned (for example read back from an .npz file).
+
+        All or nothing: the whole state is checked (:meth:`check_state`) before anything is
+        assigned, so a refused state leaves the optimiser as it was.
+        """
+        self.assign_state(self.check_state(state))
+
+    def assign_state(self, values):
+        """Put the values :meth:`check_state` returned into the optimiser (no checks: they were made)."""
         for name, arrays in self.state.items():
             for i, a in enumerate(arrays):
-                np.copyto(a, state[f"{name}.{i}"], casting="same_kind")
-        self.t = int(t)
+                np.copyto(a, values[f"{name}.{i}"], casting="unsafe")  # checked: it fits a's dtype
+        self.t = values["t"]
 
     def __repr__(self):
         return f"{type(self).__name__}(lr={self.lr}, n_arrays={len(self.params)}, t={self.t})"
@@ -133,6 +152,7 @@ class RMSprop(Optimizer):
     """
 
     _slots = ("s",)
+    _nonnegative = ("s",)
 
     def __init__(self, params, lr, rho=0.99, eps=1e-8):
         super().__init__(params, lr)
@@ -168,6 +188,7 @@ class Adam(Optimizer):
     """
 
     _slots = ("m", "v")
+    _nonnegative = ("v",)
 
     def __init__(self, params, lr=1e-3, betas=(0.9, 0.999), eps=1e-8):
         super().__init__(params, lr)
@@ -225,6 +246,10 @@ def clip_grad_norm(grads, max_norm):
 
 
 # ---------------------------------------------------------------------- checks
+#: The largest step count a state may hold: int64's, as a saved file stores it.
+_MAX_STEPS = np.iinfo(np.int64).max
+
+
 def _check_params(params):
     params = list(params)
     if not params:

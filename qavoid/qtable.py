@@ -248,7 +248,9 @@ class QTable:
         """
         s, a, s_next = self._state(state), checks.action("action", action, self.n_actions), self._state(next_state)
         reward = reward if type(reward) is float and math.isfinite(reward) else checks.number("reward", reward)
-        td_target = reward + self.gamma * self.q[s_next].max() * (1.0 - float(bool(terminated)))
+        if type(terminated) is not bool:
+            terminated = checks.boolean("terminated", terminated)  # "no" is not False
+        td_target = reward + self.gamma * self.q[s_next].max() * (1.0 - float(terminated))
         td_error = td_target - self.q[s, a]
         self.q[s, a] += self.alpha * td_error
         self.visits[s] += 1
@@ -345,17 +347,34 @@ class QTable:
         return {"q": self.q.copy(), "visits": self.visits.copy(), "steps": self.steps,
                 "rng": self.rng.bit_generator.state}
 
+    def check_state(self, state):
+        """The checked values of a :meth:`state_dict` for this agent; raises before anything changes.
+
+        Refuses unknown keys, a ``q`` that is not finite float64 of this table's shape, ``visits``
+        that are not integers >= 0 of shape ``(n_states,)``, a ``steps`` that is not their sum
+        (each update counts one visit and one step) and a generator state the agent's
+        generator cannot take, naming the key.
+        """
+        checks.state_keys("QTable state", state, ("q", "visits", "steps", "rng"), exact=True)
+        q = checks.stored_numbers("state['q']", state["q"], self.q.dtype, self.q.shape)
+        visits = checks.integers("state['visits']", state["visits"], self.visits.shape, 0, MAX_STATES)
+        steps = state["steps"]
+        steps = checks.integer("state['steps']", steps[()] if isinstance(steps, np.ndarray) else steps, 0)
+        if steps != int(visits.sum(dtype=object)):
+            raise ValueError(f"state['steps'] must equal the sum of state['visits'] (every update visits one "
+                             f"state), got steps={steps} and visits summing to {int(visits.sum(dtype=object))}")
+        rng = checks.generator_state("state['rng']", state["rng"], self.rng.bit_generator)
+        return {"q": q, "visits": visits, "steps": steps, "rng": rng}
+
     def load_state_dict(self, state):
-        """Restore what :meth:`state_dict` returned into this agent (shapes must match)."""
-        state = checks.state_keys("QTable state", state, ("q", "visits", "steps", "rng"))
-        q = checks.finite_numbers("state['q']", state["q"], self.q.shape)
-        visits = np.asarray(state["visits"])
-        if visits.shape != self.visits.shape or visits.dtype.kind not in "iu":
-            raise ValueError(f"state['visits'] must be integers of shape {self.visits.shape}, "
-                             f"got dtype {visits.dtype} with shape {visits.shape}")
-        steps = checks.integer("state['steps']", state["steps"], 0)
-        self.rng.bit_generator.state = state["rng"]
-        self.q[...], self.visits[...], self.steps = q, visits, steps
+        """Restore what :meth:`state_dict` returned into this agent (shapes must match).
+
+        All or nothing: the whole state is checked (:meth:`check_state`) before anything is
+        assigned, so a refused state leaves the agent as it was.
+        """
+        values = self.check_state(state)
+        self.q[...], self.visits[...], self.steps = values["q"], values["visits"], values["steps"]
+        self.rng.bit_generator.state = values["rng"]
 
     def config_dict(self):
         """What it takes to build this agent again (JSON-able): table size, config, discretiser."""

@@ -16,7 +16,6 @@ Example::
     batch.obs.shape, batch.action.shape                   # (100, 7), (100,)
 """
 
-import operator
 from typing import NamedTuple
 
 import numpy as np
@@ -47,6 +46,8 @@ class ReplayBuffer:
         Length of an observation vector.
     seed : int, numpy.random.Generator or None
         Seeds ``np.random.default_rng`` used by ``sample``.
+    n_actions : int or None
+        When given, actions must be in ``0..n_actions-1``; otherwise any integer >= 0.
 
     Attributes
     ----------
@@ -62,9 +63,11 @@ class ReplayBuffer:
     time-limit cut still bootstraps.
     """
 
-    def __init__(self, capacity, obs_dim, seed=None):
+    def __init__(self, capacity, obs_dim, seed=None, n_actions=None):
         self.capacity = checks.integer("capacity", capacity, 1)
         self.obs_dim = checks.integer("obs_dim", obs_dim, 1)
+        # the number of actions, when known: a stored or loaded action must be below it
+        self.n_actions = None if n_actions is None else checks.integer("n_actions", n_actions, 1)
         self.obs = np.zeros((self.capacity, self.obs_dim), np.float32)
         self.next_obs = np.zeros((self.capacity, self.obs_dim), np.float32)
         self.action = np.zeros(self.capacity, np.int64)
@@ -93,20 +96,20 @@ class ReplayBuffer:
         obs, next_obs : (obs_dim,) array-like; action : int; reward : float;
         terminated : bool.
         """
-        obs = checks.observation("obs", obs, self.obs_dim)
-        next_obs = checks.observation("next_obs", next_obs, self.obs_dim)
-        try:
-            action = operator.index(action)
-        except TypeError:
-            raise TypeError(f"action must be an int, got {action!r}") from None
-        if not (type(reward) is float and reward - reward == 0.0):  # x - x is 0 unless x is inf or nan
-            reward = checks.number("reward", reward)
+        obs = checks.observation("obs", obs, self.obs_dim, dtype=np.float32)
+        next_obs = checks.observation("next_obs", next_obs, self.obs_dim, dtype=np.float32)
+        if not (type(action) is int and 0 <= action and (self.n_actions is None or action < self.n_actions)):
+            action = self._action(action)
+        if not (type(reward) is float and -_F32_MAX <= reward <= _F32_MAX):  # False for NaN and inf too
+            reward = checks.number("reward", reward, -_F32_MAX, _F32_MAX)
+        if type(terminated) is not bool:
+            terminated = checks.boolean("terminated", terminated)
         i = self.ptr
         self.obs[i] = obs
         self.action[i] = action
         self.reward[i] = reward
         self.next_obs[i] = next_obs
-        self.terminated[i] = bool(terminated)
+        self.terminated[i] = terminated
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -116,9 +119,9 @@ class ReplayBuffer:
         obs, next_obs : (B, obs_dim); action : (B,) ints; reward, terminated : (B,).
         If B exceeds ``capacity`` only the newest ``capacity`` transitions are kept.
         """
-        obs = checks.observation("obs", obs, self.obs_dim, batch=True)
-        next_obs = checks.observation("next_obs", next_obs, self.obs_dim, batch=True)
-        action, reward = np.asarray(action), checks.finite_numbers("reward", reward)
+        obs = checks.observation("obs", obs, self.obs_dim, batch=True, dtype=np.float32)
+        next_obs = checks.observation("next_obs", next_obs, self.obs_dim, batch=True, dtype=np.float32)
+        action, reward = np.asarray(action), checks.stored_numbers("reward", reward, np.float32)
         terminated = np.asarray(terminated)
         if next_obs.shape != obs.shape:
             raise ValueError(f"obs and next_obs must have the same shape (B, {self.obs_dim}), got "
@@ -129,6 +132,8 @@ class ReplayBuffer:
                 raise ValueError(f"{name} must have shape ({B},) to match obs, got {a.shape}")
         if action.dtype.kind not in "iu":
             raise TypeError(f"action must hold integers, got dtype {action.dtype}")
+        checks.integers("action", action, low=0, high=None if self.n_actions is None else self.n_actions - 1)
+        terminated = checks.flags("terminated", terminated)
         if B == 0:
             return
         start = max(0, B - self.capacity)        # older ones would be overwritten anyway
@@ -137,7 +142,7 @@ class ReplayBuffer:
         self.action[idx] = action[start:]
         self.reward[idx] = reward[start:]
         self.next_obs[idx] = next_obs[start:]
-        self.terminated[idx] = terminated[start:].astype(bool)
+        self.terminated[idx] = terminated[start:]
         self.ptr = (self.ptr + B) % self.capacity
         self.size = min(self.size + B, self.capacity)
 
@@ -167,18 +172,63 @@ class ReplayBuffer:
         state.update(ptr=self.ptr, size=self.size, rng=self.rng.bit_generator.state)
         return state
 
-    def load_state_dict(self, state):
-        """Restore what :meth:`state_dict` returned (this buffer's capacity and obs_dim)."""
-        checks.state_keys("ReplayBuffer state", state, _FIELDS + ("ptr", "size", "rng"))
-        size = checks.integer("state['size']", state["size"], 0, self.capacity)
-        ptr = checks.integer("state['ptr']", state["ptr"], 0, self.capacity - 1)
+    def check_state(self, state, n_actions=None):
+        """The checked values of a :meth:`state_dict` for this buffer; raises before anything changes.
+
+        Refuses unknown keys, arrays of the wrong shape or kind, numbers that do not fit the
+        float32 storage, actions that are not integers in ``0..n_actions-1`` (``n_actions``, or
+        the buffer's own, or any integer >= 0), ``terminated`` other than 0 / 1, a ring position
+        that does not follow from the size, and a generator state the sampler cannot take.
+        """
+        checks.state_keys("ReplayBuffer state", state, _FIELDS + ("ptr", "size", "rng"), exact=True)
+        size = checks.integer("state['size']", _scalar(state["size"]), 0, self.capacity)
+        ptr = checks.integer("state['ptr']", _scalar(state["ptr"]), 0, self.capacity - 1)
         if size < self.capacity and ptr != size % self.capacity:
             raise ValueError(f"state['ptr'] must be size={size} while the buffer is not full, got {ptr}")
-        values = {}
+        n_actions = self.n_actions if n_actions is None else n_actions
+        values = {"ptr": ptr, "size": size,
+                  "rng": checks.generator_state("state['rng']", state["rng"], self.rng.bit_generator)}
+        for name in ("obs", "next_obs", "reward"):
+            values[name] = checks.stored_numbers(f"state[{name!r}]", state[name], np.float32,
+                                                 (size,) + getattr(self, name).shape[1:])
+        values["action"] = checks.integers("state['action']", state["action"], (size,), 0,
+                                           None if n_actions is None else n_actions - 1)
+        values["terminated"] = checks.flags("state['terminated']", state["terminated"], (size,))
+        return values
+
+    def load_state_dict(self, state):
+        """Restore what :meth:`state_dict` returned (this buffer's capacity and obs_dim).
+
+        All or nothing: the whole state is checked (:meth:`check_state`) before anything is
+        assigned, so a refused state leaves the buffer as it was.
+        """
+        self.assign_state(self.check_state(state))
+
+    def assign_state(self, values):
+        """Put the values :meth:`check_state` returned into the buffer (no checks: they were made)."""
+        size = values["size"]
         for name in _FIELDS:
-            stored = getattr(self, name)
-            values[name] = checks.finite_numbers(f"state[{name!r}]", state[name], (size,) + stored.shape[1:])
-        for name, value in values.items():
-            getattr(self, name)[:size] = value
-        self.rng.bit_generator.state = state["rng"]
-        self.ptr, self.size = ptr, size
+            getattr(self, name)[:size] = values[name]
+        self.rng.bit_generator.state = values["rng"]
+        self.ptr, self.size = values["ptr"], size
+
+    def _action(self, action):
+        """One action as an int >= 0 (below ``n_actions`` when the buffer knows it)."""
+        if self.n_actions is not None:
+            return checks.action("action", action, self.n_actions)
+        if isinstance(action, np.ndarray) and action.shape == () and action.dtype.kind in "iu":
+            action = action[()]
+        if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
+            raise TypeError(f"action must be an int, got {action!r} ({type(action).__name__}; accepted: "
+                            f"integers >= 0)")
+        if action < 0:
+            raise ValueError(f"action must be an int >= 0, got {action!r}")
+        return int(action)
+
+
+_F32_MAX = float(np.finfo(np.float32).max)  # the largest reward the float32 storage holds
+
+
+def _scalar(value):
+    """A 0-d array (as read back from an .npz file) as its number; anything else unchanged."""
+    return value[()] if isinstance(value, np.ndarray) and value.shape == () else value
