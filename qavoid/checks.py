@@ -129,7 +129,7 @@ def finite_numbers(name, value, shape=None):
     if x.dtype.kind not in "fiub" or (shape is not None and x.shape != tuple(shape)):
         want = "numbers" + ("" if shape is None else f" of shape {tuple(shape)}")
         raise ValueError(f"{name} must be {want}, got dtype {x.dtype} with shape {x.shape}")
-    if x.dtype.kind == "f" and not _all_finite(x):
+    if x.dtype.kind == "f" and not np.isfinite(x).all():  # not the dot-product shortcut: 1e300 would warn
         raise ValueError(f"{name} must be finite, got {_first_bad(x)}")
     return x
 

@@ -220,6 +220,7 @@ def cmd_evaluate(args):
 
 def cmd_render(args):
     from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M, agent_frames, drive_with_hud
+    from qavoid.io import atomic_path
     from qavoid.models import check_fits, load_agent
     from qavoid.render import Hud, save_gif, save_png
     from qavoid.world import Action, World
@@ -234,6 +235,8 @@ def cmd_render(args):
         _check_display("--window")
     if args.gif:
         _check_output_file(args.gif, "--gif")
+        if os.path.splitext(args.gif)[1].lower() != ".gif":
+            raise ValueError(f"--gif {args.gif!r} must end in .gif, got {os.path.splitext(args.gif)[1] or 'no extension'!r}")
     if args.png_dir:
         if os.path.exists(args.png_dir) and not os.path.isdir(args.png_dir):
             raise ValueError(f"--png-dir {args.png_dir!r} is a file; give a directory to write the frames into")
@@ -262,11 +265,13 @@ def cmd_render(args):
                               title=args.title, hud=args.hud, follow=args.follow, reward=args.reward,
                               **_world_options(args))
         if args.gif:
-            save_gif(frames, args.gif, fps=args.fps)
+            with atomic_path(args.gif) as tmp:  # the old file or the whole new one, also when killed
+                save_gif(frames, tmp, fps=args.fps)
             print(f"wrote {args.gif} ({len(frames)} frames, every step, {args.fps} frames/s)")
         if args.png_dir:
-            for i, frame in enumerate(frames):
-                save_png(frame, os.path.join(args.png_dir, f"frame_{i:04d}.png"))
+            for i, frame in enumerate(frames):  # each PNG whole; other files in the folder are left alone
+                with atomic_path(os.path.join(args.png_dir, f"frame_{i:04d}.png")) as tmp:
+                    save_png(frame, tmp)
             print(f"wrote {len(frames)} PNG frames to {args.png_dir}")
     return 0
 
@@ -277,7 +282,9 @@ def _window_world(args, command, sensors):
 
     _check_display(command)
     if args.record:
-        _check_output_file(args.record, "--record")
+        from qavoid.play import check_record_path
+
+        check_record_path(args.record, "--record")  # the extension too: before the window, not at Esc
     return World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward, **_world_options(args))
 
 
@@ -515,8 +522,8 @@ def main(argv=None):
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"qavoid {args.command}: error: {message}", file=sys.stderr)
         return EXIT_ERROR
-    except KeyboardInterrupt:
-        print(f"qavoid {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:  # its text, if any, says what was saved (play/watch: the recording)
+        print(f"qavoid {args.command}: interrupted" + (f"; {exc}" if str(exc) else ""), file=sys.stderr)
         return 130
     except Exception as exc:  # a bug, not a user error: still one line, traceback on request
         if os.environ.get("QAVOID_DEBUG"):

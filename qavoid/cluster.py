@@ -108,6 +108,7 @@ def dask_key(position, spec):
 def _collect(future, spec, runs_dir, distributed):
     """``(result, error)`` of one finished future; a result is written into the cache first."""
     from qavoid import __version__
+    from qavoid.io import atomic_write
     from qavoid.reproduce import _write_json
 
     try:
@@ -124,10 +125,7 @@ def _collect(future, spec, runs_dir, distributed):
         return None, (f"{spec.label()}: the worker runs qavoid {version} (run key {result['key']}), this "
                       f"machine qavoid {__version__} (key {spec.key()}): install the same qavoid everywhere")
     if result["model"] is not None:  # None: a baseline policy, as run_one records it
-        path = os.path.join(runs_dir, result["model"])
-        with open(f"{path}.tmp{os.getpid()}", "wb") as f:
-            f.write(model)
-        os.replace(f"{path}.tmp{os.getpid()}", path)
+        atomic_write(os.path.join(runs_dir, result["model"]), lambda f: f.write(model))
     _write_json(os.path.join(runs_dir, f"{result['key']}.json"), result)  # last: only now is it cached
     return result, None
 

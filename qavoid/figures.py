@@ -41,6 +41,15 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, path, dpi=100):
+    """``fig.savefig`` into ``path`` atomically: a killed run leaves the old picture or the new one, whole."""
+    from qavoid.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    return path
+
+
 def loss_curves(results, config):
     """Mean over seeds of each sensor count's binned loss curve, for Fig. 4.
 
@@ -123,7 +132,7 @@ def drive_curves(results, config, path, sensors=7):
     fig.suptitle(f"Does it drive? Greedy checks during training, {sensors} sensors, mean over seeds "
                  "(1.0 km per 1,000 steps = always forward; reverse share 0.5 = rocking)")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -156,7 +165,7 @@ def fig4(results, config, path, window_bins=20):
         fig.suptitle(f"Fig. 4 reproduced: hidden {list(config.hidden)}, batch {config.table2_batch_size}, "
                      f"buffer {config.table2_buffer_size:,}, mean over seeds")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -244,13 +253,15 @@ def write_gif(model, path, steps=300, title="", fps=GIF_FPS, layout="test", seed
     the ones the agent was trained for; the rest as :func:`agent_frames`. Every step is one frame
     shown for ``1 / fps`` s (10: real time).
     """
+    from qavoid.io import atomic_path
     from qavoid.models import load_agent
     from qavoid.render import save_gif
 
     agent = load_agent(model) if isinstance(model, (str, os.PathLike)) else model
     frames = agent_frames(agent, layout=layout, seed=seed, steps=steps, title=title, hud=hud, follow=follow,
                           reward=reward, **world_options)
-    save_gif(frames, path, fps=fps)
+    with atomic_path(path) as tmp:  # a killed run leaves the old GIF or the new one, never half of one
+        save_gif(frames, tmp, fps=fps)
     return frames
 
 
@@ -261,22 +272,35 @@ def best_agent_animation(best, config, out_dir, gif_path, frames_dir, n_png=10):
     the HUD. The GIF keeps every step's frame at 10 frames/s, the World's real time: a GIF of
     every k-th step would hide any motion that repeats every k steps (a car rocking
     FORWARD-REVERSE repeats every 2, and looked parked in a GIF of every other step).
+
+    Both are written whole: the GIF atomically, the PNGs into a private folder that then takes
+    ``frames_dir``'s place (:func:`qavoid.io.atomic_directory`), so a killed run or several runs
+    into one folder leave the frames of one run, all of them.
     """
-    from qavoid.render import save_png
+    from qavoid.io import atomic_directory
 
     spec = best["spec"]
     options = dict(spec.get("world_options", {}))
     title = f"{spec['agent']}, {spec['sensors']} sensors, seed {spec['seed']}, reward {options.get('reward', 'paper')}"
     frames = write_gif(os.path.join(out_dir, "runs", best["model"]), gif_path, steps=config.gif_steps,
                        title=title, layout=spec["test_layout"], seed=spec["eval_seed"], **options)
-    os.makedirs(frames_dir, exist_ok=True)
-    for old in os.listdir(frames_dir):
-        if old.startswith("frame_") and old.endswith(".png"):
-            os.remove(os.path.join(frames_dir, old))
     picks = np.unique(np.linspace(0, len(frames) - 1, n_png).round().astype(int))
-    written = []
-    for i in picks:
-        p = os.path.join(frames_dir, f"frame_{i:04d}.png")
-        save_png(frames[i], p)
-        written.append(p)
-    return written
+    return write_frames([frames[i] for i in picks], frames_dir, [f"frame_{i:04d}.png" for i in picks])
+
+
+def write_frames(frames, frames_dir, names=None):
+    """Write (H, W, 3) uint8 ``frames`` as PNGs into ``frames_dir``, replacing the folder whole.
+
+    ``names``: the file names (default ``frame_0000.png``, ...). The PNGs go into a private
+    folder beside ``frames_dir`` that then takes its place (:func:`qavoid.io.atomic_directory`):
+    readers see the old frames or all the new ones, and concurrent writers never mix theirs.
+    Returns the paths of the frames in ``frames_dir``.
+    """
+    from qavoid.io import atomic_directory
+    from qavoid.render import save_png
+
+    names = [f"frame_{i:04d}.png" for i in range(len(frames))] if names is None else list(names)
+    with atomic_directory(frames_dir) as tmp:
+        for frame, name in zip(frames, names):
+            save_png(frame, os.path.join(tmp, name))
+    return [os.path.join(frames_dir, name) for name in names]

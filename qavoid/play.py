@@ -17,10 +17,12 @@ makes one step; + and - change the speed.
 Both: R restarts (a new episode, the counts back to 0), Esc (or closing the window) quits
 with status 0, ``record`` writes every step's frame to a GIF at 10 frames/s.
 """
+import os
 import time
 
 import numpy as np
 
+from qavoid.io import atomic_path
 from qavoid.render import Hud, Renderer, _pygame, require_display, save_gif, surface_to_array
 from qavoid.world import Action
 
@@ -98,14 +100,63 @@ class _Session:
         line = f"{h.step} steps, {h.crashes} crashes, ended in episode {h.episode}"
         if self.window:
             self.pg.display.quit()
-        if self.record and self.frames:
-            save_gif(self.frames, self.record, fps=round(1 / STEP_S))
-            line += f"; wrote {self.record} ({len(self.frames)} frames)"
-        return line
+        saved = self.save_recording()
+        return line + (f"; {saved}" if saved else "")
+
+    def save_recording(self):
+        """Write the frames recorded so far to ``record`` (atomically), once; returns ``"wrote PATH (N frames)"`` or ``""``.
+
+        Called by :meth:`close`, and when the drive loop ends by an exception (Ctrl-C above
+        all), so that what was recorded is never lost.
+        """
+        if not (self.record and self.frames):
+            return ""
+        with atomic_path(self.record) as tmp:
+            save_gif(self.frames, tmp, fps=round(1 / STEP_S))
+        n, self.frames = len(self.frames), []
+        return f"wrote {self.record} ({n} frames)"
+
+
+#: The files a recording can be written to: Pillow writes every frame into these (a GIF, or an
+#: animated PNG); any other extension would fail only when the window closes.
+RECORD_EXTENSIONS = (".gif", ".png")
+
+
+def check_record_path(record, name="record"):
+    """Refuse, before a window opens, a recording path that could not be written at the end.
+
+    ``record``: ``None`` (no recording) or a file path ending in one of
+    :data:`RECORD_EXTENSIONS`, in a folder that exists and is writable. Returns it as a str.
+    """
+    if record is None:
+        return None
+    from qavoid.io import check_writable
+
+    path = check_writable(name, record)
+    extension = os.path.splitext(path)[1].lower()
+    if extension not in RECORD_EXTENSIONS:
+        raise ValueError(f"{name} {path!r} must end in one of {list(RECORD_EXTENSIONS)} (a GIF, or an animated "
+                         f"PNG), got {extension or 'no extension'!r}")
+    return path
+
+
+def _recorded(session):
+    """On an exception in a drive loop: write what was recorded, and say so in the exception."""
+    try:
+        saved = session.save_recording()
+    except Exception as exc:  # noqa: BLE001 (the first exception is the one to report)
+        saved = f"the recording could not be written: {type(exc).__name__}: {exc}"
+    return saved
 
 
 def play(world, seed=None, record=None, view_m=VIEW_M, px_per_m=PX_PER_M):
-    """Drive ``world`` (a :class:`qavoid.world.World`) with the arrow keys until Esc; returns a summary line."""
+    """Drive ``world`` (a :class:`qavoid.world.World`) with the arrow keys until Esc; returns a summary line.
+
+    ``record``: a .gif (or animated .png) path, checked before the window opens; the frames
+    are written at Esc, and also when the loop ends otherwise (Ctrl-C: then the exception's
+    text says what was written).
+    """
+    record = check_record_path(record)
     session = _Session(world, seed, f"qavoid play - {world.layout.name}", 0, record, view_m, px_per_m)
     pg = session.pg
     keys = {pg.K_UP: Action.FORWARD, pg.K_DOWN: Action.REVERSE, pg.K_LEFT: Action.LEFT, pg.K_RIGHT: Action.RIGHT}
@@ -142,6 +193,11 @@ def play(world, seed=None, record=None, view_m=VIEW_M, px_per_m=PX_PER_M):
                 drive(held[-1])
                 next_step += STEP_S
             clock.tick(60)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_recorded(session)) from None
+    except BaseException:
+        _recorded(session)
+        raise
     finally:
         pg.display.quit()
 
@@ -229,6 +285,7 @@ def watch(agent, world, seed=None, record=None, speed=WATCH_SPEED, view_m=VIEW_M
     """
     if speed not in SPEEDS:
         raise ValueError(f"speed must be one of {SPEEDS} steps per second, got {speed!r}")
+    record = check_record_path(record)  # before the window: as play()
     session = _Session(world, seed, f"qavoid watch - {world.layout.name}", PANEL_W, record, view_m, px_per_m)
     pg = session.pg
     level, paused, next_step = SPEEDS.index(speed), False, 0.0
@@ -280,5 +337,10 @@ def watch(agent, world, seed=None, record=None, speed=WATCH_SPEED, view_m=VIEW_M
                 next_step = time.monotonic() + 1.0 / SPEEDS[level]
                 advance()
             clock.tick(120)
+    except KeyboardInterrupt:
+        raise KeyboardInterrupt(_recorded(session)) from None
+    except BaseException:
+        _recorded(session)
+        raise
     finally:
         pg.display.quit()

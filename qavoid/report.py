@@ -11,6 +11,8 @@ import os
 
 import numpy as np
 
+from qavoid.io import write_text
+
 #: The paper's Table 2 (section 3.3): (agent, sensors) -> counts and scores over 17,492 test steps.
 #: The MLP rows are "Hidden layer [256], Batch Size = 100". Note the paper's own accounting:
 #: for Q-learning TP + FP = 17,492 and FN comes on top; for the MLP rows the sums vary
@@ -391,6 +393,5 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files, 
             json.dumps(best["settings"]["agent"], indent=1, default=str), "```", ""]
     if stats["failed"]:
         out += ["## Failed runs", ""] + [f"- {f}" for f in stats["failed"]] + [""]
-    with open(path, "w") as f:
-        f.write("\n".join(out) + "\n")
+    write_text(path, "\n".join(out) + "\n")  # atomic: the old report or the whole new one
     return path

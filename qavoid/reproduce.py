@@ -536,23 +536,40 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, sched
     paths = {"report": os.path.join(out_dir, "report.md"), "fig4": os.path.join(out_dir, "fig4.png"),
              "gif": os.path.join(out_dir, "best_agent.gif"), "frames": os.path.join(out_dir, "frames"),
              "results": os.path.join(out_dir, "results.json")}
-    figures.fig4(results, config, paths["fig4"])
-    frame_files = figures.best_agent_animation(best, config, out_dir, paths["gif"], paths["frames"])
-    stats["total_s"] = time.perf_counter() - t0
-    checks = targets(rows, config)
-    drive = drive_checks(results, rows, config)
-    paths["drive_curves"] = os.path.join(out_dir, "drive_curves.png")
-    figures.drive_curves(results, config, paths["drive_curves"])
-    write_report(paths["report"], config, rows, results, best, stats, checks, frame_files, drive)
-    _write_json(paths["results"], {
-        "config": config.to_dict(), "paper_table2": {f"{a}_{s}": v for (a, s), v in PAPER_TABLE2.items()},
-        "summary": rows, "best": best["key"], "targets": [{"check": t, "passed": bool(p)} for t, p in checks],
-        "drive_checks": [{"check": t, "passed": bool(p)} for t, p in drive],
-        "stats": stats, "runs": results})
+    with output_lock(out_dir):  # several runs into one folder write their sets one after another
+        figures.fig4(results, config, paths["fig4"])
+        frame_files = figures.best_agent_animation(best, config, out_dir, paths["gif"], paths["frames"])
+        stats["total_s"] = time.perf_counter() - t0
+        checks = targets(rows, config)
+        drive = drive_checks(results, rows, config)
+        paths["drive_curves"] = os.path.join(out_dir, "drive_curves.png")
+        figures.drive_curves(results, config, paths["drive_curves"])
+        write_report(paths["report"], config, rows, results, best, stats, checks, frame_files, drive)
+        _write_json(paths["results"], {
+            "config": config.to_dict(), "paper_table2": {f"{a}_{s}": v for (a, s), v in PAPER_TABLE2.items()},
+            "summary": rows, "best": best["key"], "targets": [{"check": t, "passed": bool(p)} for t, p in checks],
+            "drive_checks": [{"check": t, "passed": bool(p)} for t, p in drive],
+            "stats": stats, "runs": results})
     log(f"[reproduce] wrote {out_dir}: report.md, fig4.png, best_agent.gif, "
         f"{len(frame_files)} PNG frames, results.json ({stats['cached']} of {stats['total']} runs "
         f"cached, {stats['trained']} trained, {len(stats['failed'])} failed, {stats['total_s']:.1f} s)")
     return {"paths": paths, "stats": stats, "rows": rows, "best": best, "targets": checks, "drive_checks": drive}
+
+
+#: The lock file in an output folder: held while a run writes its report, figures and frames.
+OUTPUT_LOCK = ".qavoid-output.lock"
+
+
+def output_lock(out_dir):
+    """An exclusive lock on ``out_dir`` for writing the outputs (:func:`qavoid.io.exclusive`).
+
+    Every file is written atomically anyway; the lock makes the set consistent: with several
+    runs into one ``--out``, report.md, the figures, the GIF and ``frames/`` all come from the
+    same run (the last to finish), never a mix.
+    """
+    from qavoid.io import exclusive
+
+    return exclusive(os.path.join(out_dir, OUTPUT_LOCK))
 
 
 def log_stderr(line):

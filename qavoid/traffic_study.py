@@ -24,7 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from qavoid.reproduce import RunSpec, _write_json, parse_world_options, run_finished
+from qavoid.io import write_text
+from qavoid.reproduce import RunSpec, _write_json, output_lock, parse_world_options, run_finished
 
 #: scores summarised per cell (keys of Report.to_dict)
 STUDY_SCORES = ("crashes_per_km", "vehicle_crashes", "pedestrian_crashes", "crashes", "distance_km",
@@ -205,7 +206,9 @@ def plot_study(rows, path):
         ax.legend(fontsize=8)
     axes[0][0].set_ylabel("test crashes per km")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    from qavoid.figures import save_figure
+
+    save_figure(fig, path)  # atomic
     plt.close(fig)
     return path
 
@@ -234,8 +237,7 @@ def write_study_report(path, config, rows, best, stats, frame_files):
     lines += [f"{stats['total']} runs: {stats['cached']} cached, {stats['trained']} trained, "
               f"{len(stats['failed'])} failed, {stats['wall_s']:.0f} s on {stats['jobs']} worker(s)."]
     lines += [f"- FAILED {f}" for f in stats["failed"]]
-    with open(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")  # atomic: the old report or the whole new one
     return path
 
 
@@ -257,12 +259,13 @@ def traffic_study(config=None, out_dir="qavoid-results", jobs=None, log=print, s
     paths = {name: os.path.join(out_dir, f) for name, f in (
         ("report", "traffic_report.md"), ("plot", "traffic_crashes.png"), ("gif", "traffic_agent.gif"),
         ("frames", "traffic_frames"), ("results", "traffic_results.json"))}
-    plot_study(rows, paths["plot"])
-    frame_files = figures.best_agent_animation(best, config, out_dir, paths["gif"], paths["frames"])
-    stats["total_s"] = time.perf_counter() - t0
-    write_study_report(paths["report"], config, rows, best, stats, frame_files)
-    _write_json(paths["results"], {"config": config.to_dict(), "summary": rows, "best": best["key"],
-                                   "stats": stats, "runs": results})
+    with output_lock(out_dir):  # several studies into one folder write their sets one after another
+        plot_study(rows, paths["plot"])
+        frame_files = figures.best_agent_animation(best, config, out_dir, paths["gif"], paths["frames"])
+        stats["total_s"] = time.perf_counter() - t0
+        write_study_report(paths["report"], config, rows, best, stats, frame_files)
+        _write_json(paths["results"], {"config": config.to_dict(), "summary": rows, "best": best["key"],
+                                       "stats": stats, "runs": results})
     log(f"[traffic] wrote {out_dir}: traffic_report.md, traffic_crashes.png, traffic_agent.gif, "
         f"{len(frame_files)} PNG frames, traffic_results.json ({stats['cached']} of {stats['total']} runs "
         f"cached, {stats['total_s']:.1f} s)")

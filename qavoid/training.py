@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qavoid import checks
-from qavoid.io import load_npz, save_npz, split_state
+from qavoid.io import check_writable, load_npz, save_npz, split_state
 from qavoid.world import CRASH_BORDER, CRASH_OBSTACLE, CRASH_PEDESTRIAN, CRASH_VEHICLE, COLLISION_NAMES, Action
 
 
@@ -158,6 +158,8 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         raise ValueError(f"iterations must be a multiple of the BatchWorld's n_cars={n_cars}, got {iterations}")
     if checkpoint_every and not checkpoint_path:
         raise ValueError("checkpoint_every needs a checkpoint_path to write to")
+    if checkpoint_path:
+        check_writable("checkpoint_path", checkpoint_path)  # now, not after the whole run
     if checkpoint_every and checkpoint_every % n_cars:
         raise ValueError(f"checkpoint_every must be a multiple of n_cars={n_cars}, got {checkpoint_every}")
     if progress is None:
