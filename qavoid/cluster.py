@@ -18,9 +18,15 @@ thread holds only the run it executes (worker-saturation 1.0 for the sweep), so 
 death counts against that run alone. On Ctrl-C the submitted runs are cancelled.
 """
 import os
+import socket
+import sys
 import tempfile
+import time
 
 CONNECT_TIMEOUT_S = 30   # waiting longer for a scheduler that does not answer helps nobody
+#: The most a first check of a scheduler's address waits (connection and greeting): a Dask
+#: scheduler greets within milliseconds, even across a continent.
+PROBE_TIMEOUT_S = 5.0
 ALLOWED_FAILURES = 1     # worker deaths a run survives: tried once more elsewhere, then failed
 # Runs a worker holds per thread. Dask counts a worker's death against every run it holds,
 # started or not, and its default (1.1) lets a one-thread worker hold a second, waiting run:
@@ -45,7 +51,71 @@ def parse_scheduler(scheduler):
         return "local", int(n)
     if text == "local":
         raise ValueError(f"scheduler 'local' needs a number of workers, e.g. local:2, got {scheduler!r}")
+    scheme, sep, rest = text.rpartition("://")
+    if sep and scheme != "tcp":
+        raise ValueError(f"scheduler {scheduler!r}: the {scheme}:// scheme is not supported; give tcp://HOST:PORT "
+                         f"(or HOST:PORT), e.g. through an SSH tunnel for a TLS scheduler, or local:N")
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"scheduler {scheduler!r} must be tcp://HOST:PORT (or HOST:PORT) with a port in "
+                         f"1..65535, e.g. tcp://head:8786, or local:N")
     return "address", text
+
+
+def check_scheduler(scheduler, timeout_s=None):
+    """Refuse, within ``timeout_s`` (default :data:`PROBE_TIMEOUT_S`), an address where no Dask scheduler answers.
+
+    ``local:N`` passes as it is. For an address, a TCP connection is opened and the first
+    message read: a Dask scheduler greets every new connection with its handshake (a
+    length-prefixed msgpack message naming its ``compression`` and ``pickle-protocol``), so a
+    dead address, a closed port, or a port that accepts but is something else (silent, or
+    answering with other bytes) is an ``OSError`` of one line naming the address and what
+    was tried, before any work starts, instead of a wait of minutes inside Dask.
+    """
+    kind, target = parse_scheduler(scheduler)
+    if kind == "local":
+        return
+    timeout_s = PROBE_TIMEOUT_S if timeout_s is None else timeout_s
+    host, port = target.rpartition("://")[2].rsplit(":", 1)
+    host = host.strip("[]")  # an IPv6 literal, [::1]
+    deadline = time.monotonic() + timeout_s
+    what = f"scheduler {target!r}"
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s) as sock:
+            header = _read_exactly(sock, 8, deadline)
+            size = int.from_bytes(header, sys.byteorder)  # Dask frames: a native uint64 byte count first
+            if not 0 < size <= 1 << 20:
+                raise _NotDask(f"its first bytes {header!r} are not a Dask message")
+            greeting = _read_exactly(sock, min(size, 4096), deadline)
+            if b"pickle-protocol" not in greeting and b"compression" not in greeting:
+                raise _NotDask("its first message is not a Dask handshake")
+    except _NotDask as exc:
+        raise OSError(f"{what}: the port accepts connections but it is not a Dask scheduler ({exc})") from None
+    except socket.timeout:
+        raise OSError(f"{what}: no Dask scheduler answered within {timeout_s:g} s (tried a TCP connection and "
+                      f"waited for the scheduler's greeting; is it a Dask scheduler's port?)") from None
+    except OSError as exc:
+        raise OSError(f"{what}: no Dask scheduler there ({type(exc).__name__}: {exc.strerror or exc}); "
+                      f"is it running, and is the address right?") from None
+
+
+class _NotDask(Exception):
+    """The peer answered, but not as a Dask scheduler does."""
+
+
+def _read_exactly(sock, n, deadline):
+    """``n`` bytes from ``sock`` before ``deadline`` (``socket.timeout`` after it, ``_NotDask`` if it hangs up)."""
+    data = b""
+    while len(data) < n:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise socket.timeout()
+        sock.settimeout(remaining)
+        chunk = sock.recv(n - len(data))
+        if not chunk:
+            raise _NotDask(f"it closed the connection after {len(data)} byte(s)")
+        data += chunk
+    return data
 
 
 def train_on_worker(spec):
