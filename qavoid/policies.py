@@ -52,6 +52,8 @@ class _SensorPolicy:
         if obs.shape != (self.obs_dim,):
             raise ValueError(f"obs must have shape ({self.obs_dim},) for this policy's "
                              f"{self.obs_dim} sensors, got shape {obs.shape}")
+        if not np.isfinite(obs).all():  # NaN compares False with every threshold: it would read as "far"
+            raise ValueError(f"obs must hold finite readings, got {obs.tolist()}")
         return int(self.decide(obs * self.max_range))
 
     def act_batch(self, obs, explore=False):
@@ -76,10 +78,12 @@ class Reflex(_SensorPolicy):
 
     def __init__(self, sensor_angles, max_range=30.0, reverse_m=3.0):
         super().__init__(sensor_angles, max_range)
-        if np.all(self.sensor_angles > 0) or np.all(self.sensor_angles < 0):
-            raise ValueError("Reflex needs sensors on both sides of the heading, "
+        if not (np.any(self.sensor_angles > 0) and np.any(self.sensor_angles < 0)):
+            # with no sensor on one side, its mean reading is NaN and every comparison False:
+            # the policy would turn RIGHT whatever it read
+            raise ValueError("Reflex needs at least one sensor on each side of the heading (angles > 0 and < 0), "
                              f"got angles {np.degrees(self.sensor_angles).round(1).tolist()} deg")
-        self.reverse_m = float(reverse_m)
+        self.reverse_m = checks.number("reverse_m", reverse_m, 0.0, self.max_range)
 
     def decide(self, d):
         ahead = self._reading(d, 0.0)
@@ -109,8 +113,8 @@ class LaneKeeper(_SensorPolicy):
 
     def __init__(self, sensor_angles, max_range=30.0, reverse_m=1.5, turn_m=8.0):
         super().__init__(sensor_angles, max_range)
-        self.reverse_m = float(reverse_m)
-        self.turn_m = float(turn_m)
+        self.reverse_m = checks.number("reverse_m", reverse_m, 0.0, self.max_range)
+        self.turn_m = checks.number("turn_m", turn_m, self.reverse_m, self.max_range)  # turn before reversing
         a = np.abs(self.sensor_angles)
         side = a >= math.radians(50) if np.any(a >= math.radians(50)) else a >= math.radians(40)
         self._side = side
@@ -158,8 +162,13 @@ class Rocking(_SensorPolicy):
         return action
 
     def act_batch(self, obs, explore=False):
-        """The same action for every car: all cars rock in step."""
-        obs = np.asarray(obs)
+        """The same action for every car: all cars rock in step. An empty batch gets no actions
+        (and the sequence does not advance)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_dim:
+            raise ValueError(f"obs must have shape (N, {self.obs_dim}), got shape {obs.shape}")
+        if len(obs) == 0:
+            return np.zeros(0, dtype=np.int64)
         return np.full(len(obs), self.act(obs[0]), dtype=np.int64)
 
 
