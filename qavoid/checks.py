@@ -211,7 +211,7 @@ def flags(name, value, shape=None):
     if x.dtype.kind != "b" and x.size:
         bad = np.flatnonzero((x != 0) & (x != 1))
         if bad.size:
-            raise ValueError(f"{name} must hold only 0 and 1 (True / False), got {x.ravel()[bad[0]]!r} "
+            raise ValueError(f"{name} must hold only 0 and 1 (True / False), got {x.ravel()[bad[0]].item()!r} "
                              f"at flat index {bad[0]}")
     return x.astype(bool)
 
@@ -242,7 +242,7 @@ def stored_numbers(name, value, dtype, shape=None, low=None):
             raise ValueError(f"{name} must fit in {dtype} (|x| <= {float(np.finfo(dtype).max):.3g}), "
                              f"got a value of magnitude {biggest:.3g}")
     if low is not None and x.size and x.min() < low:
-        raise ValueError(f"{name} must be >= {low}, got {x.min()!r} at flat index {int(np.argmin(x))}")
+        raise ValueError(f"{name} must be >= {low}, got {x.min().item()!r} at flat index {int(np.argmin(x))}")
     return x
 
 
