@@ -1,0 +1,133 @@
+"""A scheduler address that does not answer as Dask fails in one line, in seconds, before any work.
+
+Loopback only: a port nobody listens on, a socket that accepts and says nothing, one that
+answers with other bytes, one that hangs up; schemes qavoid does not speak. Each must fail
+within 10 s, before ``run_grid`` reads or creates the cache. A real Dask scheduler (a
+LocalCluster on 127.0.0.1 with no workers) passes the same check.
+"""
+import socket
+import threading
+import time
+
+import pytest
+
+from qavoid import cluster
+from qavoid import reproduce as rp
+
+CONFIG = rp.ReproduceConfig(iterations=200, seeds=1, sensors=(3,), batch_sizes=(40,), buffer_sizes=(10_000,),
+                            table2_batch_size=40, table2_buffer_size=10_000, eval_steps=50, gif_steps=5,
+                            drive_study=False, curve_points=0)
+LIMIT_S = 10.0
+
+
+class Server:
+    """A loopback TCP server whose every connection gets ``answer(conn)``; closed (and joined) on exit."""
+
+    def __init__(self, answer):
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(8)
+        self.sock.settimeout(0.2)
+        self.address = f"tcp://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.answer, self.stop, self.conns = answer, threading.Event(), []
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+
+    def _serve(self):
+        while not self.stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                continue
+            self.conns.append(conn)
+            self.answer(conn)
+
+    def __enter__(self):
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        self.thread.join(timeout=5)
+        for conn in self.conns:
+            conn.close()
+        self.sock.close()
+
+
+def silent(conn):
+    pass  # accepts, says nothing, keeps the connection open
+
+
+def http(conn):
+    conn.sendall(b"HTTP/1.1 400 Bad Request\r\n\r\n")
+
+
+def hangs_up(conn):
+    conn.close()
+
+
+def quiet(line):
+    pass
+
+
+def refused_quickly(tmp_path, scheduler, error=OSError):
+    """run_grid with ``scheduler``: the error, its one line, and proof that it came in time and before the cache."""
+    t0 = time.monotonic()
+    with pytest.raises(error) as info:
+        rp.run_grid(CONFIG, str(tmp_path), scheduler=scheduler, log=quiet)
+    elapsed = time.monotonic() - t0
+    message = str(info.value)
+    assert elapsed < LIMIT_S, f"{elapsed:.1f} s"
+    assert "\n" not in message and scheduler.strip() in message
+    assert not (tmp_path / "runs").exists()  # before any work: the cache was not even created
+    return message
+
+
+@pytest.mark.parametrize("answer,says", [(silent, "no Dask scheduler answered within 5 s"),
+                                         (http, "it is not a Dask scheduler"),
+                                         (hangs_up, "it is not a Dask scheduler")])
+def test_a_port_that_accepts_but_is_not_dask_fails_in_seconds_naming_what_was_tried(tmp_path, answer, says):
+    with Server(answer) as server:
+        message = refused_quickly(tmp_path, server.address)
+    assert says in message
+
+
+def test_a_dead_address_fails_at_once_naming_it(tmp_path):
+    with socket.socket() as s:  # bound and never listening: connections are refused
+        s.bind(("127.0.0.1", 0))
+        address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
+        message = refused_quickly(tmp_path, address)
+    assert "no Dask scheduler there (ConnectionRefusedError" in message
+
+
+@pytest.mark.parametrize("address", ["tls://127.0.0.1:8786", "ucx://127.0.0.1:8786", "inproc://127.0.0.1/1/2",
+                                     "ws://127.0.0.1:8786"])
+def test_schemes_qavoid_does_not_speak_are_refused_in_one_line(tmp_path, address):
+    message = refused_quickly(tmp_path, address, ValueError)
+    assert "scheme is not supported; give tcp://HOST:PORT" in message
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1", "tcp://:8786", "127.0.0.1:99999", "head:port"])
+def test_an_address_without_a_valid_port_is_refused_in_one_line(tmp_path, address):
+    message = refused_quickly(tmp_path, address, ValueError)
+    assert "must be tcp://HOST:PORT (or HOST:PORT) with a port in 1..65535" in message
+
+
+def test_the_cli_reports_a_silent_scheduler_in_one_line_within_seconds(tmp_path, capsys):
+    from qavoid.cli import main
+
+    with Server(silent) as server:
+        t0 = time.monotonic()
+        status = main(["reproduce", "--quick", "--scheduler", server.address, "--out", str(tmp_path)])
+        elapsed = time.monotonic() - t0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 1 and elapsed < LIMIT_S
+    assert len(err) == 1 and err[0].startswith(f"qavoid reproduce: error: scheduler {server.address!r}: "), err
+
+
+def test_a_real_dask_scheduler_passes_the_check():
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None) as local:
+        t0 = time.monotonic()
+        cluster.check_scheduler(local.scheduler_address)
+        cluster.check_scheduler(local.scheduler_address.removeprefix("tcp://"))  # HOST:PORT is tcp too
+        assert time.monotonic() - t0 < 2.0
