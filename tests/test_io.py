@@ -138,3 +138,65 @@ def test_require_array_names_the_array_and_both_shapes(tmp_path):
     with pytest.raises(ValueError, match="no array 'b1'"):
         require_array(arrays, "b1", (256,), tmp_path / "m.npz")
     assert require_array(arrays, "W1", (7, 128), "m.npz", dtype=np.float32).dtype == np.float32
+
+
+# ---- atomic outputs beside the model files ------------------------------------------------
+def test_write_text_replaces_a_file_whole_and_keeps_its_permissions(tmp_path):
+    from qavoid.io import write_text
+
+    path = tmp_path / "report.md"
+    path.write_text("old")
+    os.chmod(path, 0o640)
+    write_text(path, "new ✓\n")
+    assert path.read_text(encoding="utf-8") == "new ✓\n" and os.stat(path).st_mode & 0o777 == 0o640
+    assert os.listdir(tmp_path) == ["report.md"]
+
+
+def test_an_atomic_directory_that_fails_leaves_the_old_folder_untouched(tmp_path):
+    from qavoid.io import atomic_directory
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "frame_0000.png").write_bytes(b"old")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_directory(frames) as tmp:
+            open(os.path.join(tmp, "frame_0000.png"), "wb").write(b"half")
+            raise KeyboardInterrupt
+    assert os.listdir(tmp_path) == ["frames"] and (frames / "frame_0000.png").read_bytes() == b"old"
+    with atomic_directory(frames) as tmp:
+        open(os.path.join(tmp, "frame_0001.png"), "wb").write(b"new")
+    assert os.listdir(frames) == ["frame_0001.png"] and os.listdir(tmp_path) == ["frames"]
+
+
+@pytest.mark.parametrize("path,says", [("missing/ck.npz", "does not exist (create it first)"),
+                                       (".", "is a directory"), ("", "is a directory")])
+def test_check_writable_refuses_paths_a_long_run_could_not_write_at_its_end(tmp_path, monkeypatch, path, says):
+    from qavoid.io import check_writable
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=r"checkpoint_path '") as info:
+        check_writable("checkpoint_path", path)
+    assert says in str(info.value)
+    with pytest.raises(TypeError, match=r"checkpoint_path must be a file path"):
+        check_writable("checkpoint_path", 3)
+    assert check_writable("checkpoint_path", "ck.npz") == "ck.npz"
+
+
+def test_exclusive_makes_a_second_holder_wait_for_the_first(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    from qavoid.io import exclusive
+
+    lock = tmp_path / "out.lock"
+    code = ("import sys, time\nfrom qavoid.io import exclusive\n"
+            "with exclusive(sys.argv[1]):\n    print(time.monotonic(), flush=True)\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with exclusive(lock):
+        child = subprocess.Popen([sys.executable, "-c", code, str(lock)], stdout=subprocess.PIPE, text=True,
+                                 env={**os.environ, "PYTHONPATH": root})
+        time.sleep(1.0)
+        released = time.monotonic()
+    got = float(child.communicate(timeout=60)[0])
+    assert got >= released  # it held the lock only after this process let go
