@@ -167,33 +167,35 @@ def small_mlpq(seed=0, **kw):
     return MLPQ(3, 4, hidden=(8,), batch_size=4, buffer_size=50, learning_starts=4, seed=seed, **kw)
 
 
-def used_mlpq(**kw):
-    agent = small_mlpq(**kw)
-    for t in transitions(np.random.default_rng(1), 30, 3):
+# Each maker gives an object that has been used; ``variant`` changes what it went through, so
+# that a load of variant 1's state into variant 0 changes every entry: a half-done load shows.
+def used_mlpq(variant=0):
+    agent = small_mlpq(seed=variant)
+    for t in transitions(np.random.default_rng(1 + variant), 30 + variant, 3):
         agent.observe(*t)
     return agent
 
 
-def used_buffer():
-    buf = ReplayBuffer(20, 3, seed=0)
-    for t in transitions(np.random.default_rng(2), 25, 3):
+def used_buffer(variant=0):
+    buf = ReplayBuffer(20, 3, seed=variant)
+    for t in transitions(np.random.default_rng(2 + variant), 25 + variant, 3):
         buf.add(*t)
     return buf
 
 
-def used_qtable():
+def used_qtable(variant=0):
     agent = QTable.for_world(type("W", (), {"sensor_angles": np.zeros(3), "max_range": 30.0, "n_actions": 4})(),
-                             seed=0)
-    for t in transitions(np.random.default_rng(3), 40, 3):
+                             seed=variant)
+    for t in transitions(np.random.default_rng(3 + variant), 40 + variant, 3):
         agent.observe(*t)
     return agent
 
 
-def used_adam():
+def used_adam(variant=0):
     params = [np.ones((2, 2), np.float32), np.ones(2, np.float32)]
     opt = OPTIMIZERS["adam"](params, lr=0.1)
-    for _ in range(3):
-        opt.step([np.full((2, 2), 0.5, np.float32), np.full(2, -0.5, np.float32)])
+    for _ in range(3 + variant):
+        opt.step([np.full((2, 2), 0.5, np.float32), np.full(2, -0.5 - variant, np.float32)])
     return opt
 
 
@@ -280,18 +282,20 @@ CASES = [(kind, i) for kind, (_, corruptions) in REFUSED.items() for i in range(
 @pytest.mark.parametrize("kind,index", CASES, ids=[f"{k}-{i}" for k, i in CASES])
 def test_a_refused_load_raises_and_leaves_the_object_exactly_as_it_was(kind, index):
     make, corruptions = REFUSED[kind]
-    obj = make()
+    obj, other = make(0), make(1)
     before = obj.state_dict()
-    bad = corruptions[index](obj.state_dict())
+    good = other.state_dict()
+    obj.load_state_dict(good)             # another object's state loads...
+    obj.load_state_dict(before)           # ...and this one's back again
+    bad = corruptions[index](good)        # the other's state, one entry wrong: a half-done load would show
     with pytest.raises((ValueError, TypeError)) as info:
         obj.load_state_dict(bad)
     assert_same_state(before, obj.state_dict())
     # one line that names the key it refused
     message = str(info.value)
     assert "\n" not in message
-    changed = sorted(set(bad) ^ set(before) | {k for k in set(bad) & set(before)
-                                               if not _same(bad[k], before[k])})
-    assert any(k.split(".", 1)[-1] in message or k in message for k in changed), (changed, message)
+    wrong = sorted(set(bad) ^ set(good) | {k for k in set(bad) & set(good) if not _same(bad[k], good[k])})
+    assert any(k.split(".", 1)[-1] in message or k in message for k in wrong), (wrong, message)
 
 
 def _same(a, b):
