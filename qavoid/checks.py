@@ -144,12 +144,14 @@ def _all_finite(x, stored=None):
     of squares up to that type's largest value squared proves every entry fits in it.
     """
     flat = x.reshape(-1)
-    total = float(flat.dot(flat))
     if stored is not None:
         largest = float(np.finfo(stored).max)
+        with np.errstate(over="ignore", invalid="ignore"):  # 1e300 squared: refused below, not warned about
+            total = float(flat.dot(flat))
         if total <= largest * largest:  # (3.4e38)^2 = 1.2e77: still a float64
             return True
         return bool(np.isfinite(flat).all()) and float(np.abs(flat).max()) <= largest
+    total = float(flat.dot(flat))
     return math.isfinite(total) or bool(np.isfinite(flat).all())
 
 
