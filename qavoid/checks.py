@@ -117,7 +117,7 @@ def observation(name, value, obs_dim, batch=False, dtype=None):
     if x.dtype.kind == "f":
         narrower = dtype is not None and np.dtype(dtype).itemsize < x.dtype.itemsize
         if not _all_finite(x, np.dtype(dtype) if narrower else None):
-            if not _all_finite(x):
+            if not np.isfinite(x).all():  # the rare path: no shortcut (its squares could overflow)
                 raise ValueError(f"{name} must be finite, got {_first_bad(x)} in {name}")
             stored_numbers(name, x, dtype)  # finite, but not in the narrower type: says so
     return x
