@@ -1,6 +1,6 @@
 """Bad data is refused at the call that receives it, naming the argument, the value and what is accepted.
 
-Each test is one finding of a hostile-user pass (issue 11, finding 2): before, the value was
+Each test is one case a hostile user tried: without the check, the value was
 accepted and failed ~1,000 calls later, or silently became something else.
 """
 import numpy as np

@@ -86,7 +86,7 @@ def test_a_writer_killed_at_random_moments_always_leaves_a_whole_gif_and_a_whole
         proc = subprocess.Popen([sys.executable, "-c", WRITER, str(gif), str(folder), "20"], env=ENV,
                                 stdout=subprocess.PIPE, text=True)
         try:
-            assert proc.stdout.readline().strip() == "wrote"  # one whole round: both exist from now on
+            assert proc.stdout.readline().strip() == "wrote"  # one whole pass: both exist from now on
             time.sleep(rng.uniform(0.0, 1.0))  # then killed inside some later write
         finally:
             proc.send_signal(signal.SIGKILL)

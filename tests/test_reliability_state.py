@@ -72,7 +72,7 @@ def test_a_replay_buffer_loads_its_own_state_at_any_fill_and_then_samples_the_sa
             a, b = buf.sample(7), fresh.sample(7)
             for x, y in zip(a, b):
                 np.testing.assert_array_equal(x, y)
-            buf.load_state_dict(original)  # back to before the draw, for the next round
+            buf.load_state_dict(original)  # back to before the draw, for the next state
 
 
 @FAST
