@@ -25,8 +25,10 @@ import time
 
 CONNECT_TIMEOUT_S = 30   # waiting longer for a scheduler that does not answer helps nobody
 #: The most a first check of a scheduler's address waits (connection and greeting): a Dask
-#: scheduler greets within milliseconds, even across a continent.
-PROBE_TIMEOUT_S = 5.0
+#: scheduler greets within milliseconds, even across a continent, and one started a moment
+#: before listens within a second or two (its connection is tried again while refused).
+PROBE_TIMEOUT_S = 8.0
+_RETRY_S = 0.25  # between connection attempts refused by a scheduler still starting
 ALLOWED_FAILURES = 1     # worker deaths a run survives: tried once more elsewhere, then failed
 # Runs a worker holds per thread. Dask counts a worker's death against every run it holds,
 # started or not, and its default (1.1) lets a one-thread worker hold a second, waiting run:
@@ -68,9 +70,10 @@ def check_scheduler(scheduler, timeout_s=None):
     ``local:N`` passes as it is. For an address, a TCP connection is opened and the first
     message read: a Dask scheduler greets every new connection with its handshake (a
     length-prefixed msgpack message naming its ``compression`` and ``pickle-protocol``), so a
-    dead address, a closed port, or a port that accepts but is something else (silent, or
-    answering with other bytes) is an ``OSError`` of one line naming the address and what
-    was tried, before any work starts, instead of a wait of minutes inside Dask.
+    dead address, a closed port (refused until the deadline, in case the scheduler is still
+    starting), or a port that accepts but is something else (silent, or answering with other
+    bytes) is an ``OSError`` of one line naming the address and what was tried, before any
+    work starts, instead of a wait of minutes inside Dask.
     """
     kind, target = parse_scheduler(scheduler)
     if kind == "local":
@@ -81,7 +84,7 @@ def check_scheduler(scheduler, timeout_s=None):
     deadline = time.monotonic() + timeout_s
     what = f"scheduler {target!r}"
     try:
-        with socket.create_connection((host, int(port)), timeout=timeout_s) as sock:
+        with _connect(host, int(port), deadline) as sock:
             header = _read_exactly(sock, 8, deadline)
             size = int.from_bytes(header, sys.byteorder)  # Dask frames: a native uint64 byte count first
             if not 0 < size <= 1 << 20:
@@ -95,8 +98,28 @@ def check_scheduler(scheduler, timeout_s=None):
         raise OSError(f"{what}: no Dask scheduler answered within {timeout_s:g} s (tried a TCP connection and "
                       f"waited for the scheduler's greeting; is it a Dask scheduler's port?)") from None
     except OSError as exc:
-        raise OSError(f"{what}: no Dask scheduler there ({type(exc).__name__}: {exc.strerror or exc}); "
+        refused = " for " + f"{timeout_s:g} s" if isinstance(exc, ConnectionRefusedError) else ""
+        raise OSError(f"{what}: no Dask scheduler there ({type(exc).__name__}{refused}: {exc.strerror or exc}); "
                       f"is it running, and is the address right?") from None
+
+
+def _connect(host, port, deadline):
+    """A TCP connection to ``host:port``, tried again while it is refused until ``deadline``.
+
+    A scheduler started a moment ago (``dask scheduler & qavoid reproduce --scheduler ...``)
+    listens within a second or two; an address where none will come is refused until the
+    deadline, then reported.
+    """
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise socket.timeout()
+        try:
+            return socket.create_connection((host, port), timeout=remaining)
+        except ConnectionRefusedError:
+            if deadline - time.monotonic() <= _RETRY_S:
+                raise
+            time.sleep(_RETRY_S)
 
 
 class _NotDask(Exception):

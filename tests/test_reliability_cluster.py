@@ -6,6 +6,7 @@ within 10 s, before ``run_grid`` reads or creates the cache. A real Dask schedul
 LocalCluster on 127.0.0.1 with no workers) passes the same check.
 """
 import socket
+import sys
 import threading
 import time
 
@@ -23,10 +24,10 @@ LIMIT_S = 10.0
 class Server:
     """A loopback TCP server whose every connection gets ``answer(conn)``; closed (and joined) on exit."""
 
-    def __init__(self, answer):
+    def __init__(self, answer, port=0):
         self.sock = socket.socket()
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen(8)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(("127.0.0.1", port))
         self.sock.settimeout(0.2)
         self.address = f"tcp://127.0.0.1:{self.sock.getsockname()[1]}"
         self.answer, self.stop, self.conns = answer, threading.Event(), []
@@ -42,6 +43,7 @@ class Server:
             self.answer(conn)
 
     def __enter__(self):
+        self.sock.listen(8)  # only now are connections accepted (before: refused)
         self.thread.start()
         return self
 
@@ -82,7 +84,7 @@ def refused_quickly(tmp_path, scheduler, error=OSError):
     return message
 
 
-@pytest.mark.parametrize("answer,says", [(silent, "no Dask scheduler answered within 5 s"),
+@pytest.mark.parametrize("answer,says", [(silent, f"no Dask scheduler answered within {cluster.PROBE_TIMEOUT_S:g} s"),
                                          (http, "it is not a Dask scheduler"),
                                          (hangs_up, "it is not a Dask scheduler")])
 def test_a_port_that_accepts_but_is_not_dask_fails_in_seconds_naming_what_was_tried(tmp_path, answer, says):
@@ -91,12 +93,34 @@ def test_a_port_that_accepts_but_is_not_dask_fails_in_seconds_naming_what_was_tr
     assert says in message
 
 
-def test_a_dead_address_fails_at_once_naming_it(tmp_path):
+def test_a_dead_address_fails_within_seconds_naming_it(tmp_path):
     with socket.socket() as s:  # bound and never listening: connections are refused
         s.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
         message = refused_quickly(tmp_path, address)
-    assert "no Dask scheduler there (ConnectionRefusedError" in message
+    assert f"no Dask scheduler there (ConnectionRefusedError for {cluster.PROBE_TIMEOUT_S:g} s" in message
+
+
+def greets_like_dask(conn):
+    """The first message a Dask scheduler sends: a native uint64 byte count, then msgpack naming its options."""
+    payload = b"\x83\xabcompression\xc0\xafpickle-protocol\x05\xa6python\x93\x03\x0b\x00"
+    conn.sendall(len(payload).to_bytes(8, sys.byteorder) + payload)
+
+
+def test_a_scheduler_that_starts_listening_a_moment_after_the_check_is_found():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    late = Server(greets_like_dask, port=port)
+    timer = threading.Timer(1.0, late.__enter__)  # listens 1 s after the check began
+    timer.start()
+    try:
+        t0 = time.monotonic()
+        cluster.check_scheduler(f"127.0.0.1:{port}")
+        assert 0.9 < time.monotonic() - t0 < LIMIT_S
+    finally:
+        timer.join()
+        late.__exit__()
 
 
 @pytest.mark.parametrize("address", ["tls://127.0.0.1:8786", "ucx://127.0.0.1:8786", "inproc://127.0.0.1/1/2",
