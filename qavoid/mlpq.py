@@ -27,6 +27,7 @@ from qavoid import checks
 from qavoid.io import load_npz, save_npz, split_state
 from qavoid.mlp import LOSSES, MLP
 from qavoid.optim import OPTIMIZERS, clip_grad_norm
+from qavoid.replay import STATE_KEYS as REPLAY_STATE_KEYS
 from qavoid.replay import ReplayBuffer
 
 TARGET_UPDATES = ("hard", "polyak", "none")
@@ -332,8 +333,8 @@ class MLPQ:
         """
         nets = [("online", self.online)] + ([("target", self.target)] if self.target is not self.online else [])
         weight_keys = [f"{prefix}.{i}" for prefix, net in nets for i in range(len(net.params))]
-        optim_keys = [f"optim.{k}" for k in self.optimiser.state_dict()]
-        replay_keys = [f"replay.{k}" for k in self.replay.state_dict()]
+        optim_keys = [f"optim.{k}" for k in self.optimiser.state_keys()]
+        replay_keys = [f"replay.{k}" for k in REPLAY_STATE_KEYS]
         checks.state_keys("MLPQ state", state, ["steps", "updates", "rng"] + weight_keys + optim_keys,
                           optional=replay_keys, exact=True)
         values = {"weights": {}}

@@ -64,6 +64,10 @@ class Optimizer:
                 out[f"{name}.{i}"] = a.copy()
         return out
 
+    def state_keys(self):
+        """The keys of :meth:`state_dict`, sorted: ``"t"`` and ``"<slot>.<i>"`` (no arrays copied)."""
+        return sorted(["t"] + [f"{name}.{i}" for name, arrays in self.state.items() for i in range(len(arrays))])
+
     def check_state(self, state):
         """The checked values of a :meth:`state_dict` for this optimiser; raises before anything changes.
 
@@ -72,8 +76,7 @@ class Optimizer:
         1e40), and ``>= 0`` where the rule keeps a mean of squares (Adam's ``v``, RMSprop's
         ``s``: a negative one would make ``sqrt`` NaN); ``t`` an integer >= 0.
         """
-        expected = set(self.state_dict())
-        checks.state_keys(f"{type(self).__name__} state", state, sorted(expected), exact=True)
+        checks.state_keys(f"{type(self).__name__} state", state, self.state_keys(), exact=True)
         values = {}
         for name, arrays in self.state.items():
             for i, a in enumerate(arrays):

@@ -357,12 +357,14 @@ class QTable:
         """
         checks.state_keys("QTable state", state, ("q", "visits", "steps", "rng"), exact=True)
         q = checks.stored_numbers("state['q']", state["q"], self.q.dtype, self.q.shape)
-        visits = checks.integers("state['visits']", state["visits"], self.visits.shape, 0, MAX_STATES)
         steps = state["steps"]
-        steps = checks.integer("state['steps']", steps[()] if isinstance(steps, np.ndarray) else steps, 0)
-        if steps != int(visits.sum(dtype=object)):
+        steps = checks.integer("state['steps']", steps[()] if isinstance(steps, np.ndarray) else steps, 0, MAX_STATES)
+        visits = checks.integers("state['visits']", state["visits"], self.visits.shape, 0, steps)
+        # each entry is at most steps: an int64 sum is exact unless steps * n_states could pass 2**63
+        total = int(visits.sum()) if steps * visits.size < 2**62 else int(visits.sum(dtype=object))
+        if steps != total:
             raise ValueError(f"state['steps'] must equal the sum of state['visits'] (every update visits one "
-                             f"state), got steps={steps} and visits summing to {int(visits.sum(dtype=object))}")
+                             f"state), got steps={steps} and visits summing to {total}")
         rng = checks.generator_state("state['rng']", state["rng"], self.rng.bit_generator)
         return {"q": q, "visits": visits, "steps": steps, "rng": rng}
 

@@ -23,6 +23,8 @@ import numpy as np
 from qavoid import checks
 
 _FIELDS = ("obs", "action", "reward", "next_obs", "terminated")
+#: The keys of ReplayBuffer.state_dict(): the five arrays, the ring's position and the sampler's state.
+STATE_KEYS = _FIELDS + ("ptr", "size", "rng")
 
 
 class Batch(NamedTuple):
@@ -180,7 +182,7 @@ class ReplayBuffer:
         the buffer's own, or any integer >= 0), ``terminated`` other than 0 / 1, a ring position
         that does not follow from the size, and a generator state the sampler cannot take.
         """
-        checks.state_keys("ReplayBuffer state", state, _FIELDS + ("ptr", "size", "rng"), exact=True)
+        checks.state_keys("ReplayBuffer state", state, STATE_KEYS, exact=True)
         size = checks.integer("state['size']", _scalar(state["size"]), 0, self.capacity)
         ptr = checks.integer("state['ptr']", _scalar(state["ptr"]), 0, self.capacity - 1)
         if size < self.capacity and ptr != size % self.capacity:
