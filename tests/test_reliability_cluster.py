@@ -84,21 +84,24 @@ def refused_quickly(tmp_path, scheduler, error=OSError):
     return message
 
 
-@pytest.mark.parametrize("answer,says", [(silent, f"no Dask scheduler answered within {cluster.PROBE_TIMEOUT_S:g} s"),
+@pytest.mark.parametrize("answer,says", [(silent, "no Dask scheduler answered within 2 s"),
                                          (http, "it is not a Dask scheduler"),
                                          (hangs_up, "it is not a Dask scheduler")])
-def test_a_port_that_accepts_but_is_not_dask_fails_in_seconds_naming_what_was_tried(tmp_path, answer, says):
+def test_a_port_that_accepts_but_is_not_dask_fails_in_seconds_naming_what_was_tried(tmp_path, answer, says,
+                                                                                   monkeypatch):
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 2.0)  # the CLI test below waits the real bound
     with Server(answer) as server:
         message = refused_quickly(tmp_path, server.address)
     assert says in message
 
 
-def test_a_dead_address_fails_within_seconds_naming_it(tmp_path):
+def test_a_dead_address_fails_within_seconds_naming_it(tmp_path, monkeypatch):
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 2.0)
     with socket.socket() as s:  # bound and never listening: connections are refused
         s.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
         message = refused_quickly(tmp_path, address)
-    assert f"no Dask scheduler there (ConnectionRefusedError for {cluster.PROBE_TIMEOUT_S:g} s" in message
+    assert "no Dask scheduler there (ConnectionRefusedError for 2 s" in message
 
 
 def greets_like_dask(conn):
