@@ -153,7 +153,9 @@ def test_the_cli_reports_a_silent_scheduler_in_one_line_within_seconds(tmp_path,
 
 def test_a_real_dask_scheduler_passes_the_check():
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None) as local:
+    # the scheduler serves HTTP even without a dashboard: on a free port (":0"), not 8787
+    with distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None,
+                                  scheduler_kwargs={"dashboard_address": ":0"}) as local:
         t0 = time.monotonic()
         cluster.check_scheduler(local.scheduler_address)
         cluster.check_scheduler(local.scheduler_address.removeprefix("tcp://"))  # HOST:PORT is tcp too
