@@ -18,9 +18,17 @@ thread holds only the run it executes (worker-saturation 1.0 for the sweep), so 
 death counts against that run alone. On Ctrl-C the submitted runs are cancelled.
 """
 import os
+import socket
+import sys
 import tempfile
+import time
 
 CONNECT_TIMEOUT_S = 30   # waiting longer for a scheduler that does not answer helps nobody
+#: The most a first check of a scheduler's address waits (connection and greeting): a Dask
+#: scheduler greets within milliseconds, even across a continent, and one started a moment
+#: before listens within a second or two (its connection is tried again while refused).
+PROBE_TIMEOUT_S = 8.0
+_RETRY_S = 0.25  # between connection attempts refused by a scheduler still starting
 ALLOWED_FAILURES = 1     # worker deaths a run survives: tried once more elsewhere, then failed
 # Runs a worker holds per thread. Dask counts a worker's death against every run it holds,
 # started or not, and its default (1.1) lets a one-thread worker hold a second, waiting run:
@@ -45,7 +53,92 @@ def parse_scheduler(scheduler):
         return "local", int(n)
     if text == "local":
         raise ValueError(f"scheduler 'local' needs a number of workers, e.g. local:2, got {scheduler!r}")
+    scheme, sep, rest = text.rpartition("://")
+    if sep and scheme != "tcp":
+        raise ValueError(f"scheduler {scheduler!r}: the {scheme}:// scheme is not supported; give tcp://HOST:PORT "
+                         f"(or HOST:PORT), e.g. through an SSH tunnel for a TLS scheduler, or local:N")
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"scheduler {scheduler!r} must be tcp://HOST:PORT (or HOST:PORT) with a port in "
+                         f"1..65535, e.g. tcp://head:8786, or local:N")
     return "address", text
+
+
+def check_scheduler(scheduler, timeout_s=None):
+    """Refuse, within ``timeout_s`` (default :data:`PROBE_TIMEOUT_S`), an address where no Dask scheduler answers.
+
+    ``local:N`` passes as it is. For an address, a TCP connection is opened and the first
+    message read: a Dask scheduler greets every new connection with its handshake (a
+    length-prefixed msgpack message naming its ``compression`` and ``pickle-protocol``), so a
+    dead address, a closed port (refused until the deadline, in case the scheduler is still
+    starting), or a port that accepts but is something else (silent, or answering with other
+    bytes) is an ``OSError`` of one line naming the address and what was tried, before any
+    work starts, instead of a wait of minutes inside Dask.
+    """
+    kind, target = parse_scheduler(scheduler)
+    if kind == "local":
+        return
+    timeout_s = PROBE_TIMEOUT_S if timeout_s is None else timeout_s
+    host, port = target.rpartition("://")[2].rsplit(":", 1)
+    host = host.strip("[]")  # an IPv6 literal, [::1]
+    deadline = time.monotonic() + timeout_s
+    what = f"scheduler {target!r}"
+    try:
+        with _connect(host, int(port), deadline) as sock:
+            header = _read_exactly(sock, 8, deadline)
+            size = int.from_bytes(header, sys.byteorder)  # Dask frames: a native uint64 byte count first
+            if not 0 < size <= 1 << 20:
+                raise _NotDask(f"its first bytes {header!r} are not a Dask message")
+            greeting = _read_exactly(sock, min(size, 4096), deadline)
+            if b"pickle-protocol" not in greeting and b"compression" not in greeting:
+                raise _NotDask("its first message is not a Dask handshake")
+    except _NotDask as exc:
+        raise OSError(f"{what}: the port accepts connections but it is not a Dask scheduler ({exc})") from None
+    except socket.timeout:
+        raise OSError(f"{what}: no Dask scheduler answered within {timeout_s:g} s (tried a TCP connection and "
+                      f"waited for the scheduler's greeting; is it a Dask scheduler's port?)") from None
+    except OSError as exc:
+        refused = " for " + f"{timeout_s:g} s" if isinstance(exc, ConnectionRefusedError) else ""
+        raise OSError(f"{what}: no Dask scheduler there ({type(exc).__name__}{refused}: {exc.strerror or exc}); "
+                      f"is it running, and is the address right?") from None
+
+
+def _connect(host, port, deadline):
+    """A TCP connection to ``host:port``, tried again while it is refused until ``deadline``.
+
+    A scheduler started a moment ago (``dask scheduler & qavoid reproduce --scheduler ...``)
+    listens within a second or two; an address where none will come is refused until the
+    deadline, then reported.
+    """
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise socket.timeout()
+        try:
+            return socket.create_connection((host, port), timeout=remaining)
+        except ConnectionRefusedError:
+            if deadline - time.monotonic() <= _RETRY_S:
+                raise
+            time.sleep(_RETRY_S)
+
+
+class _NotDask(Exception):
+    """The peer answered, but not as a Dask scheduler does."""
+
+
+def _read_exactly(sock, n, deadline):
+    """``n`` bytes from ``sock`` before ``deadline`` (``socket.timeout`` after it, ``_NotDask`` if it hangs up)."""
+    data = b""
+    while len(data) < n:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise socket.timeout()
+        sock.settimeout(remaining)
+        chunk = sock.recv(n - len(data))
+        if not chunk:
+            raise _NotDask(f"it closed the connection after {len(data)} byte(s)")
+        data += chunk
+    return data
 
 
 def train_on_worker(spec):
@@ -108,6 +201,7 @@ def dask_key(position, spec):
 def _collect(future, spec, runs_dir, distributed):
     """``(result, error)`` of one finished future; a result is written into the cache first."""
     from qavoid import __version__
+    from qavoid.io import atomic_write
     from qavoid.reproduce import _write_json
 
     try:
@@ -124,10 +218,7 @@ def _collect(future, spec, runs_dir, distributed):
         return None, (f"{spec.label()}: the worker runs qavoid {version} (run key {result['key']}), this "
                       f"machine qavoid {__version__} (key {spec.key()}): install the same qavoid everywhere")
     if result["model"] is not None:  # None: a baseline policy, as run_one records it
-        path = os.path.join(runs_dir, result["model"])
-        with open(f"{path}.tmp{os.getpid()}", "wb") as f:
-            f.write(model)
-        os.replace(f"{path}.tmp{os.getpid()}", path)
+        atomic_write(os.path.join(runs_dir, result["model"]), lambda f: f.write(model))
     _write_json(os.path.join(runs_dir, f"{result['key']}.json"), result)  # last: only now is it cached
     return result, None
 

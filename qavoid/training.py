@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from qavoid import checks
-from qavoid.io import load_npz, save_npz, split_state
+from qavoid.io import check_writable, load_npz, save_npz, split_state
 from qavoid.actions import CRASH_BORDER, CRASH_OBSTACLE, CRASH_PEDESTRIAN, CRASH_VEHICLE, COLLISION_NAMES, Action
 
 
@@ -258,10 +258,7 @@ def _check_train_arguments(world, iterations, log_every, checkpoint_every, check
         if checkpoint_every % n_cars:
             raise ValueError(f"checkpoint_every must be a multiple of n_cars={n_cars}, got {checkpoint_every}")
     if checkpoint_path:
-        folder = os.path.dirname(os.path.abspath(os.fspath(checkpoint_path)))
-        if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
-            raise ValueError(f"checkpoint_path {os.fspath(checkpoint_path)!r}: its folder {folder!r} does not "
-                             f"exist or is not writable (checked before training starts)")
+        check_writable("checkpoint_path", checkpoint_path)  # now, not after the whole run
     if curve_every is not None:
         curve_every = checks.integer("curve_every", curve_every, 1)
         if curve_every % n_cars:
