@@ -236,8 +236,6 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         _write_checkpoint(checkpoint_path, loop, agent, world, log_every)
     if len(loop.epsilon) and np.isnan(loop.epsilon[-1]):
         loop.epsilon[-1] = agent.epsilon  # a last, partial window
-    if printer:
-        printer.done(loop, start_it)
     return _history(log_every, loop)
 
 
@@ -323,10 +321,6 @@ class _Progress:
             _print_progress(loop, self.iterations, start_it, self.start, agent,
                             self.reversed / max(self.counted, 1))
             self.reversed = self.counted = 0
-
-    def done(self, loop, start_it):
-        elapsed = time.perf_counter() - self.start
-        print(f"[train] done: {loop.it - start_it:,} iterations in {duration_text(elapsed)}", file=sys.stderr, flush=True)
 
 
 def _greedy_check(agent, world, steps, it):
