@@ -106,8 +106,8 @@ def _mlpq_option_names():
 
 
 def _train_default(field):
-    """The value ``train`` gives an MLPQConfig field it is not told: MLPQ.for_world's, which scales the
-    World's rewards (-500 a crash) by WORLD_REWARD_SCALE, not MLPQConfig's own 1.0."""
+    """The value ``train`` gives an MLPQConfig field it is not told: the paper grid's (MLPQConfig's, on
+    the World's reward scale: rewards (-500 a crash) times WORLD_REWARD_SCALE, not MLPQConfig's own 1.0)."""
     from qavoid.mlpq import WORLD_REWARD_SCALE
 
     return WORLD_REWARD_SCALE if field.name == "reward_scale" else field.default
@@ -190,13 +190,7 @@ def cmd_train(args):
     if overrides and args.agent != "mlpq":
         raise ValueError(f"options {sorted('--' + n.replace('_', '-') for n in overrides)} set MLPQ "
                          f"hyperparameters and need --agent mlpq, got --agent {args.agent}")
-    if overrides:
-        from qavoid.mlpq import MLPQ
-
-        agent = MLPQ.for_world(world, hidden=spec.hidden, batch_size=spec.batch_size,
-                               buffer_size=spec.buffer_size, seed=spec.seed, **overrides)
-    else:
-        agent = make_agent(spec, world)
+    agent = make_agent(spec, world, **overrides)
     check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward, **_world_options(args))
     every = max(args.iterations // 20, 1)
     started = time.perf_counter()
@@ -331,11 +325,11 @@ def _window_world(args, command, sensors):
     """The World of ``play`` or ``watch``, after refusing a missing display or a bad --record path."""
     from qavoid.world import World
 
-    _check_display(command)
-    if args.record:
+    if args.record:  # the arguments first, then the machine: a typo is named wherever it runs
         from qavoid.play import check_record_path
 
         check_record_path(args.record, "--record")  # the extension too: before the window, not at Esc
+    _check_display(command)
     return World(layout=args.layout, sensors=sensors, seed=args.seed, reward=args.reward, **_world_options(args))
 
 
@@ -351,6 +345,10 @@ def cmd_watch(args):
     from qavoid.models import check_fits, load_agent
     from qavoid.play import watch
 
+    if args.record:
+        from qavoid.play import check_record_path
+
+        check_record_path(args.record, "--record")
     _check_display("watch")  # before reading the model: the cheaper refusal first
     agent = load_agent(args.model)
     world = _window_world(args, "watch", _model_sensors(agent, args))

@@ -104,9 +104,10 @@ class StudyRun:
 
     def _agent_settings(self):
         if self.agent == "mlpq":
-            from qavoid.mlpq import WORLD_REWARD_SCALE, MLPQConfig
+            from qavoid.mlpq import MLPQConfig, driver_fields
+            from qavoid.options import check_sensors
 
-            return MLPQConfig(reward_scale=WORLD_REWARD_SCALE, seed=self.seed).to_dict()
+            return MLPQConfig(**driver_fields(check_sensors(self.sensors)), seed=self.seed).to_dict()
         from qavoid.qtable import QTableConfig
 
         return QTableConfig(seed=self.seed).to_dict()

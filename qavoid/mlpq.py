@@ -76,6 +76,12 @@ class MLPQConfig:
         0.005, "Polyak rate: target <- (1 - tau) target + tau online, after every learning step.")
     double_dqn: bool = _field(
         True, "Double DQN target: argmax by the online network, value by the target network.")
+    lr_end: float = _field(
+        None, "Step size reached after lr_decay_steps transitions, falling linearly from lr (None: lr throughout).")
+    lr_decay_steps: int = _field(100_000, "Transitions over which the step size falls from lr to lr_end.")
+    mirror: int = _field(
+        0, "Sensors per reading of a left-right symmetric sensor fan: each minibatch transition is mirrored with "
+           "probability 1/2 (readings reversed, LEFT and RIGHT swapped); 0: never. MLPQ.for_world sets it.")
     grad_clip: float = _field(10.0, "Maximum global L2 norm of the gradient (0 or None: no clipping).")
     reward_scale: float = _field(
         _GENERIC_REWARD_SCALE, "Rewards are multiplied by this before learning; MLPQ.for_world sets 0.01 (World's -500/+5).")
@@ -96,11 +102,14 @@ class MLPQConfig:
                 raise ValueError(f"{name} must be one of {valid}, got {getattr(self, name)!r}")
         for name in ("batch_size", "buffer_size", "train_every", "target_update_every"):
             setattr(self, name, checks.integer(name, getattr(self, name), 1))
-        for name in ("learning_starts", "epsilon_decay_steps"):
+        for name in ("learning_starts", "epsilon_decay_steps", "mirror"):
             setattr(self, name, checks.integer(name, getattr(self, name), 0))
         for name in ("gamma", "epsilon_start", "epsilon_end", "tau"):
             setattr(self, name, checks.fraction(name, getattr(self, name)))
         self.lr = checks.positive("lr", self.lr)
+        self.lr_decay_steps = checks.integer("lr_decay_steps", self.lr_decay_steps, 1)
+        if self.lr_end is not None:
+            self.lr_end = checks.number("lr_end", self.lr_end, 0.0)
         self.reward_scale = checks.positive("reward_scale", self.reward_scale)
         if self.grad_clip is not None:
             self.grad_clip = checks.number("grad_clip", self.grad_clip, 0.0)
@@ -117,6 +126,33 @@ class MLPQConfig:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
         return d
+
+
+def _mirror_tables(obs_dim, n_actions, sensors):
+    """(input order, action map) that mirror an observation of ``sensors`` readings per stacked
+    reading and the World's four actions (LEFT <-> RIGHT); None when ``sensors`` is 0."""
+    if not sensors:
+        return None
+    if obs_dim % sensors or n_actions != 4:
+        raise ValueError(f"mirror={sensors} needs obs_dim a multiple of it and the World's 4 actions, "
+                         f"got obs_dim={obs_dim}, n_actions={n_actions}")
+    order = np.arange(obs_dim).reshape(-1, sensors)[:, ::-1].ravel()   # each reading's sensors reversed
+    return order, np.array([0, 1, 3, 2])                               # FORWARD, REVERSE, RIGHT, LEFT
+
+
+#: what :meth:`MLPQ.for_world` sets beside :class:`MLPQConfig`'s defaults: the library's recipe
+#: for a driver (docs/results/generalization.md records each choice and what it changed); the
+#: paper's grid (qavoid.reproduce) keeps MLPQConfig's defaults and the reward scale alone
+DRIVER_FIELDS = {"gamma": 0.98, "lr_end": 0.0}
+
+
+def driver_fields(sensor_angles):
+    """The fields :meth:`MLPQ.for_world` sets for a World with these sensor angles (radians)."""
+    angles = np.asarray(sensor_angles, dtype=np.float64)
+    fields = {"reward_scale": WORLD_REWARD_SCALE, **DRIVER_FIELDS}
+    if np.allclose(np.sort(angles), np.sort(-angles), atol=1e-9):   # a fan the same in a mirror
+        fields["mirror"] = len(angles)
+    return fields
 
 
 class MLPQ:
@@ -167,17 +203,21 @@ class MLPQ:
         self.steps = 0
         self.updates = 0
         self._rows = np.arange(c.batch_size)
+        self._mirror = _mirror_tables(self.obs_dim, self.n_actions, c.mirror)
 
     @classmethod
     def for_world(cls, world, *, config=None, **fields):
-        """An MLPQ sized for ``world`` (obs_dim inputs, n_actions outputs), on the World's reward scale.
+        """The library's driver for ``world``: an MLPQ sized for it, with the recipe's settings.
 
-        The World pays -500 for a crash and +5 a step, so rewards are scaled by
-        :data:`WORLD_REWARD_SCALE` (0.01) unless the caller chose a scale: ``reward_scale`` given
-        as a keyword always wins, and so does a ``config`` whose ``reward_scale`` is not the
-        generic default 1.0. (A config left at 1.0 gets 0.01: a config cannot tell a 1.0 set on
-        purpose from the default, so ask for 1.0 with the keyword.) Every other field keeps
-        :class:`MLPQConfig`'s default or what ``config`` / ``fields`` say.
+        Without ``config``: :class:`MLPQConfig`'s defaults plus :func:`driver_fields` of the
+        World's sensors: the World's reward scale :data:`WORLD_REWARD_SCALE` (0.01: the World
+        pays -500 for a crash and +5 a step), :data:`DRIVER_FIELDS` (gamma 0.98, the step size
+        falling to 0 over 100,000 transitions) and, for a fan of sensors symmetric about the
+        heading (the presets), ``mirror`` (half of each minibatch seen in a mirror). ``fields``
+        override any of them. With ``config``: that config as it is, but on the World's reward
+        scale unless the caller chose one (``reward_scale`` as a keyword always wins, and so
+        does a config whose ``reward_scale`` is not the generic default 1.0; ask for 1.0 with
+        the keyword).
         """
         for name in ("obs_dim", "n_actions"):
             if not isinstance(getattr(world, name, None), (int, np.integer)):
@@ -185,7 +225,9 @@ class MLPQ:
                                 f"{type(world).__name__} {world!r:.80}")
         if config is not None and not isinstance(config, MLPQConfig):
             raise TypeError(f"config must be an MLPQConfig, got {type(config).__name__} {config!r:.80}")
-        default_scale = config is None or config.reward_scale == _GENERIC_REWARD_SCALE
+        if config is None:
+            return cls(world.obs_dim, world.n_actions, **{**driver_fields(world.sensor_angles), **fields})
+        default_scale = config.reward_scale == _GENERIC_REWARD_SCALE
         if "reward_scale" not in fields and default_scale:
             fields["reward_scale"] = WORLD_REWARD_SCALE
         return cls(world.obs_dim, world.n_actions, config=config, **fields)
@@ -277,6 +319,8 @@ class MLPQ:
         """One minibatch gradient step of Algorithm 2; returns the loss (float)."""
         c = self.config
         batch = self.replay.sample(c.batch_size)
+        if self._mirror is not None:
+            self._mirror_half(batch)
         td_target = self.td_target(batch.reward, batch.next_obs, batch.terminated)
         q = self.online.forward(batch.obs)                               # (B, n_actions), cached
         q_taken = q[self._rows, batch.action]                            # Q(s, a) of the taken actions
@@ -288,10 +332,26 @@ class MLPQ:
             np.concatenate([g.ravel() for g in grads], out=self._flat_grads)
         if c.grad_clip:
             clip_grad_norm([self._flat_grads], c.grad_clip)
+        if c.lr_end is not None:                                         # the step size's schedule
+            self.optimiser.lr = c.lr + min(1.0, self.steps / c.lr_decay_steps) * (c.lr_end - c.lr)
         self.optimiser.step([self._flat_grads])                          # updates every W, b in place
         self.updates += 1
         self._update_target()
         return loss
+
+    def _mirror_half(self, batch):
+        """Mirror about half of the minibatch's transitions left-right, in place (config ``mirror``).
+
+        The World is the same seen in a mirror: a car whose right sensors read what its left
+        ones did, turning RIGHT where it turned LEFT, earns the same rewards. Each transition
+        is mirrored with probability 1/2 (drawn with the agent's generator), so the network
+        learns both sides of every situation it met.
+        """
+        order, swap = self._mirror
+        m = self.rng.random(len(batch.action)) < 0.5
+        batch.obs[m] = batch.obs[m][:, order]
+        batch.next_obs[m] = batch.next_obs[m][:, order]
+        batch.action[m] = swap[batch.action[m]]
 
     def _update_target(self):
         c = self.config

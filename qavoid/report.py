@@ -256,7 +256,7 @@ def deviations(config):
     from qavoid.mlpq import WORLD_REWARD_SCALE, MLPQConfig
     from qavoid.qtable import QTableConfig
 
-    q, m = QTableConfig(), MLPQConfig(reward_scale=WORLD_REWARD_SCALE)  # as MLPQ.for_world makes it
+    q, m = QTableConfig(), MLPQConfig(reward_scale=WORLD_REWARD_SCALE)  # as the grid makes it (reproduce.make_agent)
     edges = ", ".join(f"{e:g}" for e in q.bins)
     return [
         ("Learning rate", "α = 0.9 (Table 1)",

@@ -283,13 +283,19 @@ def parse_world_options(options):
 
 # ---- one run --------------------------------------------------------------------------------
 
-def make_agent(spec, world):
-    """The agent of ``spec`` for ``world``, with the agent's defaults and the grid's settings."""
-    if spec.agent == "mlpq":
-        from qavoid.mlpq import MLPQ
+def make_agent(spec, world, **mlpq_fields):
+    """The agent of ``spec`` for ``world``, with the agent's defaults and the grid's settings.
 
-        return MLPQ.for_world(world, hidden=spec.hidden, batch_size=spec.batch_size,
-                              buffer_size=spec.buffer_size, seed=spec.seed)
+    The MLP is the paper's grid's: :class:`~qavoid.mlpq.MLPQConfig`'s defaults on the World's
+    reward scale (not :meth:`MLPQ.for_world`'s driver recipe, which Table 2 does not use), with
+    ``mlpq_fields`` (the CLI's hyperparameter options) on top.
+    """
+    if spec.agent == "mlpq":
+        from qavoid.mlpq import MLPQ, WORLD_REWARD_SCALE
+
+        fields = {"reward_scale": WORLD_REWARD_SCALE, **mlpq_fields}
+        return MLPQ(world.obs_dim, world.n_actions, hidden=spec.hidden, batch_size=spec.batch_size,
+                    buffer_size=spec.buffer_size, seed=spec.seed, **fields)
     if spec.agent == "qtable":
         from qavoid.qtable import QTable
 

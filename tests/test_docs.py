@@ -1,6 +1,11 @@
 """Every ```python block in docs/*.md and README.md runs, top to bottom, one namespace per file;
 every exercise's starting cell says "not yet" and every solution in docs/solutions/ says "right".
 
+A bare ``` block right after a python block shows what that block prints: the test compares it
+with what the block printed in this run (trailing spaces aside), so a shown output cannot go
+stale. An output that differs from run to run (a time, a path) is fenced ```text instead, and
+is not compared.
+
 A block whose first line is ``# skip-test`` is shown to readers but not run (used only for
 commands that need real hardware, such as the Raspberry Pi's own GPIO). A block whose first
 line is ``# needs: MODULE (how to install it)`` runs only where MODULE can be imported (an
@@ -15,6 +20,8 @@ own run must give only "not yet" verdicts (the cell gives nothing away and runs 
 answer); ``docs/solutions/NN-*.py`` must call the same checks and get only "right".
 """
 import ast
+import contextlib
+import io
 import importlib.util
 import pathlib
 import re
@@ -33,6 +40,19 @@ NEEDS = re.compile(r"# needs: ([\w.]+)(.*)")
 
 def code_blocks(path):
     return [b for b in BLOCK.findall(path.read_text()) if not b.lstrip().startswith("# skip-test")]
+
+
+# a python block, a blank line or none, then a bare ``` block: what the python block prints
+SHOWN = re.compile(r"^```python[^\n]*\n(.*?)^```\n(?:[ \t]*\n)?^```\n(.*?)^```", re.S | re.M)
+
+
+def shown_outputs(path):
+    """{python block's source: the output shown right after it} of a chapter."""
+    return {m.group(1): m.group(2) for m in SHOWN.finditer(path.read_text())}
+
+
+def _lines(text):
+    return [line.rstrip() for line in text.strip("\n").splitlines()]
 
 
 README = DOCS.parent / "README.md"
@@ -60,16 +80,25 @@ def test_chapter_code_blocks_run_and_its_exercises_say_not_yet(chapter, tmp_path
     monkeypatch.chdir(tmp_path)
     checks.verdicts.clear()
     namespace = {"__name__": "__main__"}
-    not_run = []
+    not_run, stale = [], []
+    shown = shown_outputs(chapter)
     for i, block in enumerate(code_blocks(chapter), 1):
         needs = NEEDS.match(block.lstrip())
         if needs and importlib.util.find_spec(needs.group(1)) is None:
             not_run.append(f"block {i} needs {needs.group(1)}, which is not installed{needs.group(2)}")
             continue
+        printed = io.StringIO()
         try:
-            exec(compile(block, f"{chapter.name}[block {i}]", "exec"), namespace)
+            with contextlib.redirect_stdout(printed):
+                exec(compile(block, f"{chapter.name}[block {i}]", "exec"), namespace)
         except Exception as exc:  # name the block, keep the traceback
             raise AssertionError(f"{chapter.name}: code block {i} failed: {exc!r}") from exc
+        finally:
+            sys.stdout.write(printed.getvalue())
+        if block in shown and _lines(shown[block]) != _lines(printed.getvalue()):
+            stale.append(f"block {i} shows\n{shown[block].strip()}\nbut printed\n{printed.getvalue().strip()}")
+    assert not stale, f"{chapter.name}: an output shown in the text is not what the code prints now:\n" + \
+        "\n---\n".join(stale)
     given_away = [str(v) for v in checks.verdicts if v.right]
     assert not given_away, (f"{chapter.name}: an exercise's starting cell already passes its check, "
                             f"so it gives the answer away: {given_away}")
