@@ -310,6 +310,12 @@ def write_report(results, stats, config, out_dir):
             f"{_pm(row['training_median_net_km_mean'], row['training_median_net_km_std'], 2)} | "
             f"{_pm(row['heldout_median_net_km_mean'], row['heldout_median_net_km_std'], 2)} | "
             f"{_pm(row['heldout_worst_crashes_mean'], row['heldout_worst_crashes_std'], 1)} |")
+    lines += ["", "The hand-written policies of `qavoid.policies` (7 sensors) on the held-out suite, scored the same way:",
+              "", "| policy | held-out crashes/km | held-out net km (median town) | held-out median crashes "
+              "| held-out worst town, crashes |", "|---|---:|---:|---:|---:|"]
+    for name, b in stats.get("baselines", {}).items():
+        lines.append(f"| {name} | {b['crashes_per_km']:.3f} | {b['median_net_km']:.2f} | {b['median_crashes']:g} "
+                     f"| {b['worst_crashes']} |")
     cpu = sum(r["train_cpu_s"] + r["eval_cpu_s"] for r in results)
     lines += ["", f"{len(results)} runs, {cpu:,.0f} CPU s ({stats['trained']} trained in this call, "
                   f"{stats['wall_s']:,.0f} s of wall time on {stats['jobs']} workers)."]
@@ -339,10 +345,15 @@ def write_report(results, stats, config, out_dir):
                      f"{met}/{len(row['met'])}" + ("" if met == len(row["met"]) else
                                                    " (missed: " + ", ".join(k for k, v in row["met"].items() if not v) + ")")
                      + " |")
+    for name, b in stats.get("baselines", {}).items():
+        test = b["towns"][0]
+        lines.append(f"| {name} (hand-written) | {test['crashes']} | {test['net_forward_km']:.2f} | "
+                     f"{100 * test['reverse_share']:.1f}% | {b['median_crashes']:g} | {b['median_net_km']:.2f} | "
+                     f"{b['worst_crashes']} | {b['crashes_per_km']:.3f} | |")
     text = "\n".join(lines) + "\n"
     atomic_write(paths["recipe"], lambda f: f.write(text.encode()))
     data = json.dumps({"config": dataclasses.asdict(config), "summary": rows, "recipe": recipe,
-                       "runs": results}, indent=1, sort_keys=True, default=str)
+                       "baselines": stats.get("baselines", {}), "runs": results}, indent=1, sort_keys=True, default=str)
     atomic_write(paths["json"], lambda f: f.write(data.encode()))
     plot(rows, paths["plot"])
     return paths
@@ -374,6 +385,31 @@ def plot(rows, path):
     plt.close(fig)
 
 
+def baselines(config, out_dir, log=print):
+    """The hand-written policies of :mod:`qavoid.policies` (7 sensors) scored on the held-out suite
+    as the runs are: ``{name: SuiteReport.to_dict()}``, recorded in ``generalization_runs/``."""
+    from qavoid.evaluation import evaluate_suite
+    from qavoid.policies import BASELINES
+    from qavoid.world import World
+
+    path = os.path.join(out_dir, "generalization_runs", f"baselines-{config.eval_steps}-{config.eval_seed}.json")
+    if os.path.exists(path):
+        try:
+            with open(path) as f:
+                return json.load(f)
+        except (OSError, ValueError) as exc:
+            log(f"[generalization] warning: {path} is unreadable ({exc}); scoring the baselines again")
+    world = World(sensors=7)
+    scored = {}
+    for name, policy in BASELINES.items():
+        scored[name] = evaluate_suite(policy.for_world(world), "heldout", sensors=7, steps=config.eval_steps,
+                                      seed=config.eval_seed, progress=False, reward="progress").to_dict()
+        log(f"[generalization] baseline {name}: median {scored[name]['median_crashes']:g} crashes, "
+            f"worst {scored[name]['worst_crashes']}, median net {scored[name]['median_net_km']:.2f} km")
+    _write_json(path, scored)
+    return scored
+
+
 def generalization_study(config=None, out_dir="qavoid-results", jobs=None, log=print):
     """Run the study (see the module docstring) into ``out_dir``; returns the written paths."""
     config = GeneralizationConfig() if config is None else config
@@ -381,6 +417,7 @@ def generalization_study(config=None, out_dir="qavoid-results", jobs=None, log=p
     results, stats = run_study(config, out_dir, jobs=jobs, log=log)
     if not results:
         raise RuntimeError(f"no run of the generalization study finished; failures: {stats['failed']}")
+    stats["baselines"] = baselines(config, out_dir, log)
     paths = write_report(results, stats, config, out_dir)
     log(f"[generalization] wrote {', '.join(paths.values())}")
     return paths
