@@ -156,9 +156,9 @@ def run(quick=False):
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
                    f"load average {os.getloadavg()[0]:.1f}",
         "numpy": np.__version__,
-        "segments": len(segs), "circles": len(circs), "grid": scene._shape,
-        "ray_candidates_max": (scene._ray_seg.shape[1], scene._ray_circ.shape[1]),
-        "ray_candidates_mean": (float(scene._ray_seg_n.mean()), float(scene._ray_circ_n.mean())),
+        "segments": len(segs), "circles": len(circs), "grid": scene.grid.shape,
+        "ray_candidates_max": (scene.ray_lists.seg.shape[1], scene.ray_lists.circ.shape[1]),
+        "ray_candidates_mean": (float(scene.ray_lists.seg_n.mean()), float(scene.ray_lists.circ_n.mean())),
         "build_s": build_s,
         "allpairs_rays_per_s": rays / t_all, "scene_rays_per_s": rays / t_scene,
         "speedup": t_all / t_scene, "max_abs_diff": max_diff,

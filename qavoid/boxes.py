@@ -1,22 +1,39 @@
 """Box collisions on a grid-indexed scene: which shapes an oriented rectangle touches.
 
-The car's body is a rectangle; :meth:`qavoid.scene.Scene.collide_boxes` (defined here, in
-the ``_BoxCollisions`` base of :class:`~qavoid.scene.Scene`) tells the World what it hit.
-It uses the Scene's grid (``_cells``, ``_cell_of_point``, ``_centres``, ``_pad``,
-``_half_diag``) and its shapes; numpy only.
+The car's body is a rectangle; :meth:`qavoid.scene.Scene.collide_boxes` asks the Scene's
+:class:`BoxCollider` what it hit. The collider lists, per cell of the Scene's
+:class:`~qavoid.grid.Grid` and per box size, the shapes a box centred in that cell can
+touch, then tests those exactly. numpy only.
 """
 
 import math
 
 import numpy as np
 
-from qavoid.geometry import _CACHED_CELLS, _REACH_SLOP, _pairs, _poses_arrays
+from qavoid.castchecks import poses_arrays
+from qavoid.grid import CACHED_CELLS, REACH_SLOP, pairs
+
+__all__ = ["BoxCollider"]
 
 
-class _BoxCollisions:
-    """The box queries of :class:`qavoid.scene.Scene` (a base class; not used on its own)."""
+class BoxCollider:
+    """The box queries of a :class:`~qavoid.scene.Scene`.
 
-    def collide_boxes(self, centers, headings, length, width):
+    Args:
+        grid: the Scene's :class:`~qavoid.grid.Grid`.
+        segments: (S, 4), circles: (C, 3) float64; segment_kind (S,), circle_kind (C,) int64.
+
+    Per box size, a second set of cell lists is built on first use: the shapes within
+    ``box half-diagonal + cell half-diagonal`` of each cell centre.
+    """
+
+    def __init__(self, grid, segments, circles, segment_kind, circle_kind):
+        self.grid = grid
+        self.segments, self.circles = segments, circles
+        self.segment_kind, self.circle_kind = segment_kind, circle_kind
+        self._box_cache = {}
+
+    def collide(self, centers, headings, length, width):
         """The largest ``kind`` among the shapes each oriented rectangle overlaps.
 
         Args:
@@ -38,7 +55,7 @@ class _BoxCollisions:
         per-box basis ``(cos h, sin h, X . u, X x u, Xx, Xy, 1)`` (X the centre,
         u = (cos h, sin h)), so one matrix product gives them for all candidates.
         """
-        c, h = _poses_arrays("centers", centers, headings)
+        c, h = poses_arrays("centers", centers, headings)
         table = self._box_cache.get((length, width)) or self._box_table(length, width)
         if c.shape[0] == 0:
             return np.zeros(0, dtype=np.int64)
@@ -46,7 +63,7 @@ class _BoxCollisions:
             ((x, y),), hh = c.tolist(), float(h[0])
             if not math.isfinite(hh):
                 raise ValueError(f"headings must be finite, got {hh}")
-            cell = 0 if table["one_list"] else self._cell_of_point(x, y)
+            cell = 0 if table["one_list"] else self.grid.cell_of_point(x, y)
             block = table["blocks"].get(cell) or self._box_block(table, cell)
             ws, wc, seg_kind, circ_kind, k, r2 = block
             cs, sn = math.cos(hh), math.sin(hh)
@@ -65,11 +82,11 @@ class _BoxCollisions:
                                      h.astype(np.float64, copy=False))
 
     def _collide_batched(self, table, c, h):
-        """collide_boxes for N > 1 boxes: centres (N, 2), headings (N,) float64."""
+        """collide for N > 1 boxes: centres (N, 2), headings (N,) float64."""
         if not np.isfinite(h).all():
             raise ValueError("headings must be finite, got non-finite values")
         N = c.shape[0]
-        cells = np.zeros(N, np.intp) if table["one_list"] else self._cells(c)
+        cells = np.zeros(N, np.intp) if table["one_list"] else self.grid.cells(c)
         cs, sn = np.cos(h), np.sin(h)
         basis = np.empty((N, 7, 1))
         basis[:, 0, 0], basis[:, 1, 0] = cs, sn
@@ -79,13 +96,13 @@ class _BoxCollisions:
         basis[:, 6, 0] = 1.0
         result = np.full(N, -1, dtype=np.int64)
         # most boxes touch few or no candidates: test a flat list of (box, shape) pairs
-        box, sid = _pairs(table["seg"], table["seg_n"], cells)
+        box, sid = pairs(table["seg"], table["seg_n"], cells)
         if len(sid):
             # (|mx|, |my|, |dx|, |dy|, |d x m|) @ test <= limit on all three axes
             feats = np.abs(self._box_q_seg[sid] @ basis[box])[..., 0]
             hit = ((feats @ table["test"]) <= table["limit"]).all(axis=1)
             np.maximum.at(result, box[hit], self.segment_kind[sid[hit]])
-        box, cid = _pairs(table["circ"], table["circ_n"], cells)
+        box, cid = pairs(table["circ"], table["circ_n"], cells)
         if len(cid):
             local = (self._box_q_circ[cid] @ basis[box])[..., 0]
             gap = np.maximum(np.abs(local) - table["half"], 0.0)   # centre to box, per axis
@@ -102,10 +119,10 @@ class _BoxCollisions:
             self._box_q_seg, self._box_q_circ, self._box_r2 = self._box_coefficients()
         radius = math.hypot(hl, hw)
         S, C = len(self.segments), len(self.circles)
-        if radius <= self._pad - self._half_diag:
+        if radius <= self.grid.pad - self.grid.half_diag:
             # then a box outside the grid is > its radius from every shape: clipping is safe
-            reach = (radius + self._half_diag) * (1 + _REACH_SLOP) + _REACH_SLOP
-            seg, seg_n, circ, circ_n = self._near(reach)
+            reach = (radius + self.grid.half_diag) * (1 + REACH_SLOP) + REACH_SLOP
+            seg, seg_n, circ, circ_n = self.grid.near(reach)
             one_list = False
         else:                                     # huge box: one list holding every shape
             seg, seg_n = np.arange(S, dtype=np.intp)[None], np.array([S])
@@ -129,7 +146,7 @@ class _BoxCollisions:
                             self._box_q_circ[cid].reshape(2 * wc, 7)]).T
         block = (ws, wc, self.segment_kind[sid], self.circle_kind[cid],
                  np.ascontiguousarray(k), self._box_r2[cid])
-        if len(table["blocks"]) >= _CACHED_CELLS:
+        if len(table["blocks"]) >= CACHED_CELLS:
             table["blocks"].clear()
         table["blocks"][cell] = block
         return block

@@ -2,8 +2,9 @@
 
 The World's sensors are rays and its car is an oriented rectangle. This module holds the
 maths and the clear, all-pairs ray cast; :class:`qavoid.scene.Scene` indexes a static
-scene for the World's fast repeated queries (its box collisions are in
-:mod:`qavoid.boxes`). numpy only.
+scene for the World's fast repeated queries (its grid is in :mod:`qavoid.grid`, its
+many-origin cast in :mod:`qavoid.aimed`, its box collisions in :mod:`qavoid.boxes`; the
+argument checks all of them share in :mod:`qavoid.castchecks`). numpy only.
 
 Ray against segment. A ray starts at ``p`` with unit direction ``d = (cos a, sin a)``;
 a segment runs from ``A`` with edge ``e = B - A``. With ``w = A - p`` and the 2-D cross
@@ -37,77 +38,12 @@ Two implementations give the same answers (to rounding: ~1e-12 relative, tested 
   ray offsets (the car's sensors) instead of every ray's angle.
 """
 
-import math
-
 import numpy as np
 
-__all__ = ["cast_rays", "cast_rays_allpairs"]
+from qavoid.castchecks import check_max_range, rays_arrays, result_dtype, shapes_array
 
-
-# ----------------------------------------------------------------------------------
-# input checks (public boundary only)
-# ----------------------------------------------------------------------------------
-
-def _shapes_array(name, value, width):
-    """Return ``value`` as a float64 (M, width) array or raise ValueError naming it."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.size == 0 and (arr.ndim == 1 or (arr.ndim == 2 and arr.shape[0] == 0)):
-        return np.zeros((0, width))
-    if arr.ndim != 2 or arr.shape[1] != width:
-        raise ValueError(f"{name} must have shape (M, {width}), got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} must be finite, got non-finite values")
-    return arr
-
-
-def _check_max_range(max_range):
-    value = float(max_range)
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"max_range must be a positive finite number, got {max_range!r}")
-    return value
-
-
-def _rays_arrays(origins, angles):
-    """Check ``origins`` (N, 2) and ``angles`` (N, R); return them as arrays."""
-    o = np.asarray(origins)
-    a = np.asarray(angles)
-    if o.ndim != 2 or o.shape[1] != 2:
-        raise ValueError(f"origins must have shape (N, 2), got shape {o.shape}")
-    if a.ndim != 2 or a.shape[0] != o.shape[0]:
-        raise ValueError(f"angles must have shape (N, R) = ({o.shape[0]}, R) to match "
-                         f"origins, got shape {a.shape}")
-    return o, a
-
-
-def _minimum_rows_at(out, rows, values):
-    """``out[rows[k]] = min(out[rows[k]], values[k])`` for every k, repeated rows included.
-
-    ``np.minimum.at`` on whole rows of a 2-D array; as flat indices into ``out`` (C order)
-    it takes numpy's fast 1-D path, about 3x faster.
-    """
-    if not out.flags.c_contiguous:                # then reshape would copy: the slow path
-        np.minimum.at(out, rows, values)
-        return
-    R = out.shape[1]
-    np.minimum.at(out.reshape(-1), (rows[:, None] * R + np.arange(R)).reshape(-1),
-                  values.reshape(-1))
-
-
-def _poses_arrays(name, points, headings):
-    """Check ``points`` (N, 2) (called ``name``) and ``headings`` (N,); return them as arrays."""
-    p = np.asarray(points)
-    h = np.asarray(headings)
-    if p.ndim != 2 or p.shape[1] != 2:
-        raise ValueError(f"{name} must have shape (N, 2), got shape {p.shape}")
-    if h.shape != (p.shape[0],):
-        raise ValueError(f"headings must have shape (N,) = ({p.shape[0]},) to match "
-                         f"{name}, got shape {h.shape}")
-    return p, h
-
-
-def _out_dtype(*dtypes):
-    """Output dtype: the inputs' result type, at least float32."""
-    return np.result_type(np.float32, *dtypes)
+__all__ = ["cast_rays", "cast_rays_allpairs", "segment_distances", "circle_distances",
+           "collinear_distance", "point_in_polygon"]
 
 
 def point_in_polygon(x, y, outline):
@@ -130,9 +66,10 @@ def point_in_polygon(x, y, outline):
 # the clear, all-pairs version
 # ----------------------------------------------------------------------------------
 
-def _collinear_distance(px, py, dx, dy, ax, ay, bx, by):
-    """Distance along a ray to a segment lying on the ray's own line (inf if behind).
+def collinear_distance(px, py, dx, dy, ax, ay, bx, by):
+    """Distance along rays to segments lying on the rays' own lines (inf if behind); broadcasts.
 
+    Arguments as :func:`segment_distances` (origins, unit directions, segment ends).
     ``ta``, ``tb`` are the endpoints' positions along the ray (``(A - p) . d``); the
     nearest point ahead is ``min(ta, tb)``, or 0 if the ray starts between them.
     """
@@ -142,7 +79,7 @@ def _collinear_distance(px, py, dx, dy, ax, ay, bx, by):
     return np.where(far < 0, np.inf, np.maximum(near, 0.0))
 
 
-def _segment_distances(px, py, dx, dy, ax, ay, bx, by):
+def segment_distances(px, py, dx, dy, ax, ay, bx, by):
     """Distance along rays to segments, inf where missed: the ray-segment formula, once.
 
     Every argument broadcasts against the others: origins ``px, py``, ray directions
@@ -162,13 +99,17 @@ def _segment_distances(px, py, dx, dy, ax, ay, bx, by):
     dist = np.where((t >= 0) & (u >= 0) & (u <= 1), t, np.inf)
     collinear = (denom == 0) & (num_t == 0) & (num_u == 0)
     if collinear.any():
-        near = _collinear_distance(px, py, dx, dy, ax, ay, bx, by)
+        near = collinear_distance(px, py, dx, dy, ax, ay, bx, by)
         dist[collinear] = np.broadcast_to(near, dist.shape)[collinear]
     return dist
 
 
-def _circle_distances(px, py, dx, dy, circles):
-    """Distance from each ray to each circle, inf where missed: (N, R, C)."""
+def circle_distances(px, py, dx, dy, circles):
+    """Distance from each ray to each circle, inf where missed: (N, R, C).
+
+    Origins ``px, py`` (N, 1, 1), unit directions ``dx, dy`` (N, R, 1), ``circles`` (C, 3)
+    rows ``cx, cy, r`` (any shapes that broadcast so, as the Scene's (K, 1) rows do).
+    """
     cx, cy, r = circles.T
     fx, fy = cx - px, cy - py                      # f = c - p, (N, 1, C)
     b = fx * dx + fy * dy                          # f . d
@@ -195,11 +136,11 @@ def cast_rays_allpairs(origins, angles, segments, circles, max_range):
 
     Cost is O(N R (S + C)) time and memory; see :class:`qavoid.scene.Scene` for large scenes.
     """
-    o, a = _rays_arrays(origins, angles)
-    dtype = _out_dtype(o.dtype, a.dtype, np.asarray(segments).dtype, np.asarray(circles).dtype)
-    segs = _shapes_array("segments", segments, 4)
-    circs = _shapes_array("circles", circles, 3)
-    max_range = _check_max_range(max_range)
+    o, a = rays_arrays(origins, angles)
+    dtype = result_dtype(o.dtype, a.dtype, np.asarray(segments).dtype, np.asarray(circles).dtype)
+    segs = shapes_array("segments", segments, 4)
+    circs = shapes_array("circles", circles, 3)
+    max_range = check_max_range(max_range)
     o = o.astype(np.float64)
     if not np.isfinite(o).all():
         raise ValueError("origins must be finite, got non-finite values")
@@ -211,9 +152,9 @@ def cast_rays_allpairs(origins, angles, segments, circles, max_range):
         px, py = o[rows, 0, None, None], o[rows, 1, None, None]
         dx, dy = np.cos(a[rows])[..., None], np.sin(a[rows])[..., None]
         if len(segs):
-            dist[rows] = np.minimum(dist[rows], _segment_distances(px, py, dx, dy, *segs.T).min(axis=-1))
+            dist[rows] = np.minimum(dist[rows], segment_distances(px, py, dx, dy, *segs.T).min(axis=-1))
         if len(circs):
-            dist[rows] = np.minimum(dist[rows], _circle_distances(px, py, dx, dy, circs).min(axis=-1))
+            dist[rows] = np.minimum(dist[rows], circle_distances(px, py, dx, dy, circs).min(axis=-1))
     return dist.astype(dtype, copy=False)
 
 
@@ -230,61 +171,3 @@ def cast_rays(origins, angles, segments, circles, max_range):
         array([[5.]])
     """
     return cast_rays_allpairs(origins, angles, segments, circles, max_range)
-
-
-# ----------------------------------------------------------------------------------
-# indexing helpers shared by the Scene's ray and box queries (qavoid.scene, qavoid.boxes)
-# ----------------------------------------------------------------------------------
-
-_CACHED_CELLS = 4096                              # per-cell blocks kept for one-point queries
-# Relative slop on reach distances: the cell lists are built a hair wider than the exact
-# reach, so that rounding in the distance computations never leaves a reachable shape out.
-_REACH_SLOP = 1e-9
-
-
-def _point_segment_distance(points, segments):
-    """Euclidean distance from each point (M, 2) to each segment (S, 4): (M, S)."""
-    ax, ay, bx, by = segments.T
-    ex, ey = bx - ax, by - ay
-    length2 = np.maximum(ex * ex + ey * ey, 1e-300)       # zero-length segment: a point
-    wx, wy = points[:, 0, None] - ax, points[:, 1, None] - ay
-    u = np.clip((wx * ex + wy * ey) / length2, 0.0, 1.0)  # nearest point A + u e
-    return np.hypot(wx - u * ex, wy - u * ey)
-
-
-def _near_lists(points, segments, circles, reach):
-    """Per point, the indices of the segments / circles within ``reach`` of it.
-
-    Returns ``(seg_idx (M, Ws), seg_count (M,), circ_idx (M, Wc), circ_count (M,))``:
-    each row lists its shapes first, then is padded with the sentinel index S (resp. C);
-    Ws, Wc are the largest counts (0 if no point has any).
-    """
-    def padded(mask, sentinel):
-        width = int(mask.sum(axis=1).max(initial=0))
-        order = np.argsort(~mask, axis=1, kind="stable")[:, :width]
-        return np.where(np.take_along_axis(mask, order, axis=1), order, sentinel)
-
-    seg_rows, circ_rows = [], []
-    chunk = max(1, 2_000_000 // max(1, len(segments) + len(circles)))
-    for start in range(0, len(points), chunk):      # chunks bound the memory, not a hot loop
-        p = points[start:start + chunk]
-        seg_rows.append(padded(_point_segment_distance(p, segments) <= reach, len(segments)))
-        gap = np.hypot(p[:, 0, None] - circles[:, 0], p[:, 1, None] - circles[:, 1]) - circles[:, 2]
-        circ_rows.append(padded(gap <= reach, len(circles)))
-
-    def stack(rows, sentinel):
-        width = max(r.shape[1] for r in rows)
-        idx = np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1])),
-                                     constant_values=sentinel) for r in rows]).astype(np.intp)
-        return idx, (idx != sentinel).sum(axis=1)
-    return stack(seg_rows, len(segments)) + stack(circ_rows, len(circles))
-
-
-def _pairs(lists, counts, cells):
-    """Flat (query, shape) index pairs for the padded per-cell ``lists`` of ``cells``."""
-    n = counts[cells]
-    w = int(n.max())
-    if w == 0:
-        return n[:0], n[:0]
-    real = np.arange(w) < n[:, None]              # rows list their shapes first
-    return np.nonzero(real)[0], lists[cells, :w][real]

@@ -1,26 +1,29 @@
 """The grid-indexed Scene: fast repeated ray casts (and box collisions) on a static scene.
 
 :func:`qavoid.geometry.cast_rays_allpairs` tests every ray against every shape; a
-:class:`Scene` indexes its shapes once on a uniform grid so that each query tests only
-what a ray from there can reach, and answers the same (to rounding). The World builds one
-per town and queries it every step. numpy only.
+:class:`Scene` indexes its shapes once on a uniform grid (:class:`qavoid.grid.Grid`) so that
+each query tests only what a ray from there can reach, and answers the same (to rounding).
+One origin takes the matrix-product path written here; many origins take the aimed rays of
+:mod:`qavoid.aimed`; box collisions are in :mod:`qavoid.boxes`. The World builds one Scene
+per town pool and queries it every step. numpy only.
 """
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 
-from qavoid.boxes import _BoxCollisions
-from qavoid.geometry import (_CACHED_CELLS, _REACH_SLOP, _check_max_range, _circle_distances,
-                             _collinear_distance, _minimum_rows_at, _near_lists, _out_dtype,
-                             _segment_distances, _pairs, _poses_arrays, _rays_arrays,
-                             _shapes_array)
+from qavoid.aimed import AimedRays
+from qavoid.boxes import BoxCollider
+from qavoid.castchecks import (check_max_range, poses_arrays, rays_arrays, result_dtype,
+                               shapes_array)
+from qavoid.geometry import collinear_distance
+from qavoid.grid import CACHED_CELLS, REACH_SLOP, Grid
 
 __all__ = ["Scene"]
 
 
 def _kinds_array(name, value, count):
+    """``value`` as (count,) int64 kinds >= 0 (None: all 0), or a ValueError/TypeError naming ``name``."""
     if value is None:
         return np.zeros(count, dtype=np.int64)
     arr = np.asarray(value)
@@ -33,60 +36,8 @@ def _kinds_array(name, value, count):
         raise ValueError(f"{name} must be non-negative, got minimum {arr.min()}")
     return arr.astype(np.int64)
 
-# The grid's size limit: a cell list is (cells x widest list) ints, so ~2 million cells keep
-# a scene's index within some tens of MB and its build under a second.
-_MAX_CELLS = 2_000_000
-# Many-car casts run in blocks of cars of at most this many (car, shape, ray) candidates, so
-# the temporary arrays stay ~100 MB whatever the number of cars.
-_CHUNK = 1_000_000
-_TWO_PI = 2 * math.pi
-# Radians added to each side of the angles a segment covers: arctan2 and the sums around
-# it are correct to ~1e-15 rad, so 1e-7 is far more than rounding can move an end, and
-# costs only a ray or two that the exact test then rejects.
-_ANGLE_MARGIN = 1e-7
-# Each car's ray angles are filed in one shared sorted table, car i's three copies (angles
-# in [-pi, pi] minus 2 pi, as they are, plus 2 pi: together [-3 pi, 3 pi], a span of 6 pi)
-# shifted by i * _ROW_STRIDE. Any stride > 6 pi keeps the cars' stretches apart; 20 is a
-# round number above 6 pi = 18.85. (Shifted values lose ~1e-15 * 20 i of precision, which
-# _aimed adds to the margin.)
-_ROW_STRIDE = 20.0
-# Radians: the width of a fan's lookup-grid bins (see _fan_table). Smaller bins take in fewer
-# rays just outside an interval, at 6 pi / _FAN_BIN (~19,000) table entries per fan.
-_FAN_BIN = 1e-3
-# A pair (origin, segment) is ill-conditioned for arctan2 when the origin lies on the
-# segment's line to within sqrt(1e-18) = 1e-9 of |A - p| |B - p| (the cross product is the
-# sine of the angle between them times those lengths), or within 1e-7 of the scene's size
-# of an end: then the pair takes every ray instead of the aimed ones.
-_LINE_SINE2 = 1e-18
-_END_NEAR = 1e-7
-# |w x e| <= 1e-150 |e| (|e| measured as |ex| + |ey|): the origin's distance from the
-# segment's line is below ~1e-150 m, in practice an exact zero of w x e. Then 1 / (w x e)
-# would overflow, so such pairs skip the aimed test and take the all-pairs formula, which
-# handles a ray along the segment's own line.
-_ON_LINE = 1e-150
 
-
-class _Aimed(NamedTuple):
-    """The (origin, segment) pairs of the origins' cells and the rays aimed at each.
-
-    Per pair (P,): ``car`` its origin, ``sid`` its segment, ``ax, ay`` = ``w = A - p``,
-    ``ex, ey`` = ``e = B - A``, ``w_x_e`` and ``on_line`` (``p`` on the segment's line:
-    such pairs get no triples). Per (origin, segment, ray) triple (T,): ``pair`` its pair,
-    ``ray`` its flat ray ``car * R + r``.
-    """
-
-    car: np.ndarray
-    sid: np.ndarray
-    ax: np.ndarray
-    ay: np.ndarray
-    ex: np.ndarray
-    ey: np.ndarray
-    w_x_e: np.ndarray
-    on_line: np.ndarray
-    pair: np.ndarray
-    ray: np.ndarray
-
-class Scene(_BoxCollisions):
+class Scene:
     """A static scene of segments and circles, indexed once for fast repeated queries.
 
     Args:
@@ -104,7 +55,9 @@ class Scene(_BoxCollisions):
             in time proportional to the shapes of each, and is the same as without groups.
 
     Attributes (read-only): ``segments`` (S, 4), ``circles`` (C, 3) float64,
-    ``segment_kind`` (S,), ``circle_kind`` (C,) int64, ``max_range``, ``cell``.
+    ``segment_kind`` (S,), ``circle_kind`` (C,) int64, ``max_range``, ``cell``; the index:
+    ``grid`` (a :class:`~qavoid.grid.Grid`) and ``ray_lists`` (a
+    :class:`~qavoid.grid.NearLists`, per grid cell the shapes its rays can reach).
 
     Culling. A uniform grid covers the scene's bounding box grown by
     ``max_range + cell`` on every side. Every cell lists the shapes within
@@ -129,10 +82,12 @@ class Scene(_BoxCollisions):
     hit it. Two ``arctan2`` per (origin, listed segment) pair and a search of the sorted
     ray angles find those rays (the interval widened by 1e-7 rad, so rounding never
     drops a hit), and the exact test runs on those (origin, segment, ray) triples only:
-    about 30 per car in the World's town instead of 17 rays x ~16 listed segments.
+    about 30 per car in the World's town instead of 17 rays x ~16 listed segments
+    (:class:`qavoid.aimed.AimedRays`).
 
-    :meth:`collide_boxes` uses a second grid, built lazily per box size, of the
-    shapes within ``box half-diagonal + cell half-diagonal`` of each cell centre.
+    :meth:`collide_boxes` (:class:`qavoid.boxes.BoxCollider`) uses second cell lists, built
+    lazily per box size, of the shapes within ``box half-diagonal + cell half-diagonal``
+    of each cell centre.
 
     Building costs O(cells x shapes) time (about 0.1 s for the 700-segment benchmark
     town) and O(cells x widest list) memory. Queries reuse small internal buffers, so
@@ -141,12 +96,12 @@ class Scene(_BoxCollisions):
 
     def __init__(self, segments, circles, max_range, segment_kind=None, circle_kind=None,
                  cell=None, groups=None):
-        self._dtype = _out_dtype(np.asarray(segments).dtype, np.asarray(circles).dtype)
-        segs = _shapes_array("segments", segments, 4).copy()
-        circs = _shapes_array("circles", circles, 3).copy()
+        self._dtype = result_dtype(np.asarray(segments).dtype, np.asarray(circles).dtype)
+        segs = shapes_array("segments", segments, 4).copy()
+        circs = shapes_array("circles", circles, 3).copy()
         if len(circs) and circs[:, 2].min() < 0:
             raise ValueError(f"circles radii must be >= 0, got minimum {circs[:, 2].min()}")
-        self.max_range = _check_max_range(max_range)
+        self.max_range = check_max_range(max_range)
         self.segment_kind = _kinds_array("segment_kind", segment_kind, len(segs))
         self.circle_kind = _kinds_array("circle_kind", circle_kind, len(circs))
         corners = np.concatenate([segs.reshape(-1, 2), circs[:, :2] - circs[:, 2:],
@@ -163,85 +118,18 @@ class Scene(_BoxCollisions):
         self.segments, self.circles = segs, circs
 
         # --- the grid: the bounding box of the shapes grown by max_range + cell ----
-        self._pad = self.max_range + self.cell
-        self._lo = lo - self._pad
-        self._shape = tuple(int(n) for n in np.ceil((hi - lo + 2 * self._pad) / self.cell))
-        nx, ny = self._shape
-        if nx * ny > _MAX_CELLS:
-            raise ValueError(f"cell={self.cell!r} m gives a grid of {nx} x {ny} cells for this "
-                             f"scene; pass a larger cell (at most {_MAX_CELLS:,} cells)")
-        self._inv_cell = 1.0 / self.cell
-        self._clip_hi = np.array([nx - 0.5, ny - 0.5])
-        ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
-        self._centres = self._lo + (np.stack([ix.ravel(), iy.ravel()], axis=1) + 0.5) * self.cell
-        self._half_diag = self.cell * math.sqrt(0.5)
+        self.grid = Grid(segs, circs, lo, hi, self.max_range, self.cell, groups)
 
         # --- ray candidates per cell --------------------------------------------------
-        reach = (self.max_range + self._half_diag) * (1 + _REACH_SLOP) + _REACH_SLOP
-        self._groups = self._check_groups(groups, len(segs), len(circs))
-        (self._ray_seg, self._ray_seg_n,
-         self._ray_circ, self._ray_circ_n) = self._near(reach)
+        reach = (self.max_range + self.grid.half_diag) * (1 + REACH_SLOP) + REACH_SLOP
+        self.ray_lists = self.grid.near(reach)
         self._q_seg, self._q_circ = self._ray_coefficients(segs, circs)
-        listed = np.arange(self._ray_seg.shape[1]) < self._ray_seg_n[:, None]
-        self._ray_seg_flat = self._ray_seg[listed]           # the lists end to end
-        self._ray_seg_first = np.cumsum(self._ray_seg_n) - self._ray_seg_n
-        self._seg_x1, self._seg_y1, self._seg_x2, self._seg_y2 = (
-            np.ascontiguousarray(col) for col in segs.T)
-        self._seg_ex, self._seg_ey = self._seg_x2 - self._seg_x1, self._seg_y2 - self._seg_y1
-        self._extent = float(np.abs(corners).max(initial=0.0))
+        self._aimed = AimedRays(self.grid, self.ray_lists, segs, circs, self.max_range,
+                                float(np.abs(corners).max(initial=0.0)))
+        self._boxes = BoxCollider(self.grid, segs, circs, self.segment_kind, self.circle_kind)
         self._ray_blocks = {}
         self._v_rows = {}
-        self._fan_tables = {}
         self._checked_fans = set()                # offsets (as bytes) known finite, 1-D
-        self._box_cache = {}
-
-    @staticmethod
-    def _check_groups(groups, n_segments, n_circles):
-        """``groups`` as (G, 2) int counts summing to the shapes (None: one group of all)."""
-        if groups is None:
-            return None
-        g = np.asarray(groups, dtype=np.int64).reshape(-1, 2)
-        if g.min(initial=0) < 0 or tuple(g.sum(axis=0)) != (n_segments, n_circles):
-            raise ValueError(f"groups must be (segment_count, circle_count) pairs summing to the "
-                             f"scene's {n_segments} segments and {n_circles} circles, got {groups!r}")
-        return g
-
-    def _near(self, reach):
-        """Per grid cell, the shapes within ``reach`` of its centre (as :func:`_near_lists`).
-
-        With groups, each group's lists are made from its own shapes for the cells within
-        ``reach`` of them (no other cell can list them), then joined: the same lists in the
-        same order as one pass over every shape, at a fraction of the cost.
-        """
-        segs, circs, centres = self.segments, self.circles, self._centres
-        if self._groups is None:
-            return _near_lists(centres, segs, circs, reach)
-        S, C = len(segs), len(circs)
-        parts = []
-        s0 = c0 = 0
-        for ns, nc in self._groups.tolist():
-            gs, gc = segs[s0:s0 + ns], circs[c0:c0 + nc]
-            pts = np.concatenate([gs.reshape(-1, 2), gc[:, :2] - gc[:, 2:], gc[:, :2] + gc[:, 2:]])
-            if len(pts):
-                lo, hi = pts.min(axis=0) - reach, pts.max(axis=0) + reach
-                rows = np.flatnonzero(np.all((centres >= lo) & (centres <= hi), axis=1))
-                seg, _, circ, _ = _near_lists(centres[rows], gs, gc, reach)
-                parts.append((rows, np.where(seg == ns, S, seg + s0), np.where(circ == nc, C, circ + c0)))
-            s0, c0 = s0 + ns, c0 + nc
-        listed = np.zeros(len(centres), dtype=np.int64)
-        for rows, _, _ in parts:
-            listed[rows] += 1
-        if listed.max(initial=0) > 1:
-            raise ValueError(f"groups must lie more than 2 x {reach:.1f} m apart: a grid cell "
-                             f"reaches the shapes of two of them")
-        ws = max((p[1].shape[1] for p in parts), default=0)
-        wc = max((p[2].shape[1] for p in parts), default=0)
-        seg = np.full((len(centres), ws), S, dtype=np.intp)
-        circ = np.full((len(centres), wc), C, dtype=np.intp)
-        for rows, sg, cg in parts:
-            seg[rows, :sg.shape[1]] = sg
-            circ[rows, :cg.shape[1]] = cg
-        return seg, (seg != S).sum(axis=1), circ, (circ != C).sum(axis=1)
 
     @staticmethod
     def _ray_coefficients(segs, circs):
@@ -267,36 +155,17 @@ class Scene(_BoxCollisions):
         qc[:, 1, 2, 1], qc[:, 1, 2, 2], qc[:, 1, 2, 3] = -2 * cx, -2 * cy, 1.0
         return q, qc
 
-    # --- grid lookup --------------------------------------------------------------
-    def _cells(self, points):
-        """Flat grid cell of each point (N, 2) float64 -> (N,) intp, clipped to the grid."""
-        q = (points - self._lo) * self._inv_cell
-        if not np.isfinite(q).all():
-            raise ValueError("origins/centers must be finite, got non-finite values")
-        np.maximum(q, 0.0, out=q)
-        np.minimum(q, self._clip_hi, out=q)
-        ij = q.astype(np.intp)
-        return ij[:, 0] * self._shape[1] + ij[:, 1]
-
-    def _cell_of_point(self, x, y):
-        """Flat grid cell of one point given as Python floats (the one-car fast path)."""
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise ValueError(f"origins/centers must be finite, got ({x}, {y})")
-        nx, ny = self._shape
-        i = min(max(int((x - self._lo[0]) * self._inv_cell), 0), nx - 1)
-        j = min(max(int((y - self._lo[1]) * self._inv_cell), 0), ny - 1)
-        return i * ny + j
-
     def _ray_block(self, cell):
         """(Ws, Wc, segment ids (1, Ws), Q block ((4 Ws + 2 Wc) 3, 4)) of one cell, cached."""
         block = self._ray_blocks.get(cell)
         if block is None:
-            ws, wc = int(self._ray_seg_n[cell]), int(self._ray_circ_n[cell])
-            sid, cid = self._ray_seg[cell, :ws], self._ray_circ[cell, :wc]
+            lists = self.ray_lists
+            ws, wc = int(lists.seg_n[cell]), int(lists.circ_n[cell])
+            sid, cid = lists.seg[cell, :ws], lists.circ[cell, :wc]
             q = np.concatenate([self._q_seg[sid].transpose(1, 0, 2, 3).reshape(4 * ws, 12),
                                 self._q_circ[cid].transpose(1, 0, 2, 3).reshape(2 * wc, 12)])
             block = (ws, wc, sid[None], np.ascontiguousarray(q).reshape(-1, 4))
-            if len(self._ray_blocks) >= _CACHED_CELLS:
+            if len(self._ray_blocks) >= CACHED_CELLS:
                 self._ray_blocks.clear()
             self._ray_blocks[cell] = block
         return block
@@ -314,19 +183,19 @@ class Scene(_BoxCollisions):
             the inputs and the scene's arrays, at least float32). Equal to
             :func:`cast_rays_allpairs` on this scene up to rounding (~1e-12 relative).
         """
-        o, a = _rays_arrays(origins, angles)
+        o, a = rays_arrays(origins, angles)
         N, R = a.shape
         if N == 0 or R == 0:
-            return np.full((N, R), self.max_range, dtype=_out_dtype(o.dtype, a.dtype, self._dtype))
+            return np.full((N, R), self.max_range, dtype=result_dtype(o.dtype, a.dtype, self._dtype))
         if N == 1:                 # one car: a cached block, two matrix products
             best = self._cast_one(o, a)
         else:
             a64 = a.astype(np.float64, copy=False)
             with np.errstate(invalid="ignore"):  # non-finite angles: NaN, they read max_range
                 cs, sn = np.cos(a64), np.sin(a64)
-            best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn)
+            best = self._aimed.cast(o.astype(np.float64, copy=False), cs, sn)
         if o.dtype != np.float64 or a.dtype != np.float64 or self._dtype != np.float64:
-            return best.astype(_out_dtype(o.dtype, a.dtype, self._dtype))
+            return best.astype(result_dtype(o.dtype, a.dtype, self._dtype))
         return best
 
     def cast_fan(self, origins, headings, offsets):
@@ -349,7 +218,7 @@ class Scene(_BoxCollisions):
         Faster than :meth:`cast` for many cars: the directions need no trig per ray,
         and the offsets' sorted table and its lookup grid are built once per fan.
         """
-        o, h = _poses_arrays("origins", origins, headings)
+        o, h = poses_arrays("origins", origins, headings)
         f = np.asarray(offsets)
         if len(h) == 1 and f.ndim == 1 and f.dtype == o.dtype == h.dtype == self._dtype == np.float64 \
                 and f.tobytes() in self._checked_fans:
@@ -360,7 +229,7 @@ class Scene(_BoxCollisions):
             return self._cast_one(o, (heading + f)[None])
         if f.ndim != 1:
             raise ValueError(f"offsets must have shape (R,), got shape {f.shape}")
-        out_dtype = _out_dtype(o.dtype, h.dtype, f.dtype, self._dtype)
+        out_dtype = result_dtype(o.dtype, h.dtype, f.dtype, self._dtype)
         for name, value in (("headings", h), ("offsets", f)):
             if value.dtype.kind not in "iuf":
                 raise TypeError(f"{name} must hold real numbers, got dtype {value.dtype}")
@@ -375,12 +244,8 @@ class Scene(_BoxCollisions):
         if N == 1:                 # one car: the angles themselves, cast's one-origin path
             best = self._cast_one(o.astype(np.float64, copy=False), h[:, None] + f[None, :])
             return best if out_dtype == np.float64 else best.astype(out_dtype)
-        fan = self._fan_table(f.astype(np.float64, copy=False))
-        ch, sh = np.cos(h)[:, None], np.sin(h)[:, None]
-        cs, sn = ch * fan["cos"] - sh * fan["sin"], sh * fan["cos"] + ch * fan["sin"]
-        # the headings in [-pi, pi], from the very cos and sin the rays' directions use
-        best = self._cast_blocks(o.astype(np.float64, copy=False), cs, sn,
-                                 heading=np.arctan2(sh[:, 0], ch[:, 0]), fan=fan)
+        best = self._aimed.cast_fan(o.astype(np.float64, copy=False), h,
+                                    f.astype(np.float64, copy=False))
         return best if out_dtype == np.float64 else best.astype(out_dtype)
 
     def _cast_one(self, o, a):
@@ -391,7 +256,7 @@ class Scene(_BoxCollisions):
         """
         R = a.shape[1]
         ((x, y),) = o.tolist()
-        cell = self._cell_of_point(x, y)
+        cell = self.grid.cell_of_point(x, y)
         ws, wc, seg_ids, q = self._ray_block(cell)
         v = self._v_rows.get(R)
         if v is None:
@@ -404,189 +269,10 @@ class Scene(_BoxCollisions):
             # g = |c - p|^2 - r^2 does not depend on the ray, and the folded form
             # (|p|^2 - 2 c.p + |c|^2 - r^2) cancels badly for an origin on a circle:
             # compute it from c - p, as cast_rays_allpairs does
-            cx, cy, r = self.circles[self._ray_circ[cell, :wc]].T
+            cx, cy, r = self.circles[self.ray_lists.circ[cell, :wc]].T
             values[4 * ws + wc:, 0, :] = ((cx - x) ** 2 + (cy - y) ** 2 - r * r)[:, None]
         return self._nearest(values, seg_ids, ws, wc, o, a)
 
-    def _fan_table(self, f):
-        """The sorted table of a fan's offsets ``f`` (R,) and a lookup grid into it (cached).
-
-        The offsets, wrapped to [-pi, pi] (by ``arctan2`` of their sine and cosine, so
-        that even huge values wrap exactly as their directions do), appear five times,
-        shifted by -4 pi ... 4 pi, so any interval within [-5 pi, 5 pi] finds every ray it
-        covers; ``ray_of`` is each entry's ray. Instead of a binary search, an interval's ends are looked up
-        in a grid of ``_FAN_BIN`` wide bins over [-2 pi, 4 pi]: ``first[b]`` counts the
-        entries below bin ``b - 1``, ``last[b]`` those up to bin ``b + 2``. That takes in
-        a few entries just outside the interval (the exact test rejects them), never
-        drops one, and is immune to rounding in the bin number.
-        """
-        key = f.tobytes()
-        fan = self._fan_tables.get(key)
-        if fan is None:
-            wrapped = np.arctan2(np.sin(f), np.cos(f))
-            order = np.argsort(wrapped)
-            table = np.concatenate([wrapped[order] + j * _TWO_PI for j in (-2, -1, 0, 1, 2)])
-            base = -_TWO_PI - 16 * _FAN_BIN
-            bins = np.arange(int(3 * _TWO_PI / _FAN_BIN) + 32)
-            fan = {"cos": np.cos(f), "sin": np.sin(f), "ray_of": np.tile(order, 5),
-                   "base": base, "last_bin": len(bins) - 1,
-                   "first": np.searchsorted(table, base + (bins - 1) * _FAN_BIN, side="left"),
-                   "last": np.searchsorted(table, base + (bins + 2) * _FAN_BIN, side="right")}
-            if len(self._fan_tables) >= 8:
-                self._fan_tables.clear()
-            self._fan_tables[key] = fan
-        return fan
-
-    def _cast_blocks(self, o, cs, sn, heading=None, fan=None):
-        """Nearest hits (N, R) float64 of N origins' rays ``cs, sn`` (N, R), in blocks of cars.
-
-        To find which rays point at a shape, the rays' angles are sorted: per car from
-        ``cs, sn``, or for a fan given as the cars' ``heading`` (N,) in [-pi, pi] and the
-        ``fan`` table of :meth:`_fan_table`.
-        """
-        N, R = cs.shape
-        cells = self._cells(o)
-        best = np.empty((N, R))
-        widest = int(self._ray_seg_n[cells].max()) + int(self._ray_circ_n[cells].max())
-        span = max(1, _CHUNK // (R * widest + 1))       # bounds the (car, shape, ray) triples
-        for first in range(0, N, span):
-            b = slice(first, first + span)
-            rays = self._angle_table(cs[b], sn[b]) if fan is None else (heading[b], fan)
-            best[b] = self._cast_sparse(o[b], cells[b], cs[b], sn[b], *rays)
-        return best
-
-    @staticmethod
-    def _angle_table(cs, sn):
-        """Every car's ray angles sorted, in one sorted table: (None, {table, ray_of}).
-
-        Car ``i``'s angles, ``arctan2`` of its rays' directions ``sn, cs`` (N, R) (so in
-        [-pi, pi], and exactly where those directions point, however large the angles
-        given), appear three times (minus 2 pi, as they are, plus 2 pi), shifted by
-        ``_ROW_STRIDE * i`` so that the cars' stretches do not overlap; ``ray_of`` holds
-        the flat index ``i * R + r`` of each entry. The ray of a non-finite angle is
-        filed at 0: its NaN direction never hits anything.
-        """
-        N, R = cs.shape
-        w = np.arctan2(sn, cs)
-        w[np.isnan(w)] = 0.0
-        order = np.argsort(w, axis=1)
-        s = np.take_along_axis(w, order, axis=1)
-        table = np.concatenate([s - _TWO_PI, s, s + _TWO_PI], axis=1)
-        table += _ROW_STRIDE * np.arange(N)[:, None]
-        ray_of = np.tile(order + R * np.arange(N)[:, None], 3)
-        return None, {"table": table.ravel(), "ray_of": ray_of.ravel()}
-
-    def _cast_sparse(self, o, cells, cs, sn, heading, rays):
-        """Nearest hits (N, R) float64, testing each segment only against the rays aimed at it.
-
-        Args: origins ``o`` (N, 2), grid ``cells`` (N,), ray directions ``cs, sn`` (N, R);
-        ``heading`` and ``rays`` say where the rays point (see :meth:`_aimed`).
-
-        The exact test of ``_nearest`` runs on the (origin, segment, ray) triples of
-        :meth:`_aimed` only: ``1 / t = (d x e) / (w x e)``, and ``0 <= u <= 1`` iff
-        ``w x d`` and ``d x e - w x d`` share a sign; the largest ``1 / t >= 0`` per ray
-        is the nearest hit. Pairs whose origin lies on the segment's line (``w x e`` ~ 0)
-        and zero-length segments take the all-pairs formula on all the car's rays;
-        circles, few, take it too.
-        """
-        N, R = cs.shape
-        best = np.full((N, R), self.max_range)
-        ox, oy = o[:, 0].copy(), o[:, 1].copy()
-        aimed = self._aimed(ox, oy, cells, heading, rays, R)
-        pair, ray, on_line = aimed.pair, aimed.ray, aimed.on_line
-        if len(ray):
-            inv = 1.0 / np.where(on_line, 1.0, aimed.w_x_e)
-            dx, dy = cs.ravel()[ray], sn.ravel()[ray]
-            ex, ey, ax, ay = aimed.ex[pair], aimed.ey[pair], aimed.ax[pair], aimed.ay[pair]
-            d_x_e = dx * ey - dy * ex
-            w_x_d = ax * dy - ay * dx
-            hit = w_x_d * (d_x_e - w_x_d) >= 0
-            inv_t = np.where(hit, d_x_e * inv[pair], 0.0)
-            inv_max = np.zeros(N * R)
-            np.maximum.at(inv_max, ray, inv_t)
-            with np.errstate(divide="ignore"):
-                np.minimum(1.0 / inv_max.reshape(N, R), best, out=best)
-        if on_line.any():
-            j = np.flatnonzero(on_line)
-            c = aimed.car[j]
-            x1, y1, x2, y2 = (col[:, None] for col in self.segments[aimed.sid[j]].T)
-            _minimum_rows_at(best, c, _segment_distances(o[c, :1], o[c, 1:], cs[c], sn[c],
-                                                              x1, y1, x2, y2))
-        car, cid = _pairs(self._ray_circ, self._ray_circ_n, cells)
-        if len(cid):
-            cx, cy, r = self.circles[cid].T
-            far = np.hypot(cx - ox[car], cy - oy[car]) - r > self.max_range * (1 + _REACH_SLOP) + _REACH_SLOP
-            car, cid = car[~far], cid[~far]
-            # circles of shape (1, K, 3): _circle_distances' circles.T gives cx of shape (K, 1)
-            near = _circle_distances(o[car, :1], o[car, 1:], cs[car], sn[car],
-                                     self.circles[cid][None])
-            _minimum_rows_at(best, car, near)
-        return best
-
-    def _aimed(self, ox, oy, cells, heading, rays, R):
-        """The (origin, segment) pairs of the origins' cells, and which rays aim at each.
-
-        Args: origins ``ox, oy`` (N,), grid ``cells`` (N,); for a fan, the cars'
-        ``heading`` (N,) in [-pi, pi] and the ``rays`` of :meth:`_fan_table`, shared by
-        all cars; otherwise ``heading`` None and the per-car ``rays`` of
-        :meth:`_angle_table`; R rays per car.
-
-        Returns an :class:`_Aimed`: the pairs and, per triple, its pair and flat ray.
-
-        Seen from ``p``, a segment covers the angles between those of ``A - p`` and
-        ``B - p`` (the shorter way round); only rays inside that interval can hit it.
-        Two ``arctan2`` and a search of the sorted ray angles give the rays inside the
-        interval widened by ``_ANGLE_MARGIN`` on each side, so rounding cannot drop a
-        hit. Pairs whose angles are ill-conditioned (``p`` within ~1e-9 relative of the
-        segment's line, or within 1e-7 of the scene's size from an end) take every ray.
-        In the World that is about 30 triples per car instead of 17 rays x ~16 segments.
-        """
-        N = len(ox)
-        n = self._ray_seg_n[cells]
-        car = np.repeat(np.arange(N), n)
-        sid = self._ray_seg_flat[np.arange(len(car)) + np.repeat(self._ray_seg_first[cells]
-                                                                 - (np.cumsum(n) - n), n)]
-        px, py = ox[car], oy[car]
-        ax, ay = self._seg_x1[sid] - px, self._seg_y1[sid] - py     # A - p
-        bx, by = self._seg_x2[sid] - px, self._seg_y2[sid] - py     # B - p
-        # the interval [lo, lo + arc] of angles (arc <= pi) the segment covers
-        angle_a, angle_b = np.arctan2(ay, ax), np.arctan2(by, bx)
-        cross = ax * by - ay * bx
-        ccw = cross >= 0
-        lo = np.where(ccw, angle_a, angle_b)
-        arc = np.where(ccw, angle_b, angle_a) - lo                  # in [-2 pi, 2 pi]
-        arc += np.where(arc < 0, _TWO_PI, 0.0)
-        np.minimum(arc, math.pi, out=arc)             # only the ill-conditioned exceed pi
-        if heading is not None:
-            lo -= heading[car]                        # in [-2 pi, 2 pi]
-        na2, nb2 = ax * ax + ay * ay, bx * bx + by * by
-        size = _END_NEAR * (np.abs(ox) + np.abs(oy) + self._extent + 1.0)
-        size2 = (size * size)[car]
-        every = (cross * cross <= _LINE_SINE2 * na2 * nb2) | (na2 <= size2) | (nb2 <= size2)
-        # the shifted table loses ~1e-15 of its largest entry, _ROW_STRIDE * N: widen by that
-        margin = _ANGLE_MARGIN + 1e-15 * _ROW_STRIDE * N
-        first = np.where(every, -math.pi, lo) - margin
-        last = np.where(every, math.pi, lo + arc) + margin
-        if heading is None:                           # one table, each car's stretch apart
-            first += _ROW_STRIDE * car
-            last += _ROW_STRIDE * car
-            k0 = np.searchsorted(rays["table"], first, side="left")
-            count = np.searchsorted(rays["table"], last, side="right") - k0
-        else:                                         # the fan's lookup grid
-            b0 = ((first - rays["base"]) * (1.0 / _FAN_BIN)).astype(np.intp)
-            b1 = ((last - rays["base"]) * (1.0 / _FAN_BIN)).astype(np.intp)
-            k0 = rays["first"][b0]
-            count = rays["last"][np.minimum(b1, rays["last_bin"])] - k0
-        ex, ey = self._seg_ex[sid], self._seg_ey[sid]
-        w_x_e = ax * ey - ay * ex
-        on_line = np.abs(w_x_e) <= _ON_LINE * (np.abs(ex) + np.abs(ey))
-        count[on_line] = 0
-        pair = np.repeat(np.arange(len(sid)), count)
-        ray = rays["ray_of"][np.arange(len(pair)) + np.repeat(k0 - (np.cumsum(count) - count),
-                                                              count)]
-        if heading is not None:
-            ray += R * car[pair]
-        return _Aimed(car, sid, ax, ay, ex, ey, w_x_e, on_line, pair, ray)
 
     def _nearest(self, values, seg_ids, ws, wc, o, a):
         """One origin's nearest hit per ray from the (4 Ws + 2 Wc, 1, R) quantities: (1, R).
@@ -631,8 +317,24 @@ class Scene(_BoxCollisions):
             ax, ay, bx, by = self.segments[seg_ids[n, j]].T
             o64 = np.asarray(o, dtype=np.float64)
             ang = np.asarray(a, dtype=np.float64)[n, r]
-            dist = _collinear_distance(o64[n, 0], o64[n, 1], np.cos(ang), np.sin(ang),
+            dist = collinear_distance(o64[n, 0], o64[n, 1], np.cos(ang), np.sin(ang),
                                        ax, ay, bx, by)
             np.minimum.at(best, (n, r), dist)
 
+
     # --- boxes --------------------------------------------------------------------
+    def collide_boxes(self, centers, headings, length, width):
+        """The largest ``kind`` among the shapes each oriented rectangle overlaps.
+
+        Args:
+            centers: (N, 2) rectangle centres, metres.
+            headings: (N,) directions of the long side, radians.
+            length: extent along the heading; width: extent across it (metres).
+
+        Returns:
+            int64 (N,): the largest kind of a touched shape, -1 where none. A segment
+            touches when it crosses the rectangle or lies inside it; a circle when its
+            disc overlaps the rectangle (touching boundaries count). See
+            :meth:`qavoid.boxes.BoxCollider.collide` for the tests.
+        """
+        return self._boxes.collide(centers, headings, length, width)

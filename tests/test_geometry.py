@@ -543,7 +543,7 @@ def test_default_grid_of_a_big_scene_stays_coarse_and_correct():
     rng = np.random.default_rng(30)
     segs, circs = random_scene(rng, 60, 8, extent=4000)
     scene = Scene(segs, circs, 30.0)
-    assert scene.cell > 7.5 and scene._shape[0] * scene._shape[1] < 200_000
+    assert scene.cell > 7.5 and scene.grid.shape[0] * scene.grid.shape[1] < 200_000
     origins = np.concatenate([segs[:20, :2] + rng.normal(0, 5, (20, 2)), circs[:, :2] + 6])
     angles = rng.uniform(-4, 4, (len(origins), 12))
     want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
@@ -552,7 +552,7 @@ def test_default_grid_of_a_big_scene_stays_coarse_and_correct():
 
 
 def test_big_batches_split_into_blocks_give_the_same_answers(monkeypatch):
-    import qavoid.scene as scene_module
+    import qavoid.aimed as aimed_module
     rng = np.random.default_rng(31)
     segs, circs = random_scene(rng, 300, 10, extent=50)
     scene = Scene(segs, circs, 30.0, cell=4.0)
@@ -562,10 +562,10 @@ def test_big_batches_split_into_blocks_give_the_same_answers(monkeypatch):
     want = cast_rays_allpairs(origins, angles, segs, circs, 30.0)
     whole, whole_fan = scene.cast(origins, angles), scene.cast_fan(origins, headings, offsets)
     blocks = []
-    sparse = Scene._cast_sparse
-    monkeypatch.setattr(Scene, "_cast_sparse",
+    sparse = aimed_module.AimedRays._cast_sparse
+    monkeypatch.setattr(aimed_module.AimedRays, "_cast_sparse",
                         lambda self, o, *rest: blocks.append(len(o)) or sparse(self, o, *rest))
-    monkeypatch.setattr(scene_module, "_CHUNK", 2000)  # a few cars per block
+    monkeypatch.setattr(aimed_module, "_CHUNK", 2000)  # a few cars per block
     np.testing.assert_allclose(scene.cast(origins, angles), want, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(scene.cast_fan(origins, headings, offsets), want,
                                rtol=1e-9, atol=1e-9)
@@ -675,17 +675,17 @@ def aimed_triples(scene, origins, headings=None, offsets=None, angles=None):
     """{(car, segment, ray)} that Scene's batched cast tests exactly, for a fan or angles,
     and {(car, segment)} of the pairs left to the all-pairs formula (origin on the line)."""
     o = np.asarray(origins, float)
-    cells = scene._cells(o.copy())
+    cells = scene.grid.cells(o.copy())
     if angles is None:
         h = np.asarray(headings, float)
         heading = np.arctan2(np.sin(h), np.cos(h))
-        rays = scene._fan_table(np.asarray(offsets, float))
+        rays = scene._aimed.fan_table(np.asarray(offsets, float))
         R = len(offsets)
     else:
         a = np.asarray(angles, float)
-        (heading, rays), R = scene._angle_table(np.cos(a), np.sin(a)), angles.shape[1]
-    car, sid, *_, on_line, pair, ray = scene._aimed(o[:, 0].copy(), o[:, 1].copy(), cells,
-                                                      heading, rays, R)
+        (heading, rays), R = scene._aimed.angle_table(np.cos(a), np.sin(a)), angles.shape[1]
+    car, sid, *_, on_line, pair, ray = scene._aimed.aimed_pairs(
+        o[:, 0].copy(), o[:, 1].copy(), cells, heading, rays, R)
     assert not (ray // R != car[pair]).any()          # a triple's ray is its own car's
     return ({(int(car[p]), int(sid[p]), int(r % R)) for p, r in zip(pair, ray)},
             set(zip(car[on_line].tolist(), sid[on_line].tolist())))
@@ -724,12 +724,12 @@ def test_every_ray_that_hits_a_listed_segment_is_among_the_tested_triples(seed):
     offsets = np.radians(np.concatenate([np.unique(FAN_DEG), [180.0, -120.0, 300.0]]))
     scene = Scene(segs, EMPTY_CIRCS, 30.0, cell=float(rng.uniform(3, 12)))
     angles = fan_angles(headings, np.degrees(offsets))
-    cells = scene._cells(origins.copy())
+    cells = scene.grid.cells(origins.copy())
     for triples, on_line in (aimed_triples(scene, origins, headings, offsets),
                              aimed_triples(scene, origins, angles=angles)):
         listed = hits = 0
         for i, (px, py) in enumerate(origins):
-            for s in scene._ray_seg[cells[i], :scene._ray_seg_n[cells[i]]].tolist():
+            for s in scene.ray_lists.seg[cells[i], :scene.ray_lists.seg_n[cells[i]]].tolist():
                 for r, ang in enumerate(angles[i]):
                     listed += 1
                     try:
