@@ -19,15 +19,15 @@ own speed drawn in 1.0-1.8 m/s, wait on the pavement a seeded 2-12 s (0-10 s bef
 first crossing) and cross back. While waiting they stand behind the kerb, where nothing on the
 road can see or touch them.
 
-Sensing and collisions are brute force over a row's few movers (the static town keeps its
-grid index in :mod:`qavoid.scene`): a ray is tested only against movers whose bounding
-circle lies within its angular reach, then exactly (slab test for a box, the quadratic for a
-circle); the car's box against boxes by separating axes, against circles by the nearest point.
+This module moves the movers, draws them anew and saves their state; what rays read of them
+and what a car's body touches (brute force over a row's few movers: the static town keeps its
+grid index in :mod:`qavoid.scene`) is :mod:`qavoid.traffic_sensing`.
 """
 
 import numpy as np
 
 from qavoid.roads import CAR_LENGTH_M, CAR_WIDTH_M, KERB_M, build_network
+from qavoid.traffic_sensing import MoverBodies, flat_where
 
 PEDESTRIAN_RADIUS_M = 0.3
 SPEED_RANGE_MPS = (3.0, 8.0)        # other cars
@@ -38,15 +38,6 @@ WAIT_RANGE_S = (2.0, 12.0)
 SLOT_M = 12.0                       # start positions: at most one car per 12 m of lane
 WALK_EDGE_M = KERB_M + PEDESTRIAN_RADIUS_M + 0.2   # where a pedestrian waits, off the road
 CHOICES = 16                        # seeded junction choices / waits per mover, used in turn
-
-_HALF = np.array([CAR_LENGTH_M / 2, CAR_WIDTH_M / 2])
-_HL, _HW = (float(v) for v in _HALF)
-
-
-def _where(mask):
-    """Flat indices of the true entries of ``mask`` (``np.flatnonzero``, a few calls cheaper)."""
-    return mask.ravel().nonzero()[0]
-_CAR_RADIUS = float(np.hypot(*_HALF))
 
 
 class Movers:
@@ -91,8 +82,6 @@ class Movers:
         self._base = np.zeros((n, nc), dtype=np.int64)
         self._spacing = np.ones((n, nc))
         self._rows = np.arange(n)[:, None]
-        self._fans = {}            # cast's sorted table per set of ray offsets
-        self._tiles = {}           # see _tiled
         self.crossing = np.zeros((n, npd), dtype=np.int64)
         self.lateral = np.zeros((n, npd))      # metres along the crossing's normal
         self.direction = np.ones((n, npd))     # +1 / -1 along the normal
@@ -105,13 +94,13 @@ class Movers:
         self._ped_key = np.zeros((n, npd), dtype=np.int64)
         self._pcx, self._pcy, self._pnx, self._pny = (np.zeros((n, npd)) for _ in range(4))
         self._first = np.full(n * len(net.length), np.inf)    # scratch for _speeds, kept inf
-        self.radius = np.concatenate([np.full(nc, _CAR_RADIUS), np.full(npd, PEDESTRIAN_RADIUS_M)])
+        self._bodies = MoverBodies(nc, npd, CAR_LENGTH_M / 2, CAR_WIDTH_M / 2, PEDESTRIAN_RADIUS_M)
+        self.radius = self._bodies.radius           # each mover's bounding circle, metres (M,)
         # poses as three (N, M) arrays, cars then pedestrians (1-D gathers from them are fast)
         self.x, self.y, self.h = (np.zeros((n, nc + npd)) for _ in range(3))
         # the heading of a pedestrian on crossing c walking -normal (c) or +normal (C + c)
         ang = np.arctan2(net.ny, net.nx)
         self._walk_heading = np.concatenate([(ang + 2 * np.pi) % (2 * np.pi) - np.pi, ang])
-        self._margin = np.concatenate([np.full(nc, 10.0), np.full(npd, 4.0)])   # see clearance
 
     @property
     def m(self):
@@ -157,7 +146,7 @@ class Movers:
             walking = self.wait <= 0.0
             self.wait -= dt
             np.add(self.lateral, self.direction * self.walk * dt, out=self.lateral, where=walking)
-            f = _where(self.direction * self.lateral >= WALK_EDGE_M)   # arrived
+            f = flat_where(self.direction * self.lateral >= WALK_EDGE_M)   # arrived
             if len(f):
                 direction, lateral, wait = self.direction.ravel(), self.lateral.ravel(), self.wait.ravel()
                 walks = self.walks.ravel()
@@ -168,7 +157,7 @@ class Movers:
                 self._face(f)
         if self.nc:
             self.s += self._speeds() * dt
-            f = _where(self.s >= self.plen)
+            f = flat_where(self.s >= self.plen)
             while len(f):               # a piece is longer than a step: at most a few passes
                 s, plen, piece = self.s.ravel(), self.plen.ravel(), self.piece.ravel()
                 s[f] -= plen[f]
@@ -295,7 +284,7 @@ class Movers:
         poses = np.broadcast_to(np.asarray(poses, dtype=np.float64), (self.n, self.m, 3))
         self.x[:], self.y[:], self.h[:] = poses[..., 0], poses[..., 1], poses[..., 2]
 
-    # -- sensing and collisions ----------------------------------------------------------
+    # -- sensing and collisions (qavoid.traffic_sensing) ------------------------------------
     def cast(self, origins, headings, offsets, max_range, rows=None, poses=None):
         """Ray distances to the movers: origins (k, 2), headings (k,), offsets (U,) -> (k, U).
 
@@ -305,95 +294,8 @@ class Movers:
         gives the movers ray i meets in place of a row's (the batched step casts, in one
         call, its cars' rays at the movers they drove among and restarted cars' at new ones).
         """
-        n, u_count = len(origins), len(offsets)
-        out = np.empty(n * u_count)
-        out.fill(max_range)
-        if self.m == 0:
-            return out.reshape(n, u_count)
-        m = self.m
-        if poses is not None:
-            px, py, ph = poses
-        elif rows is None:
-            px, py, ph = self.x, self.y, self.h
-        else:
-            px, py, ph = self.x[rows], self.y[rows], self.h[rows]
-        fx, fy = (px - origins[:, :1]).ravel(), (py - origins[:, 1:]).ravel()
-        d2 = fx * fx + fy * fy
-        far2 = self._tiled(("far2", max_range), n, lambda: (max_range + self.radius) ** 2)
-        f = _where(d2 < far2)   # near pairs (row, mover)
-        if len(f) == 0:
-            return out.reshape(n, u_count)
-        r = f // m
-        j = f - r * m
-        fx, fy = fx[f], fy[f]
-        dist = np.sqrt(d2[f])
-        rad = self.radius[j]
-        # angular reach of each near mover's bounding circle, as a range of sorted ray offsets
-        # (the table repeats them 2 pi lower and higher, so that reaches across +-pi wrap)
-        key = offsets.tobytes()
-        if key not in self._fans:
-            order = np.argsort(offsets)
-            self._fans[key] = order, np.concatenate([offsets[order] - 2 * np.pi, offsets[order],
-                                                     offsets[order] + 2 * np.pi])
-        order, ext = self._fans[key]
-        bearing = np.arctan2(fy, fx) - headings[r]
-        bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
-        inside = dist <= rad
-        # (inside, dist may be 0: its reach is pi whatever the arcsin gives; the maximum only
-        # keeps 0 out of the division)
-        reach = np.arcsin(np.minimum(rad / np.maximum(dist, 1e-300), 1.0))
-        reach[inside] = np.pi
-        lo = ext.searchsorted(bearing - reach, side="left")
-        hi = ext.searchsorted(bearing + reach, side="right")
-        np.add(lo, u_count, out=hi, where=inside)     # every ray, once, from inside the circle
-        count = hi - lo
-        pair = np.arange(len(r)).repeat(count)
-        if len(pair) == 0:
-            return out.reshape(n, u_count)
-        k = np.arange(len(pair)) + (lo - (count.cumsum() - count))[pair]
-        ray = order[k % u_count]
-        rr = r[pair]
-        angle = headings[rr] + offsets[ray]
-        # the mover's centre to the ray's origin: -(fx, fy) (negation is exact)
-        t = self._ray_hits(-fx[pair], -fy[pair], angle, ph.ravel()[f[pair]], j[pair])
-        np.minimum.at(out, rr * u_count + ray, np.minimum(t, max_range))
-        return out.reshape(n, u_count)
-
-    def _ray_hits(self, wx, wy, angle, ph, jj):
-        """Distance along each ray to the mover ``jj`` with heading ``ph`` (K,) whose centre
-        is ``(wx, wy)`` behind the ray's origin (inf: missed), (K,).
-
-        Both tests run on every candidate and the mover's kind picks one: on a few thousand
-        candidates, fewer numpy calls beat less arithmetic.
-        """
-        dx, dy = np.cos(angle), np.sin(angle)                           # ray directions
-        t = None
-        if self.nc:         # slab test in the box's frame (origin (lx, ly), direction (ex, ey))
-            c, s = np.cos(ph), np.sin(ph)
-            lx, ly = wx * c + wy * s, wy * c - wx * s
-            ex, ey = dx * c + dy * s, dy * c - dx * s
-            hl, hw = _HL, _HW
-            with np.errstate(divide="ignore", invalid="ignore"):      # rays parallel to a side
-                t1x, t2x = (-hl - lx) / ex, (hl - lx) / ex
-                t1y, t2y = (-hw - ly) / ey, (hw - ly) / ey
-            near = np.maximum(np.minimum(t1x, t2x), np.minimum(t1y, t2y))
-            far = np.minimum(np.maximum(t1x, t2x), np.maximum(t1y, t2y))
-            t = np.where((far >= near) & (far >= 0), np.maximum(near, 0.0), np.inf)
-        if self.npd:        # the quadratic of geometry's ray-circle test
-            b = -(wx * dx + wy * dy)
-            disc = b * b - (wx * wx + wy * wy) + PEDESTRIAN_RADIUS_M ** 2
-            root = np.sqrt(np.maximum(disc, 0.0))
-            tc = np.where((disc >= 0) & (b + root >= 0), np.maximum(b - root, 0.0), np.inf)
-            t = tc if t is None else np.where(jj < self.nc, t, tc)
-        return t
-
-    def _tiled(self, key, k, per_mover):
-        """``per_mover()`` (M,) repeated for k rows, flat (k * M,), made once per ``key`` and k
-        (``key`` names every number ``per_mover`` uses besides the movers' fixed radii)."""
-        hit = self._tiles.get((key, k))
-        if hit is None:
-            hit = self._tiles[key, k] = np.tile(per_mover(), k)
-        return hit
+        px, py, ph = self._posed(rows) if poses is None else poses
+        return self._bodies.cast(px, py, ph, origins, headings, offsets, max_range)
 
     def collide(self, x, y, heading, length, width, rows=None):
         """Which mover each car body touches: (k,) int8, 0 none, 1 a car, 2 a pedestrian.
@@ -402,41 +304,19 @@ class Movers:
         meeting the movers of row ``rows[i]`` (default: row i of all N); a car counts before a
         pedestrian when it touches both.
         """
-        out = np.zeros(len(x), dtype=np.int8)
-        if self.m == 0:
-            return out
-        px, py, ph = (self.x, self.y, self.h) if rows is None else (self.x[rows], self.y[rows], self.h[rows])
-        fx, fy = (px - x[:, None]).ravel(), (py - y[:, None]).ravel()
-        def reach2():
-            reach = np.hypot(length, width) / 2 + self.radius
-            return reach * reach
+        return self._bodies.collide(*self._posed(rows), x, y, heading, length, width)
 
-        reach2 = self._tiled(("reach2", length, width), len(x), reach2)
-        f = _where(fx * fx + fy * fy <= reach2)
-        if len(f) == 0:
-            return out
-        r = f // self.m
-        j = f - r * self.m
-        hr, fx, fy = heading[r], fx[f], fy[f]
-        c, s = np.cos(hr), np.sin(hr)
-        ax, ay = fx * c + fy * s, -fx * s + fy * c   # mover in car frame
-        a, b = length / 2, width / 2
-        car = j < self.nc
-        # cars: separating axes of the two boxes (our axes, then theirs)
-        rel = ph.ravel()[f] - hr
-        cos_rel, sin_rel = np.cos(rel), np.sin(rel)
-        cr, sr = np.abs(cos_rel), np.abs(sin_rel)
-        hl, hw = _HL, _HW
-        apart = (np.abs(ax) > a + hl * cr + hw * sr) | (np.abs(ay) > b + hl * sr + hw * cr)
-        bx, by = ax * cos_rel + ay * sin_rel, -ax * sin_rel + ay * cos_rel
-        apart |= (np.abs(bx) > hl + a * cr + b * sr) | (np.abs(by) > hw + a * sr + b * cr)
-        # pedestrians: the body's nearest point to the circle's centre (np.clip, cheaper)
-        qx = ax - np.minimum(np.maximum(ax, -a), a)
-        qy = ay - np.minimum(np.maximum(ay, -b), b)
-        touch = np.where(car, ~apart, qx * qx + qy * qy <= PEDESTRIAN_RADIUS_M ** 2)
-        out[r[touch & ~car]] = 2
-        out[r[touch & car]] = 1        # written last: a car counts before a pedestrian
-        return out
+    def clearance(self, rows, x, y):
+        """How clear points (k, C) are of the movers of rows ``rows`` (k,), metres (k, C).
+
+        The least over movers of distance minus a margin (10 m from a car, 4 m from a
+        pedestrian); >= 0 means clear.
+        """
+        return self._bodies.clearance(self.x[rows], self.y[rows], x, y)
+
+    def _posed(self, rows):
+        """The movers' (x, y, heading) of ``rows`` (each (k, M)), or of every row for None."""
+        return (self.x, self.y, self.h) if rows is None else (self.x[rows], self.y[rows], self.h[rows])
 
     # -- state (World.state_dict) ------------------------------------------------------------
     _STATE = ("piece", "s", "speed", "choice", "turns", "nxt", "plen", "cross_id", "cross_s",
@@ -489,13 +369,3 @@ class Movers:
         for name in self._STATE:
             getattr(self, name)[...] = state[name]
         self._refresh()
-
-    def clearance(self, rows, x, y):
-        """How clear points (k, C) are of the movers of rows ``rows`` (k,), metres (k, C).
-
-        The least over movers of distance minus a margin (10 m from a car, 4 m from a
-        pedestrian); >= 0 means clear.
-        """
-        px, py = self.x[rows][:, None, :], self.y[rows][:, None, :]
-        d = np.hypot(px - x[..., None], py - y[..., None]) - self._margin
-        return d.min(axis=-1)
