@@ -36,9 +36,14 @@ SECTIONS = [
     ("qavoid.world", "The World"),
     ("qavoid.geometry", "Ray casting and collision tests: the maths, all-pairs"),
     ("qavoid.scene", "The grid-indexed Scene: fast repeated ray casts and box collisions"),
+    ("qavoid.grid", "The Scene's grid index"),
+    ("qavoid.aimed", "The Scene's many-origin ray cast: aimed rays"),
+    ("qavoid.boxes", "The Scene's box collisions"),
+    ("qavoid.castchecks", "Argument checks of the ray casts"),
     ("qavoid.layouts", "The towns"),
     ("qavoid.roads", "The road network of the other cars"),
     ("qavoid.traffic", "Moving obstacles: other cars and pedestrians"),
+    ("qavoid.traffic_sensing", "Sensing and collisions against the moving obstacles"),
     ("qavoid.traffic_study", "The traffic study"),
     ("qavoid.qtable", "Tabular Q-learning (Algorithm 1)"),
     ("qavoid.mlp", "The multi-layer perceptron and its losses"),
@@ -63,6 +68,15 @@ SECTIONS = [
     ("qavoid.pi.sim", "Simulated Raspberry Pi hardware"),
 ]
 
+# Modules of the engine behind World and BatchWorld: not an API of their own, left off the page.
+# A class built on one of their classes (World, BatchWorld on the Engine) shows, of what it
+# inherits from there, only the methods named in INHERITED_API.
+INTERNAL_MODULES = {"qavoid.engine"}
+INHERITED_API = ("front_distance_m", "state_dict", "load_state_dict", "close")
+
+# The names a reader looks for first: the package's exports, then these, in this order.
+EXTRA_PUBLIC = [("qavoid.evaluation", "evaluate_suite"), ("qavoid.evaluation", "SuiteReport")]
+
 HEADER = """\
 # API reference
 
@@ -72,8 +86,8 @@ HEADER = """\
 Every signature and text on this page is read from the code itself by
 [`docs/make_api.py`](make_api.py); the test suite fails when the page is out of date. It
 documents every public name of every module of the package (a module's `__all__`, or else its
-public classes and functions), each once, under the module that defines or exports it. The
-top-level package exports {exports}.
+public classes and functions), each once, under the module that defines or exports it; the
+engine behind `World` and `BatchWorld` (`qavoid.engine`) is not an API and is left out.
 """
 
 
@@ -121,15 +135,24 @@ def public_names(module):
     return [name for _, name in sorted(own)]
 
 
+def _internal(cls):
+    """Whether ``cls`` is defined in one of the INTERNAL_MODULES."""
+    return getattr(cls, "__module__", None) in INTERNAL_MODULES
+
+
 def _own_and_private_bases(cls):
-    """``cls`` and the private classes it inherits from (their members are part of its API)."""
-    return [k for k in cls.__mro__ if k is cls or (k is not object and k.__name__.startswith("_"))]
+    """``cls``, the private classes it inherits from and its internal bases (see INTERNAL_MODULES)."""
+    return [k for k in cls.__mro__ if k is cls or (k is not object and (k.__name__.startswith("_")
+                                                                        or _internal(k)))]
 
 
 def _members(cls):
-    """Public methods and properties of ``cls`` and its private bases, in definition order."""
+    """Public methods and properties of ``cls`` and its private bases, in definition order; of an
+    internal base, only those named in INHERITED_API. ``__call__`` is public (calling the
+    object); every other name starting with ``_`` is left out."""
     out, seen = [], set()
-    for name, raw in [(n, r) for k in _own_and_private_bases(cls) for n, r in vars(k).items()]:
+    for name, raw in [(n, r) for k in _own_and_private_bases(cls) for n, r in vars(k).items()
+                      if not _internal(k) or n in INHERITED_API]:
         if name in seen:
             continue
         seen.add(name)
@@ -212,7 +235,8 @@ def document(qualname, obj, module):
             lines += _doc_block(obj)
             return lines
         sig = _signature(obj)
-        bases = [b for b in obj.__bases__ if b is not object and not b.__name__.startswith("_")]
+        bases = [b for b in obj.__bases__
+                 if b is not object and not b.__name__.startswith("_") and not _internal(b)]
         kind = "exception" if issubclass(obj, BaseException) else "class"
         lines += [f"*{kind}* `{obj.__name__}{sig if sig is not None else ''}`", ""]
         if bases:
@@ -247,7 +271,8 @@ def package_modules():
 
     return sorted(info.name for info in pkgutil.walk_packages(qavoid.__path__, "qavoid.")
                   if "__main__" not in info.name.split(".")
-                  and info.name.split(".")[1:2] != ["examples"])  # scripts to run, not an API
+                  and info.name.split(".")[1:2] != ["examples"]  # scripts to run, not an API
+                  and info.name not in INTERNAL_MODULES)
 
 
 def all_sections():
@@ -266,23 +291,79 @@ def all_sections():
     return sections
 
 
+def github_anchor(heading):
+    """The anchor GitHub gives a heading: its text (code marks dropped) lower-cased, every
+    character but letters, digits, ``_``, ``-`` and spaces dropped, spaces turned into ``-``."""
+    text = heading.strip().lstrip("#").strip().replace("`", "").lower()
+    return re.sub(r"[^\w\- ]", "", text).replace(" ", "-")
+
+
+class Anchors:
+    """Unique anchors for a page's headings, as GitHub numbers repeats (``x``, ``x-1``, ``x-2``)."""
+
+    def __init__(self):
+        self.seen = {}
+
+    def add(self, heading):
+        base = github_anchor(heading)
+        n = self.seen.get(base, 0)
+        self.seen[base] = n + 1
+        return base if n == 0 else f"{base}-{n}"
+
+
+def _markdown_line(text):
+    """A docstring line for a Markdown table cell: reST roles and double backquotes as code."""
+    text = re.sub(r":\w+:`~?([^`]+)`", lambda m: f"`{m.group(1).rsplit('.', 1)[-1]}`"
+                  if m.group(0).count("~") else f"`{m.group(1)}`", text)
+    return text.replace("``", "`").replace("|", "/")
+
+
+def _public_names_table(entries):
+    """The top table: each public name linked to its entry, with its first docstring line."""
+    rows = ["| name | module | what it is |", "|---|---|---|"]
+    for name, modname, anchor, obj in entries:
+        rows.append(f"| [`{name}`](#{anchor}) | `{modname}` | {_markdown_line(_first_line(obj))} |")
+    return rows + [""]
+
+
 def build():
     """The full text of docs/api.md."""
     import qavoid
 
-    exports = ", ".join(f"`{n}`" for n in qavoid.__all__)
-    out = [HEADER.format(exports=exports), "## Contents", ""]
+    wanted = [(n, getattr(qavoid, n)) for n in qavoid.__all__]
+    wanted += [(n, getattr(importlib.import_module(m), n)) for m, n in EXTRA_PUBLIC]
     modules = []
     for modname, title in all_sections():
         module = importlib.import_module(modname)  # a missing module is an error: the page must cover it
-        modules.append((modname, title, module))
-        anchor = re.sub(r"[^a-z0-9 -]", "", f"{modname} {title}".lower()).replace(" ", "-")
-        out.append(f"- [`{modname}`: {title}](#{anchor})")
-    out.append("")
+        modules.append((modname, _markdown_line(title), module))
+    # the body first, so that every heading's anchor is known for the tables of contents
+    anchors = Anchors()
+    for heading in ("# API reference", "## Public names", "## Modules"):
+        anchors.add(heading)
+    body, module_links, where = [], [], {}
     for modname, title, module in modules:
-        out += [f"## {modname}: {title}", "", _first_line(module), ""]
+        heading = f"## {modname}: {title}"
+        module_links.append(f"- [`{modname}`: {title}](#{anchors.add(heading)})")
+        body += [heading, "", _first_line(module), ""]
         for name in public_names(module):
-            out += document(f"{modname}.{name}", getattr(module, name), module)
+            obj = getattr(module, name)
+            lines = document(f"{modname}.{name}", obj, module)
+            for line in lines:
+                if line.startswith("#"):
+                    anchor = anchors.add(line)
+                    if line is lines[0]:
+                        where.setdefault(id(obj), (modname, anchor))
+            body += lines
+    missing = [n for n, obj in wanted if id(obj) not in where]
+    if missing:
+        raise SystemExit(f"public names with no entry on the page: {missing}")
+    entries = [(n, *where[id(obj)], obj) for n, obj in wanted]
+    exports = ", ".join(f"`{n}`" for n in qavoid.__all__)
+    out = [HEADER, "## Public names", "",
+           f"The package exports {exports} (`from qavoid import World`); the table adds "
+           + ", ".join(f"`{m}.{n}`" for m, n in EXTRA_PUBLIC) + ".", ""]
+    out += _public_names_table(entries)
+    out += ["## Modules", ""] + module_links + [""] + body
     text = "\n".join(out)
     return re.sub(r"\n{3,}", "\n\n", text).rstrip() + "\n"
 

@@ -122,3 +122,38 @@ def test_package_modules_finds_subpackages_and_leaves_out_main():
     names = _make_api().package_modules()
     assert {"qavoid.world", "qavoid.pi.control", "qavoid.pi.sim.devices", "qavoid.gym"} <= set(names)
     assert not any(n.endswith("__main__") for n in names)
+
+
+def _public_names_rows(text):
+    top = text[:text.index("\n## Modules")]
+    return re.findall(r"^\| \[`(\w+)`\]\(#([\w-]+)\) \| `([\w.]+)` \|", top, re.M)
+
+
+def test_the_page_opens_with_every_public_name_linked_to_its_entry():
+    from qavoid.evaluation import SuiteReport, evaluate_suite
+
+    text = (DOCS / "api.md").read_text()
+    rows = _public_names_rows(text)
+    names = [name for name, _, _ in rows]
+    assert names == list(qavoid.__all__) + ["evaluate_suite", "SuiteReport"]
+    for name, anchor, module in rows:
+        assert f"\n### `{module}.{name}`" in text, f"{name}: no entry ### `{module}.{name}`"
+        # GitHub's anchor of "### `qavoid.world.World`": the text lower-cased, dots dropped
+        assert anchor == f"{module}.{name}".lower().replace(".", ""), (name, anchor)
+    where = {name: module for name, _, module in rows}
+    assert (where["World"], where["evaluate_suite"]) == ("qavoid.world", "qavoid.evaluation")
+    assert evaluate_suite.__module__ == "qavoid.evaluation" and SuiteReport.__module__ == "qavoid.evaluation"
+
+
+def test_the_engine_behind_world_is_not_documented_as_public():
+    text = (DOCS / "api.md").read_text()
+    assert "qavoid.engine" not in _make_api().package_modules()
+    assert not re.search(r"^#+ .*qavoid\.engine", text, re.M)
+    for cls in ("World", "BatchWorld"):
+        methods = set(re.findall(rf"^#### `{cls}\.(\w+)", text, re.M))
+        assert {"reset", "step", "render", "state_dict"} <= methods
+        leaked = methods & {"advance", "step_batch", "reset_batch", "reset_cars", "mover_drawing"}
+        assert not leaked, f"engine methods documented as {cls}'s: {sorted(leaked)}"
+        assert "Bases: `qavoid.engine" not in text
+    private = re.findall(r"^#### `\w+\.(_\w+)", text, re.M)
+    assert set(private) <= {"__call__"}, f"private methods on the page: {sorted(set(private))}"
