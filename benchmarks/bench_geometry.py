@@ -98,6 +98,21 @@ def _time(fn, repeats, number):
     return min(wall), min(cpu)
 
 
+def _index_stats(scene):
+    """The Scene's grid shape and ray candidates per cell (widest, mean; segments, circles).
+
+    benchmarks/side_by_side.py runs this file against other checkouts too; a Scene without
+    the public ``grid`` and ``ray_lists`` keeps them as ``_shape`` and ``_ray_seg``... arrays.
+    """
+    if hasattr(scene, "ray_lists"):
+        shape, (seg, seg_n, circ, circ_n) = scene.grid.shape, scene.ray_lists
+    else:
+        shape = scene._shape
+        seg, seg_n, circ, circ_n = scene._ray_seg, scene._ray_seg_n, scene._ray_circ, scene._ray_circ_n
+    return {"grid": shape, "ray_candidates_max": (seg.shape[1], circ.shape[1]),
+            "ray_candidates_mean": (float(seg_n.mean()), float(circ_n.mean()))}
+
+
 def run(quick=False):
     """Run the benchmark; return a dict of the measured numbers (seconds, rays/s, ...)."""
     reps = 3 if quick else 7
@@ -156,9 +171,7 @@ def run(quick=False):
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
                    f"load average {os.getloadavg()[0]:.1f}",
         "numpy": np.__version__,
-        "segments": len(segs), "circles": len(circs), "grid": scene.grid.shape,
-        "ray_candidates_max": (scene.ray_lists.seg.shape[1], scene.ray_lists.circ.shape[1]),
-        "ray_candidates_mean": (float(scene.ray_lists.seg_n.mean()), float(scene.ray_lists.circ_n.mean())),
+        "segments": len(segs), "circles": len(circs), **_index_stats(scene),
         "build_s": build_s,
         "allpairs_rays_per_s": rays / t_all, "scene_rays_per_s": rays / t_scene,
         "speedup": t_all / t_scene, "max_abs_diff": max_diff,

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["Grid", "NearLists", "near_lists", "point_segment_distance", "pairs",
+__all__ = ["Grid", "NearLists", "near_lists", "point_segment_distance", "pairs", "check_groups",
            "CACHED_CELLS", "REACH_SLOP", "MAX_CELLS"]
 
 # Per-cell blocks of coefficients kept for one-point queries (a cache cleared when full).
