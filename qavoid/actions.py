@@ -5,6 +5,8 @@ imports :class:`Action` from here without loading the ray caster.
 """
 from enum import IntEnum
 
+import numpy as np
+
 from qavoid import checks
 
 
@@ -33,5 +35,10 @@ def check_action(action):
 
 
 def check_actions(actions, n):
-    """``actions`` as an (n,) integer array of values in 0..3 (:func:`qavoid.checks.actions`)."""
-    return checks.actions("actions", actions, len(Action), shape=(n,))
+    """``actions`` as an (n,) integer array of values in 0..3 (:func:`qavoid.checks.actions`):
+    ValueError for another shape or a value out of range, TypeError for a non-integer dtype."""
+    a = np.asarray(actions)
+    if a.shape != (n,):
+        raise ValueError(f"actions must be an integer array of shape ({n},), one action per car, "
+                         f"got shape {a.shape}")
+    return checks.actions("actions", a, len(Action))

@@ -144,15 +144,15 @@ def _read_exactly(sock, n, deadline):
 def train_on_worker(spec):
     """One run on a worker: ``(result, error, model_bytes, qavoid_version)``.
 
-    ``result`` and ``error`` are what a local worker process returns (reproduce's ``_worker``,
+    ``result`` and ``error`` are what a local worker process returns (reproduce's ``run_reporting_errors``,
     which calls :func:`run_one`); ``model_bytes`` is the content of the run's ``.npz``, or
     ``None`` for a baseline policy, which is evaluated and has no model file.
     """
     import qavoid
-    from qavoid.reproduce import _worker
+    from qavoid.reproduce import run_reporting_errors
 
     with tempfile.TemporaryDirectory(prefix="qavoid-run-") as scratch:
-        result, error = _worker((spec, scratch))
+        result, error = run_reporting_errors((spec, scratch))
         model = None
         if result is not None and result["model"] is not None:
             with open(os.path.join(scratch, result["model"]), "rb") as f:
@@ -202,7 +202,7 @@ def _collect(future, spec, runs_dir, distributed):
     """``(result, error)`` of one finished future; a result is written into the cache first."""
     from qavoid import __version__
     from qavoid.io import atomic_write
-    from qavoid.reproduce import _write_json
+    from qavoid.reproduce import write_json
 
     try:
         result, error, model, version = future.result()
@@ -219,7 +219,7 @@ def _collect(future, spec, runs_dir, distributed):
                       f"machine qavoid {__version__} (key {spec.key()}): install the same qavoid everywhere")
     if result["model"] is not None:  # None: a baseline policy, as run_one records it
         atomic_write(os.path.join(runs_dir, result["model"]), lambda f: f.write(model))
-    _write_json(os.path.join(runs_dir, f"{result['key']}.json"), result)  # last: only now is it cached
+    write_json(os.path.join(runs_dir, f"{result['key']}.json"), result)  # last: only now is it cached
     return result, None
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from qavoid.actions import Action
 from qavoid.io import atomic_path
-from qavoid.render import Hud, Renderer, _pygame, init_display, save_gif, surface_to_array
+from qavoid.render import Hud, Renderer, import_pygame, init_display, save_gif, surface_to_array
 
 STEP_S = 0.1                       # one step per 0.1 s of held key: the World's dt, real time
 SPEEDS = (1, 2, 5, 10, 20, 50)     # watch: steps per second that + and - choose from
@@ -40,7 +40,7 @@ class _Session:
     """A World, its window and HUD, the drive loop's state and the recorded frames."""
 
     def __init__(self, world, seed, title, panel_w, record, view_m, px_per_m, window=True):
-        pg = self.pg = _pygame()
+        pg = self.pg = import_pygame()
         self.world = world
         self.renderer = Renderer(world.layout, px_per_m, view_m=view_m)
         w, h = self.renderer.size

@@ -171,12 +171,12 @@ def init_display(pg, screen=False):
 
 def check_display(screen=True):
     """Open and close the display once (about 10 ms): the refusals of :func:`init_display`, before any work."""
-    pg = _pygame()
+    pg = import_pygame()
     init_display(pg, screen)
     pg.display.quit()
 
 
-def _pygame():
+def import_pygame():
     try:
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
         import pygame
@@ -199,7 +199,7 @@ class Renderer:
     """
 
     def __init__(self, layout, px_per_m=4.0, window=False, fps=10, margin_m=3.0, view_m=None):
-        self.pygame = pg = _pygame()
+        self.pygame = pg = import_pygame()
         self.layout = layout
         self.scale = float(px_per_m)
         x0, y0, x1, y1 = layout.bounds
@@ -398,7 +398,7 @@ def surface_to_array(pg, surf):
 
 def save_png(frame, path):
     """Write an (H, W, 3) uint8 frame to a PNG file (pygame's image writer)."""
-    pg = _pygame()
+    pg = import_pygame()
     frame = np.asarray(frame)
     if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
         raise ValueError(f"frame must be an (H, W, 3) uint8 array, got shape {frame.shape} dtype {frame.dtype}")

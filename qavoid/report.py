@@ -201,9 +201,9 @@ def drive_checks(results, rows, config):
 
 def _drive_row(name, row, fmt_reward=True):
     reward = f" | {row['reward']}" if fmt_reward else " | -"
-    return (f"| {name} | {row['sensors']}{reward} | {_pm(row, 'crashes', '.1f')} | "
-            f"{_pm(row, 'net_forward_km', '.2f')} | {_pm(row, 'reverse_share', '.2f')} | "
-            f"{_pm(row, 'cells_visited', '.0f')} | {_pm(row, 'f1', '.4f')} |")
+    return (f"| {name} | {row['sensors']}{reward} | {plus_minus(row, 'crashes', '.1f')} | "
+            f"{plus_minus(row, 'net_forward_km', '.2f')} | {plus_minus(row, 'reverse_share', '.2f')} | "
+            f"{plus_minus(row, 'cells_visited', '.0f')} | {plus_minus(row, 'f1', '.4f')} |")
 
 
 def drive_study_lines(results, rows, config, checks):
@@ -235,7 +235,7 @@ def drive_study_lines(results, rows, config, checks):
 
 # ---- report.md ------------------------------------------------------------------------------
 
-def _pm(row, name, fmt):
+def plus_minus(row, name, fmt):
     mean, std = row[f"{name}_mean"], row[f"{name}_std"]
     return f"{mean:{fmt}} ± {std:{fmt}}" if row["n"] > 1 else f"{mean:{fmt}}"
 
@@ -346,10 +346,10 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files, 
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for row in t2:
         p = PAPER_TABLE2.get((row["agent"], row["sensors"]), {})
-        out.append(f"| {AGENT_NAMES[row['agent']]} | {row['sensors']} | {_pm(row, 'tp', '.1f')} | "
-                   f"{_pm(row, 'fp', '.1f')} | {_pm(row, 'fn', '.1f')} | {_pm(row, 'precision', '.4f')} | "
-                   f"{_pm(row, 'recall', '.4f')} | {_pm(row, 'f1', '.4f')} | {_pm(row, 'crashes_per_km', '.3f')} | "
-                   f"{_pm(row, 'reverse_share', '.3f')} | {_pm(row, 'net_forward_km', '.2f')} | {p.get('tp', '')} | {p.get('fp', '')} | {p.get('fn', '')} | "
+        out.append(f"| {AGENT_NAMES[row['agent']]} | {row['sensors']} | {plus_minus(row, 'tp', '.1f')} | "
+                   f"{plus_minus(row, 'fp', '.1f')} | {plus_minus(row, 'fn', '.1f')} | {plus_minus(row, 'precision', '.4f')} | "
+                   f"{plus_minus(row, 'recall', '.4f')} | {plus_minus(row, 'f1', '.4f')} | {plus_minus(row, 'crashes_per_km', '.3f')} | "
+                   f"{plus_minus(row, 'reverse_share', '.3f')} | {plus_minus(row, 'net_forward_km', '.2f')} | {p.get('tp', '')} | {p.get('fp', '')} | {p.get('fn', '')} | "
                    f"{p.get('precision', '')} | {p.get('recall', '')} | {p.get('f1', '')} |")
     out += ["", "## Checks against the paper", "",
             "Each line compares our Table 2 with one claim of the paper, with both numbers: PASS where "
@@ -364,8 +364,8 @@ def write_report(path, config, rows, results, best, stats, checks, frame_files, 
         if row["agent"] not in AGENT_NAMES:
             continue
         out.append(f"| {row['agent']} | {row['sensors']} | {row['batch_size'] or '-'} | "
-                   f"{row['buffer_size'] or '-'} | {row['reward']} | {row['n']} | {_pm(row, 'crashes', '.1f')} | "
-                   f"{_pm(row, 'f1', '.4f')} | {_pm(row, 'crashes_per_km', '.3f')} | {_pm(row, 'train_s', '.1f')} |")
+                   f"{row['buffer_size'] or '-'} | {row['reward']} | {row['n']} | {plus_minus(row, 'crashes', '.1f')} | "
+                   f"{plus_minus(row, 'f1', '.4f')} | {plus_minus(row, 'crashes_per_km', '.3f')} | {plus_minus(row, 'train_s', '.1f')} |")
     b = best["report"]
     between = b["mean_km_between_crashes"]
     out += ["", "## Figures", "", "![Fig. 4 reproduced](fig4.png)", "",

@@ -363,11 +363,11 @@ def run_one(spec, runs_dir):
         "loss_bin": bin_size, "loss_curve": [None if not math.isfinite(v) else float(v) for v in losses],
         "drive_curve": curve, "model": None if model_path is None else os.path.basename(model_path),
     }
-    _write_json(os.path.join(runs_dir, f"{key}.json"), result)
+    write_json(os.path.join(runs_dir, f"{key}.json"), result)
     return result
 
 
-def _write_json(path, data):
+def write_json(path, data):
     """Write ``data`` as JSON atomically (:func:`qavoid.io.atomic_write`): a half-written result never looks cached."""
     from qavoid.io import atomic_write
 
@@ -493,7 +493,7 @@ def _load_cached(runs_dir, spec, log=print):
     return result
 
 
-def _worker(args):
+def run_reporting_errors(args):
     spec, runs_dir = args
     try:
         return run_one(spec, runs_dir), None
@@ -573,7 +573,7 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
         jobs = 0  # everything was cached: no cluster was needed
     elif pending and jobs == 1:
         for i, spec in enumerate(pending, 1):
-            finished(i, *_worker((spec, runs_dir)))
+            finished(i, *run_reporting_errors((spec, runs_dir)))
     elif pending:
         import multiprocessing
 
@@ -583,7 +583,7 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(min(jobs, len(pending))) as pool:
                 tasks = [(spec, runs_dir) for spec in pending]
-                for i, (result, error) in enumerate(pool.imap_unordered(_worker, tasks), 1):
+                for i, (result, error) in enumerate(pool.imap_unordered(run_reporting_errors, tasks), 1):
                     finished(i, result, error)
         finally:
             for v, value in saved.items():
@@ -639,7 +639,7 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, sched
         paths["drive_curves"] = os.path.join(out_dir, "drive_curves.png")
         figures.drive_curves(results, config, paths["drive_curves"])
         write_report(paths["report"], config, rows, results, best, stats, checks, frame_files, drive)
-        _write_json(paths["results"], {
+        write_json(paths["results"], {
             "config": config.to_dict(), "paper_table2": {f"{a}_{s}": v for (a, s), v in PAPER_TABLE2.items()},
             "summary": rows, "best": best["key"], "targets": [{"check": t, "passed": bool(p)} for t, p in checks],
             "drive_checks": [{"check": t, "passed": bool(p)} for t, p in drive],

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qavoid.io import write_text
-from qavoid.reproduce import RunSpec, _write_json, output_lock, parse_world_options, run_finished
+from qavoid.reproduce import RunSpec, write_json, output_lock, parse_world_options, run_finished
 
 #: scores summarised per cell (keys of Report.to_dict)
 STUDY_SCORES = ("crashes_per_km", "vehicle_crashes", "pedestrian_crashes", "crashes", "distance_km",
@@ -169,7 +169,7 @@ def best_in_traffic(results):
 def study_table(rows):
     """The study's Markdown table (one line per cell), mean ± standard deviation over seeds."""
     from qavoid.report import AGENT_NAMES
-    from qavoid.report import _pm as pm    # "mean ± std", the mean alone for one seed
+    from qavoid.report import plus_minus as pm    # "mean ± std", the mean alone for one seed
 
     lines = ["| agent | reward | obs_history | other cars | seeds | crashes / km | into cars | "
              "into pedestrians | net forward km | reversing |",
@@ -264,7 +264,7 @@ def traffic_study(config=None, out_dir="qavoid-results", jobs=None, log=print, s
         frame_files = figures.best_agent_animation(best, config, out_dir, paths["gif"], paths["frames"])
         stats["total_s"] = time.perf_counter() - t0
         write_study_report(paths["report"], config, rows, best, stats, frame_files)
-        _write_json(paths["results"], {"config": config.to_dict(), "summary": rows, "best": best["key"],
+        write_json(paths["results"], {"config": config.to_dict(), "summary": rows, "best": best["key"],
                                        "stats": stats, "runs": results})
     log(f"[traffic] wrote {out_dir}: traffic_report.md, traffic_crashes.png, traffic_agent.gif, "
         f"{len(frame_files)} PNG frames, traffic_results.json ({stats['cached']} of {stats['total']} runs "

@@ -17,7 +17,7 @@ MAX_LINES = 420
 # Files with private names of other modules or more than MAX_LINES lines still to be fixed:
 # the strict tests below leave them out, the xfail ones include them. Remove a file from here
 # once it is fixed (and the xfail marks once this is empty).
-PENDING_PRIVATE = {"qavoid/cluster.py", "qavoid/play.py", "qavoid/traffic_study.py"}
+PENDING_PRIVATE = set()
 PENDING_LONG = {"qavoid/cli.py", "qavoid/engine.py", "qavoid/evaluation.py", "qavoid/render.py",
                 "qavoid/report.py", "qavoid/reproduce.py", "qavoid/training.py"}
 

@@ -235,11 +235,11 @@ def test_an_interrupted_cache_record_write_removes_its_temp_file(tmp_path, monke
     from qavoid import reproduce
 
     record = tmp_path / "run.json"
-    reproduce._write_json(record, {"a": 1})
+    reproduce.write_json(record, {"a": 1})
 
     def killed(*args, **kwargs):
         raise KeyboardInterrupt
     monkeypatch.setattr(os, "replace", killed)  # Ctrl-C with the new record written, not yet renamed
     with pytest.raises(KeyboardInterrupt):
-        reproduce._write_json(record, {"a": 2})
+        reproduce.write_json(record, {"a": 2})
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"] and json.loads(record.read_text()) == {"a": 1}
