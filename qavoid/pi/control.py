@@ -3,8 +3,8 @@
 * :class:`SafetyGate` is the state machine. States: ``GO``, ``STOP`` (obstacle) and ``FAULT``
   (no valid reading). One reading under ``stop_m`` (20 cm, the paper's threshold) stops; going
   again needs ``clear_needed`` (3) consecutive readings over ``go_m`` (25 cm). A faulty reading
-  (no echo, stuck ECHO) or one under 2 cm means FAULT/STOP at once, never "clear"; the ~38 ms
-  "nothing in range" pulse counts as far away.
+  (no echo, stuck ECHO, a missing or NaN distance) or one under 2 cm means FAULT/STOP at once,
+  never "clear"; the ~38 ms "nothing in range" pulse counts as far away.
 * :class:`Watchdog` stops the motors from a timer if the control loop has not called
   ``beat()`` for ``timeout_s`` (250 ms).
 * :class:`ControlLoop` runs ``step()`` until a time or step budget or a stop signal, and on
@@ -16,7 +16,7 @@ import signal
 import threading
 from dataclasses import dataclass
 
-from .failsafe import StopSignals, Terminated, run_all, signal_name, signals_masked
+from .failsafe import LateSignals, StopSignals, Terminated, run_all, signal_name, signals_masked
 from .hcsr04 import clock_for
 from .systemd import Notifier
 
@@ -105,7 +105,9 @@ class RunSummary:
     ``reason`` is "seconds", "steps", "interrupted" (Ctrl-C / SIGINT) or the stop signal's name
     in lower case ("sigterm", "sighup", "sigquit", "sigabrt", "sigusr1", "sigusr2").
     ``signals`` names every stop signal received during the run, in order (a second Ctrl-C
-    during the shutdown is recorded here, not raised).
+    during the shutdown is recorded here, not raised); a repeat that comes within a second after
+    ``run()`` returned is appended too (see :class:`~qavoid.pi.failsafe.LateSignals`), so the
+    tuple may grow after the summary is made.
     """
     reason: str
     steps: int
@@ -144,6 +146,10 @@ class ControlLoop:
       can never interrupt the shutdown.
     * :meth:`shutdown` runs its steps with the stop signals masked, each even if an earlier one
       raised, ``GPIO.cleanup()`` last; it is idempotent and re-entrant.
+    * A run ended by a stop signal stays ended cleanly: for one second after :meth:`run`
+      returns, a repeated stop signal whose handler is Python's default is only recorded in the
+      summary's ``signals`` (it would otherwise kill the process and change its exit status);
+      after that the default applies again. A budget run restores the handlers exactly.
     * An exception in one bridge or one pin write does not keep the others from stopping.
     * The watchdog's stop takes no lock, so a GPIO call hung inside ``motors.drive`` (holding
       the bridge's lock) does not delay it; the hung drive undoes itself when it returns.
@@ -166,6 +172,7 @@ class ControlLoop:
         self._interrupted = False       # a stop signal has raised Terminated in this run
         self._stopping = False          # a shutdown has begun: signals are only recorded
         self._shutdown_lock = threading.Lock()   # taken once, by the one shutdown that runs
+        self.late_signals = None        # the LateSignals after a run a signal ended
         self._shut_down = False
 
     def _on_trip(self):
@@ -232,7 +239,11 @@ class ControlLoop:
                 handlers.__exit__(None, None, None)
         self.log(f"stopped ({reason}) after {n} steps")
         trips = len(self.watchdog.trips) if self.watchdog is not None else 0
-        return RunSummary(reason, n, self.clock.now() - t0, trips, tuple(self.signals))
+        summary = RunSummary(reason, n, self.clock.now() - t0, trips, tuple(self.signals))
+        if reason not in ("seconds", "steps"):
+            self.late_signals = LateSignals(
+                lambda name: setattr(summary, "signals", summary.signals + (name,))).install()
+        return summary
 
     def shutdown(self):
         """Motors stopped FIRST, then the watchdog cancelled, the PWM stopped, STOPPING=1, GPIO.cleanup().

@@ -112,3 +112,50 @@ class StopSignals:
         self._old, self.installed = {}, []
         run_all(restore)
         return False
+
+
+class LateSignals:
+    """After a car was stopped by a signal: a repeat of it, moments later, must not change the end.
+
+    People press Ctrl-C twice, and a service manager may repeat its SIGTERM; once ``run()`` has
+    returned, the car is stopped and clean, and Python's default for a signal (end the process
+    with "killed by signal N", or KeyboardInterrupt for SIGINT) would only turn a clean exit into
+    a failed one. :meth:`install` gives each stop signal whose handler is still Python's default
+    a handler that records it in ``record`` and does nothing else, for ``grace_s`` seconds of
+    real time; one that comes later gets the default back and is delivered again, so a program
+    that goes on after its car stopped can still be stopped. Handlers the program installed
+    itself, and ignored signals, are left alone.
+    """
+
+    def __init__(self, record, grace_s=1.0, signals=STOP_SIGNALS):
+        self.record, self.grace_s, self.signals = record, float(grace_s), tuple(signals)
+        self.installed = []
+        self._until = None
+
+    def install(self):
+        """Put the recorders in place (main thread only; elsewhere nothing happens). Returns self."""
+        import time
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        self._until = time.monotonic() + self.grace_s
+        self._clock = time.monotonic
+        for s in self.signals:
+            h = signal.getsignal(s)
+            if h == signal.SIG_DFL or (s == signal.SIGINT and h is signal.default_int_handler):
+                signal.signal(s, self._handler)
+                self.installed.append((s, h))
+        return self
+
+    def restore(self):
+        """Give every signal its default handler back now."""
+        for s, h in self.installed:
+            if signal.getsignal(s) == self._handler:
+                signal.signal(s, h)
+        self.installed = []
+
+    def _handler(self, signum, frame):
+        if self._clock() <= self._until:
+            self.record(signal_name(signum))
+            return
+        self.restore()                  # too late to be a repeat: the default again
+        signal.raise_signal(signum)

@@ -40,8 +40,11 @@ class Reading:
 
     @property
     def fault(self):
-        """True for ``"no_echo"`` and ``"stuck_high"`` (no distance); ``"far"`` and ``"too_close"`` are not faults."""
-        return self.status in ("no_echo", "stuck_high")
+        """True for ``"no_echo"`` and ``"stuck_high"`` (no distance), and for a distance that is
+        missing or NaN whatever the status (a broken source is never "clear"); ``"far"``
+        (``inf``) and ``"too_close"`` are not faults."""
+        d = self.distance_m
+        return self.status in ("no_echo", "stuck_high") or d is None or d != d
 
     @property
     def distance_cm(self):

@@ -18,6 +18,12 @@ Thread.start/join) and ``queue`` at the virtual clock, so that all of the script
 timing runs on it (see :mod:`qavoid.pi.sim.vtime`); ``uninstall`` restores them. With the
 default real clock they are left alone. No top-level ``RPi`` package is ever
 created on disk: the modules live only in ``sys.modules``, so on a Pi the real one still wins.
+
+``install`` also shows the script the board's kernel files (its identity in ``/proc/cpuinfo``
+and ``/proc/device-tree``, the sysfs GPIO interface; see :mod:`qavoid.pi.sim.kernel`), which is
+what gpiozero reads to know what Pi it runs on, and makes ``import lgpio`` and ``import pigpio``
+fail, so that gpiozero's default pin factory is the simulated RPi.GPIO (rpi-lgpio's ``lgpio`` and
+the pigpio daemon would talk to the host's real devices).
 """
 import sys
 import types
@@ -27,43 +33,65 @@ from .board import Board
 from .devices import Corridor, SimCar, SimHCSR04, SimL298N, SimMotor, StepSchedule
 from .floor import Floor, SimLineSensor
 from .rpigpio import make_gpio
-from . import vtime
+from . import kernel, vtime
 
 __all__ = ["install", "uninstall", "installed", "make_gpio", "Board", "RealClock",
            "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar", "Corridor", "StepSchedule",
            "Floor", "SimLineSensor"]
 
 _saved = None        # previous sys.modules entries while installed
+_installed = None    # the installed module
 
 
-def install(board=None, clock=None):
+_BLOCKED = ("lgpio", "pigpio")       # imports that must fail while installed (see the module docstring)
+
+
+class _Absent:
+    """A meta-path finder: ``import lgpio`` fails as it does where lgpio is not installed."""
+
+    @staticmethod
+    def find_spec(name, path=None, target=None):
+        if name.split(".")[0] in _BLOCKED:
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+
+def install(board=None, clock=None, library="rpi.gpio", files=True):
     """Put a simulated RPi.GPIO into ``sys.modules`` as ``RPi`` and ``RPi.GPIO``; returns the module.
 
-    ``board`` defaults to a new :class:`Board` on ``clock`` (real time by default). Installing
-    again replaces the previous simulation.
+    ``board`` defaults to a new :class:`Board` on ``clock`` (real time by default). ``library``
+    is ``"rpi.gpio"`` (RPi.GPIO 0.7.1) or ``"rpi-lgpio"`` (see :mod:`qavoid.pi.sim.rpigpio`).
+    ``files`` serves the board's kernel files to ``open`` and ``os`` (see the module docstring).
+    Installing again replaces the previous simulation.
     """
-    global _saved
+    global _saved, _installed
     if _saved is not None:
         uninstall()
     if board is None:
         board = Board(clock=clock)
     elif clock is not None and clock is not board.clock:
         raise ValueError("pass either board or clock, or a clock equal to board.clock")
-    gpio = make_gpio(board)
+    gpio = make_gpio(board, library)
     rpi = types.ModuleType("RPi", "Simulated RPi package (qavoid.pi.sim); not on disk.")
     rpi.__path__ = []
     rpi.GPIO = gpio
     prev_modules = {name: sys.modules.get(name) for name in ("RPi", "RPi.GPIO")}
     sys.modules["RPi"], sys.modules["RPi.GPIO"] = rpi, gpio
+    for name in _BLOCKED:
+        prev_modules[name] = sys.modules.pop(name, None)
+    sys.meta_path.insert(0, _Absent)
+    if files:
+        kernel.patch(board)
     if board.clock.virtual:
         vtime.patch(board.clock)
-    _saved = prev_modules
+    _saved, _installed = prev_modules, gpio
     return gpio
 
 
 def uninstall():
-    """Remove the simulated modules (restoring whatever was there before) and restore ``time``."""
-    global _saved
+    """Remove the simulated modules (restoring whatever was there before), restore ``time`` and the
+    kernel files, and end the installed module's edge-detection thread."""
+    global _saved, _installed
     if _saved is None:
         return
     for name, mod in _saved.items():
@@ -71,7 +99,13 @@ def uninstall():
             sys.modules.pop(name, None)
         else:
             sys.modules[name] = mod
+    if _Absent in sys.meta_path:
+        sys.meta_path.remove(_Absent)
     vtime.restore()
+    kernel.restore()
+    if _installed is not None:
+        _installed._sim.events.close()      # the "process" ends: its edge thread with it
+    _installed = None
     _saved = None
 
 

@@ -1,10 +1,22 @@
-"""Run an unmodified RPi.GPIO script against the simulated board.
+"""Run an unmodified RPi.GPIO or gpiozero script against the simulated board.
 
     python -m qavoid.pi.sim [--hcsr04 trig=17,echo=18,distance_cm=80[,t2=10,t3=80] ...]
                             [--l298n [ena=BCM|high,]in1=BCM,in2=BCM[,enb=..,in3=..,in4=..] ...]
                             [--world LAYOUT | --line pin=25,track=oval] [--wire 17=27 ...]
+                            [--button PIN:T[-T2],... ...] [--input PIN:LEVEL[,tS=LEVEL ...] ...]
+                            [--pi 3|4|5] [--os bullseye|bookworm] [--gpio rpi.gpio|rpi-lgpio]
                             [--virtual-clock] [--report] [--state FILE] [--reset-state]
                             SCRIPT.py [args ...]
+
+The board: ``--pi`` is the model (default 3), ``--os`` the Raspberry Pi OS release (bullseye,
+kernel 6.1, by default; bookworm, kernel 6.6, on a Pi 5) and ``--gpio`` the package that answers
+``import RPi.GPIO``: ``rpi.gpio`` (RPi.GPIO 0.7.1, the default) or ``rpi-lgpio`` (see
+:mod:`qavoid.pi.sim.rpigpio` for what differs, and what fails where, as on the real board).
+gpiozero scripts run as they are: the board answers gpiozero's questions about what Pi it is.
+
+Inputs: ``--button 17:2,5-6.5`` is a push button from BCM 17 to GND, pressed at 2 s (for 0.1 s)
+and from 5 s to 6.5 s (use a pull-up: gpiozero's Button has one); ``--input 4:0,t2=1,t2.5=z``
+drives BCM 4 LOW, HIGH from 2 s, and lets go of it (``z``: the pull decides) from 2.5 s.
 
 Pins are BCM numbers. ``--hcsr04`` also takes ``fault=no_echo|stuck_high``, ``noise_cm=`` and
 ``seed=``; ``distance_cm=80,t2=10,t3=80`` is a schedule: 80 cm, 10 cm from 2 s, 80 cm from 3 s
@@ -22,20 +34,26 @@ command's exit code. ``--report`` prints the devices' final state to stderr afte
 
 The board keeps its pins' state between runs in a small JSON file, as a real Pi keeps it until
 power-off, so a script re-run after skipping ``cleanup()`` gets RPi.GPIO's "This channel is
-already in use" warning. The file is ``--state FILE``, else ``$QAVOID_PI_STATE``, else
+already in use" warning. The file is written at every pin change, so a script killed by any
+signal (SIGKILL too) leaves its outputs as they were, as real pins latch; a software-PWM pin keeps
+the level its wave had. The script's ``atexit`` handlers run before the final state is written
+and the report printed. The file is ``--state FILE``, else ``$QAVOID_PI_STATE``, else
 ``qavoid-pi-sim.json`` in ``$XDG_RUNTIME_DIR`` (or the temporary directory); ``--reset-state``
 starts from the power-on state.
 """
 import argparse
+import atexit
+import builtins
+import io
 import math
 import os
 import re
-import runpy
 import sys
 import tempfile
+import types
 
 from . import Board, SimCar, SimHCSR04, SimL298N, VirtualClock, install, vtime
-from .devices import StepSchedule
+from .devices import SimButton, SimInput, StepSchedule
 from .floor import TRACKS, Floor, SimLineSensor
 
 _HCSR04_KEYS = {"trig": int, "echo": int, "distance_cm": float, "fault": str, "noise_cm": float,
@@ -79,6 +97,51 @@ def parse_spec(text, keys, what, schedule=False):
     return out
 
 
+def parse_button(text):
+    """``"17:2,5-6.5"`` -> ``(17, [(2.0, 2.1), (5.0, 6.5)])`` (a press without an end lasts 0.1 s)."""
+    pin, sep, times = text.partition(":")
+    try:
+        bcm = int(pin)
+        presses = []
+        for item in filter(None, times.split(",")):
+            down, dash, up = item.partition("-")
+            presses.append((float(down), float(up) if dash else float(down) + 0.1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--button: {text!r} is not PIN:T[-T2],... (BCM pin, then press times in seconds, "
+            f"e.g. 17:2,5-6.5)") from None
+    if not sep or not presses:
+        raise argparse.ArgumentTypeError(f"--button: {text!r} has no press times (e.g. 17:2,5-6.5)")
+    return bcm, presses
+
+
+def _level(text, what):
+    if text in ("0", "1"):
+        return int(text)
+    if text in ("z", "Z"):
+        return None
+    raise argparse.ArgumentTypeError(f"{what}: level {text!r} is not 0, 1 or z (not driven)")
+
+
+def parse_input(text):
+    """``"4:0,t2=1,t2.5=z"`` -> ``(4, 0, [(2.0, 1), (2.5, None)])``."""
+    pin, sep, rest = text.partition(":")
+    items = rest.split(",")
+    try:
+        bcm = int(pin)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--input: {text!r}: {pin!r} is not a BCM pin") from None
+    if not sep or not items[0]:
+        raise argparse.ArgumentTypeError(f"--input: {text!r} is not PIN:LEVEL[,tS=LEVEL...]")
+    initial, schedule = _level(items[0], "--input"), []
+    for item in items[1:]:
+        name, eq, value = item.partition("=")
+        if not eq or not _SCHEDULE_KEY.match(name):
+            raise argparse.ArgumentTypeError(f"--input: bad item {item!r}; expected tSECONDS=LEVEL")
+        schedule.append((float(name[1:]), _level(value, "--input")))
+    return bcm, initial, schedule
+
+
 def default_state_file():
     """``$QAVOID_PI_STATE``, else ``qavoid-pi-sim.json`` in ``$XDG_RUNTIME_DIR`` or the temp dir."""
     if os.environ.get("QAVOID_PI_STATE"):
@@ -105,6 +168,16 @@ def build_parser():
                    help="World metres per sonar metre (default 20)")
     p.add_argument("--wire", action="append", default=[], metavar="A=B",
                    help="connect BCM pins A and B with a wire")
+    p.add_argument("--button", action="append", default=[], metavar="PIN:T[-T2],...",
+                   type=parse_button, help="a push button from PIN to GND pressed at these times (s)")
+    p.add_argument("--input", action="append", default=[], metavar="PIN:LEVEL[,tS=LEVEL...]",
+                   type=parse_input, help="drive an input over time: 0, 1 or z (not driven)")
+    p.add_argument("--pi", type=int, choices=(3, 4, 5), default=3, help="the board's model (default 3)")
+    p.add_argument("--os", choices=("bullseye", "bookworm"), default=None,
+                   help="Raspberry Pi OS release: bullseye (kernel 6.1) or bookworm (kernel 6.6); "
+                        "default bullseye, bookworm on a Pi 5")
+    p.add_argument("--gpio", choices=("rpi.gpio", "rpi-lgpio"), default="rpi.gpio",
+                   help="the package behind `import RPi.GPIO`: RPi.GPIO 0.7.1 (default) or rpi-lgpio")
     p.add_argument("--virtual-clock", action="store_true",
                    help="run the script on a virtual clock: sleeps, timeouts, timers and edge "
                         "callbacks take no real time")
@@ -165,10 +238,21 @@ def build_devices(opts, board):
         sonars.append(SimHCSR04(board, spec["trig"], spec["echo"], distance=d,
                                 fault=spec.get("fault"), noise_m=spec.get("noise_cm", 0.0) / 100.0,
                                 seed=spec.get("seed")))
-    return sonars, bridges, car, line
+    inputs = []
+    for bcm, presses in opts.button:
+        try:
+            inputs.append(SimButton(board, bcm, presses))
+        except ValueError as e:
+            raise SystemExit(f"--button {bcm}: {e}")
+    for bcm, initial, schedule in opts.input:
+        try:
+            inputs.append(SimInput(board, bcm, initial, schedule))
+        except ValueError as e:
+            raise SystemExit(f"--input {bcm}: {e}")
+    return sonars, bridges, car, line, inputs
 
 
-def report(sonars, bridges, car, line):
+def report(sonars, bridges, car, line, inputs=()):
     """The ``--report`` lines (a list of str)."""
     out = []
     for s in sonars:
@@ -185,12 +269,44 @@ def report(sonars, bridges, car, line):
                        f"{f.max_off_m * 100:.1f} cm off it")
         else:
             out.append(f"world car: {car.steps} steps, {len(car.crashes)} crashes")
+    for s in sonars:
+        if s.late_reads:
+            worst = max(late for _, late in s.late_reads)
+            out.append(f"hcsr04 echo={s.echo}: {len(s.late_reads)} readings unreliable (ECHO read up "
+                       f"to {worst * 1e3:.1f} ms late: the process was held up)")
+    for d in inputs:
+        if isinstance(d, SimButton):
+            out.append(f"button pin={d.bcm}: {len(d.presses)} presses, at "
+                       + ", ".join(f"{a:g}-{b:g} s" for a, b in d.presses))
+        else:
+            out.append(f"input pin={d.bcm}: {len(d.schedule)} changes")
     return out
+
+
+_KEEP = []       # the script's __main__ module lives to the end, as a real script's does
+
+
+def run_script(path):
+    """Run ``path`` as ``__main__`` the way ``python path`` does: its module stays in
+    ``sys.modules["__main__"]`` (its globals, PWM objects included, live until the interpreter
+    exits, after the ``atexit`` handlers)."""
+    with io.open_code(os.path.abspath(path)) as f:
+        code = compile(f.read(), path, "exec")
+    mod = types.ModuleType("__main__")
+    mod.__file__, mod.__builtins__ = path, builtins
+    mod.__loader__ = mod.__spec__ = mod.__package__ = None
+    _KEEP.append(mod)
+    sys.modules["__main__"] = mod
+    exec(code, mod.__dict__)
 
 
 def main(argv=None):
     opts = build_parser().parse_args(argv)
-    board = Board(clock=VirtualClock() if opts.virtual_clock else None)
+    try:
+        board = Board(clock=VirtualClock() if opts.virtual_clock else None, pi=opts.pi,
+                      system=opts.os)
+    except ValueError as e:
+        raise SystemExit(f"--pi {opts.pi} --os {opts.os}: {e}")
     state = opts.state or default_state_file()
     if not opts.reset_state:
         try:
@@ -206,21 +322,29 @@ def main(argv=None):
         if reasons:
             raise SystemExit("--virtual-clock cannot run this script (run it without the flag):\n  "
                              + "\n  ".join(reasons))
-    install(board)
+    board.persist(state)        # from here on every pin change is on disk at once
+    gpio = install(board, library=opts.gpio)
+    monitor = vtime.StallMonitor(board.clock).start() if opts.virtual_clock else None
+
+    def at_exit():
+        # registered before the script runs, so it runs after the script's own atexit handlers
+        # (gpiozero's closes its devices and calls GPIO.cleanup()), as the last thing
+        if monitor is not None:
+            monitor.stop()
+        gpio._sim.events.close()    # RPi.GPIO's own atexit: unexport its sysfs lines
+        board.persist(None)
+        board.save_state(state)
+        if opts.report:
+            print("\n".join(report(*devices)), file=sys.stderr, flush=True)
+
+    atexit.register(at_exit)
     sys.argv = [opts.script] + opts.args
     sys.path.insert(0, os.path.dirname(os.path.abspath(opts.script)))
-    script_globals = None
     try:
-        # holding the globals keeps the script's PWM objects alive for the report (freeing one
-        # stops its PWM, as in RPi.GPIO)
-        script_globals = runpy.run_path(opts.script, run_name="__main__")
+        run_script(opts.script)
     finally:
         if opts.virtual_clock:
             board.clock.detach()      # threads still running finish in virtual time without us
-        board.save_state(state)
-        if opts.report:
-            print("\n".join(report(*devices)), file=sys.stderr)
-        del script_globals
 
 
 if __name__ == "__main__":

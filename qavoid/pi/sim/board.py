@@ -4,7 +4,8 @@ A pin is an input or an output (or an alternate function). Pins joined by :meth:
 form one *net* (a wire). The level of a net at time ``t`` is, in order of precedence:
 
 1. an output pin on the net: its latch, or its software-PWM wave if PWM runs on it;
-2. a device that drives the net (for example the HC-SR04's ECHO), asked for its level at ``t``;
+2. a device that drives the net (for example the HC-SR04's ECHO), asked for its level at ``t``
+   (a device may answer None, not driving, like an open switch: then the next rule);
 3. a pull resistor on the net: up reads 1, down reads 0;
 4. nothing: the net floats and reads ``floating_level`` (0 by default; a real floating pin is
    undefined).
@@ -40,11 +41,34 @@ class Pin:
 
 
 class Board:
-    """A Raspberry Pi 3 board in simulation; ``clock`` is a RealClock (default) or VirtualClock."""
+    """A Raspberry Pi board in simulation; ``clock`` is a RealClock (default) or VirtualClock.
 
-    def __init__(self, clock=None, revision="a02082", floating_level=0):
+    ``pi`` (3, 4 or 5) is the model and ``system`` the Pi OS release (``"bullseye"``, kernel 6.1,
+    or ``"bookworm"``, kernel 6.6); they set the identity the kernel files report (``revision``
+    defaults to the model's code, see :mod:`qavoid.pi.sim.kernel`) and ``gpio_base``, the sysfs
+    number of BCM 0 (0 before kernel 6.6, 512 from 6.6 on, 571 on a Pi 5). ``exported`` maps the
+    BCM lines exported through sysfs to their ``edge`` and ``active_low`` settings.
+
+    With :meth:`persist`, the pins' state is written to a file at every change (see there), as a
+    real board's pins hold their state whatever happens to the process.
+    """
+
+    def __init__(self, clock=None, revision=None, floating_level=0, pi=3, system=None):
+        from .kernel import MODELS, SYSTEMS
+        if pi not in MODELS:
+            raise ValueError(f"pi must be one of {sorted(MODELS)}, got {pi!r}")
+        system = ("bookworm" if pi == 5 else "bullseye") if system is None else system
+        if system not in SYSTEMS:
+            raise ValueError(f"system must be one of {sorted(SYSTEMS)}, got {system!r}")
+        if SYSTEMS[system]["base"][pi] is None:
+            raise ValueError(f"Raspberry Pi OS {system} does not run on a Pi {pi} "
+                             f"(the Pi 5 needs bookworm)")
         self.clock = REAL if clock is None else clock
-        self.revision = revision
+        self.pi, self.system = pi, system
+        self.revision = MODELS[pi]["revision"] if revision is None else revision
+        self.gpio_base = SYSTEMS[system]["base"][pi]
+        self.exported = {}
+        self._state_path = self._saved_json = None
         self.floating_level = int(floating_level)
         # power-on pulls of the BCM2835 (GPIO0-8 up, the rest down)
         self.pins = [Pin(n, PULL_UP if n <= 8 else PULL_DOWN) for n in range(N_GPIO)]
@@ -96,7 +120,9 @@ class Board:
                 return _pwm_level(pin.pwm, t) if pin.pwm is not None else pin.latch
         for n in net:
             if n in self._drivers:
-                return int(self._drivers[n].level(t))
+                lv = self._drivers[n].level(t)
+                if lv is not None:          # None: the device lets go of the line (an open switch)
+                    return int(lv)
         for n in net:
             if self.pins[n].pull == PULL_UP:
                 return 1
@@ -149,6 +175,8 @@ class Board:
                     fn(bcm, level, t)
             for fn in self.after_change:
                 fn(t)
+            if self._state_path is not None:
+                self._write_state(t)
 
     def write(self, bcm, level):
         """Set the output latch of ``bcm`` to 1 if ``level`` is truthy else 0, at the clock's now.
@@ -181,6 +209,10 @@ class Board:
     def set_pwm(self, bcm, frequency_hz, duty_percent):
         """Run software PWM on ``bcm`` (duty ``None`` stops it and drives the pin LOW)."""
         pin = self.pins[bcm]
+        if duty_percent is not None and pin.pwm is not None and \
+                pin.pwm[1:] == (float(frequency_hz), float(duty_percent)):
+            self.clock.now()    # the call still takes its time, but nothing on the pin changes
+            return
 
         def apply():
             if duty_percent is None:
@@ -192,26 +224,98 @@ class Board:
         self._change(bcm, apply,
                      lambda t: self.pwm_trace.append((t, bcm, frequency_hz, duty_percent)))
 
+    # -- sysfs exports (the kernel's state) ---------------------------------------------------
+    def export(self, bcm):
+        """Export BCM line ``bcm`` through sysfs; False if it already was (EBUSY on a real board)."""
+        if bcm in self.exported:
+            return False
+        self.exported[bcm] = {"edge": "none", "active_low": 0}
+        self.state_changed()
+        return True
+
+    def unexport(self, bcm):
+        """Unexport BCM line ``bcm``; False if it was not exported (EINVAL on a real board)."""
+        if self.exported.pop(bcm, None) is None:
+            return False
+        self.state_changed()
+        return True
+
     # -- what outlives a run ------------------------------------------------------------------
-    def save_state(self, path):
-        """Write the pins not in their power-on state (function, latch, pull) to the JSON file ``path``.
+    def state(self, t=None):
+        """The pins not in their power-on state and the sysfs exports, as a JSON-ready dict.
+
+        Each pin is ``[function, latch, pull]``; an output running software PWM is saved at the
+        level its wave has at time ``t`` (default now): HIGH at 100 % duty, LOW at 0 %, in between
+        whatever phase it is in, as a soft-PWM pin freezes when its process dies.
+        """
+        t = self.clock.peek() if t is None else t
+        pins = {}
+        for p in self.pins:
+            latch = _pwm_level(p.pwm, t) if p.pwm is not None and p.function == OUT else p.latch
+            if p.function != IN or p.pull != (PULL_UP if p.bcm <= 8 else PULL_DOWN):
+                pins[str(p.bcm)] = [p.function, latch, p.pull]
+        exported = {str(k): dict(v) for k, v in sorted(self.exported.items())}
+        return {"format": "qavoid-pi-sim-board", "version": 2, "pins": pins, "exported": exported}
+
+    def save_state(self, path, t=None):
+        """Write :meth:`state` (at time ``t``, default now) to the JSON file ``path``, atomically.
 
         A real Pi keeps its pin functions and output levels after a process exits; the CLI saves
-        them after each run and loads them before the next, which is how a script that skipped
-        ``cleanup()`` makes the next run warn "This channel is already in use".
+        them at every change and after each run and loads them before the next, which is how a
+        script that skipped ``cleanup()``, or was killed, makes the next run warn "This channel is
+        already in use" and find its outputs still driven.
         """
-        pins = {str(p.bcm): [p.function, p.latch, p.pull] for p in self.pins
-                if p.function != IN or p.pull != (PULL_UP if p.bcm <= 8 else PULL_DOWN)}
+        data = json.dumps(self.state(t))
         tmp = f"{path}.tmp{os.getpid()}"
         with open(tmp, "w", encoding="utf-8") as f:
-            json.dump({"format": "qavoid-pi-sim-board", "version": 1, "pins": pins}, f)
+            f.write(data)
         os.replace(tmp, path)      # atomic: a run killed mid-write never leaves half a file
+
+    def persist(self, path):
+        """From now on write the state to ``path`` at every pin change and sysfs store.
+
+        Each write is whole (a temporary file renamed over the old one), so a process killed at
+        any instant, SIGKILL included, leaves the state of its last completed change. ``None``
+        stops it.
+        """
+        self._state_path = path
+        self._saved_json = None
+        if path is not None:
+            self._write_state(self.clock.peek())
+
+    def state_changed(self):
+        """Called after a change outside the pins (a sysfs export or setting): persist it."""
+        if self._state_path is not None:
+            self._write_state(self.clock.peek())
+
+    def _write_state(self, t):
+        data = json.dumps(self.state(t))
+        if data == self._saved_json:
+            return
+        tmp = f"{self._state_path}.tmp{os.getpid()}"
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(data)
+        os.replace(tmp, self._state_path)
+        self._saved_json = data
 
     def load_state(self, path):
         """Set the pins from a file written by :meth:`save_state`; a missing file means power-on state.
 
-        Raises ValueError naming the file if it is not such a state file.
+        Raises ValueError naming the file if it is not such a state file. Temporary files left by
+        a process killed while writing (``PATH.tmpPID``) are removed.
         """
+        folder, name = os.path.split(os.path.abspath(path))
+        try:
+            for leftover in os.listdir(folder):
+                if leftover.startswith(name + ".tmp") and leftover[len(name) + 4:].isdigit():
+                    try:
+                        os.kill(int(leftover[len(name) + 4:]), 0)
+                    except ProcessLookupError:
+                        os.unlink(os.path.join(folder, leftover))
+                    except OSError:
+                        pass
+        except OSError:
+            pass
         try:
             with open(path, encoding="utf-8") as f:
                 data = json.load(f)
@@ -223,15 +327,29 @@ class Board:
         try:
             if data.get("format") != "qavoid-pi-sim-board":
                 raise ValueError("not a qavoid-pi-sim-board file")
+            pins = []
             for key, (function, latch, pull) in data["pins"].items():
-                pin = self.pins[int(key)]
+                bcm = int(key)
+                if not 0 <= bcm < N_GPIO:
+                    raise ValueError(f"pin {key} is not a BCM line 0..{N_GPIO - 1}")
                 if function not in (IN, OUT) and not 2 <= function <= 7 or latch not in (0, 1) \
                         or pull not in (PULL_OFF, PULL_DOWN, PULL_UP):
                     raise ValueError(f"pin {key}: {[function, latch, pull]!r}")
-                pin.function, pin.latch, pin.pull = function, latch, pull
+                pins.append((bcm, function, latch, pull))
+            exported = {}
+            for key, attrs in data.get("exported", {}).items():
+                bcm = int(key)
+                if not 0 <= bcm < N_GPIO or attrs.get("edge") not in ("none", "rising", "falling", "both") \
+                        or attrs.get("active_low") not in (0, 1):
+                    raise ValueError(f"export {key}: {attrs!r}")
+                exported[bcm] = {"edge": attrs["edge"], "active_low": attrs["active_low"]}
         except (AttributeError, KeyError, TypeError, ValueError, IndexError) as e:
             raise ValueError(f"board state file {path!r} is not a qavoid-pi-sim-board state "
                              f"({e}); delete it or pass --reset-state") from None
+        for bcm, function, latch, pull in pins:         # all checked: now apply
+            pin = self.pins[bcm]
+            pin.function, pin.latch, pin.pull = function, latch, pull
+        self.exported = exported
 
     def levels_at(self, bcm, times):
         """Levels of ``bcm`` at each time in ``times`` (a list of ints), for inspecting waves."""

@@ -17,6 +17,17 @@ import math
 import numpy as np
 
 
+def _outside_sim():
+    """The ``stacklevel`` that points a warning at the first caller outside qavoid.pi.sim."""
+    import os
+    import sys
+    here = os.path.dirname(os.path.abspath(__file__))
+    frame, level = sys._getframe(1), 1
+    while frame is not None and os.path.dirname(os.path.abspath(frame.f_code.co_filename)) == here:
+        frame, level = frame.f_back, level + 1
+    return level
+
+
 class SimHCSR04:
     """HC-SR04 model on ``board``: ``trig``/``echo`` are BCM numbers.
 
@@ -28,6 +39,7 @@ class SimHCSR04:
     """
 
     MAX_RANGE_M = 4.0
+    LATE_READ_S = 1e-3      # a read of ECHO this late after its edge is off by 17 cm or more
 
     def __init__(self, board, trig, echo, distance=1.0, *, echo_delay_s=430e-6,
                  speed_of_sound=343.0, no_target_s=0.038, noise_m=0.0, fault=None, seed=None):
@@ -39,6 +51,9 @@ class SimHCSR04:
         self.no_target_s = no_target_s
         self.rng = np.random.default_rng(seed)
         self.pings = []
+        self.late_reads = []          # (t_s, lateness_s): real-clock reads of ECHO that came late
+        self.warn_late = not board.clock.virtual
+        self._last_read = None
         self._rise = self._fall = -math.inf
         self._trig_level, self._trig_high_t = 0, None
         board.watch(trig, self._on_trig)
@@ -69,6 +84,10 @@ class SimHCSR04:
 
     def _fire(self, t):
         d = self.distance_m(t)
+        if math.isnan(d):
+            # a broken distance source is a broken sensor, never "nothing in range": ECHO stays LOW
+            self.pings.append((t, d, None))
+            return
         if self.noise_m > 0:
             d += self.rng.normal(0.0, self.noise_m)
         if d > self.MAX_RANGE_M or not math.isfinite(d):
@@ -83,7 +102,29 @@ class SimHCSR04:
         """ECHO level (int 0 or 1) at clock time ``t``: 1 while the last ping's echo is up, always 1 when stuck high."""
         if self.fault == "stuck_high":
             return 1
+        if self.warn_late:
+            self._check_late(t)
         return 1 if self._rise <= t < self._fall else 0
+
+    def _check_late(self, t):
+        """Real clock: a read that comes long after an ECHO edge the previous read had not seen
+        means the script was descheduled (or slow) there, and its timing of that edge is off."""
+        prev, self._last_read = self._last_read, t
+        if prev is None or t <= prev:
+            return
+        for edge in (self._rise, self._fall):
+            if prev < edge <= t and t - edge > self.LATE_READ_S:
+                self.late_reads.append((t - self.board.t0, t - edge))
+                if len(self.late_reads) == 1:
+                    import warnings
+                    warnings.warn(
+                        f"HC-SR04 echo={self.echo}: the script read ECHO {(t - edge) * 1e3:.1f} ms "
+                        f"after it changed (the process was not running then: another program or "
+                        f"the machine's load held it up), so that reading is off by up to "
+                        f"{(t - edge) * 17150:.0f} cm. Real-clock readings are unreliable on a "
+                        "busy machine: take the median of several, or run with --virtual-clock.",
+                        RuntimeWarning, stacklevel=_outside_sim())
+                return
 
     def next_change(self, t):
         """The next time after ``t`` (clock seconds) at which ECHO rises or falls by itself; ``inf`` if none."""
@@ -279,6 +320,64 @@ class SimL298N:
         ena, enb = (None if e == "high" else e for e in (ena, enb))
         self.a = SimMotor(board, ena, in1, in2, **motor_options)
         self.b = None if in3 is None else SimMotor(board, enb, in3, in4, **motor_options)
+
+
+class SimInput:
+    """Something that drives input pin ``bcm`` over time: a switch, a PIR sensor, a button.
+
+    ``schedule`` is ``[(t_s, level), ...]`` with increasing times (seconds since the board
+    started); ``initial`` holds before the first. A level is 0, 1 or None (not driving: the pull
+    resistor decides, as for an open switch). Levels are computed from the times when read, and
+    the changes are announced through ``next_change``, so polling, ``wait_for_edge`` and edge
+    callbacks all see them at their exact times.
+    """
+
+    def __init__(self, board, bcm, initial=None, schedule=()):
+        schedule = [(float(t), lv) for t, lv in schedule]
+        for t, lv in schedule:
+            if lv not in (0, 1, None) or not t >= 0:
+                raise ValueError(f"schedule items must be (t_s >= 0, 0 | 1 | None), got {(t, lv)!r}")
+        if any(a >= b for (a, _), (b, _) in zip(schedule, schedule[1:])):
+            raise ValueError(f"schedule times must increase, got {[t for t, _ in schedule]!r}")
+        if initial not in (0, 1, None):
+            raise ValueError(f"initial must be 0, 1 or None, got {initial!r}")
+        self.board, self.bcm, self.initial, self.schedule = board, bcm, initial, schedule
+        board.drive(bcm, self)
+        board.attach(self)
+
+    def level(self, t):
+        """0, 1 or None (not driving) at board time ``t`` (clock seconds)."""
+        s, lv = t - self.board.t0, self.initial
+        for t_i, lv_i in self.schedule:
+            if s < t_i:
+                break
+            lv = lv_i
+        return lv
+
+    def next_change(self, t):
+        """The next scheduled change after clock time ``t`` (``inf`` after the last)."""
+        s = t - self.board.t0
+        for t_i, _ in self.schedule:
+            if t_i > s:
+                return self.board.t0 + t_i
+        return math.inf
+
+
+class SimButton(SimInput):
+    """A push button between ``bcm`` and GND: it reads 0 while pressed (use a pull-up), else the pull.
+
+    ``presses`` is ``[(t_down_s, t_up_s), ...]`` in seconds since the board started, in order and
+    not overlapping. gpiozero's ``Button`` (pull-up by default) sees ``is_pressed`` True then.
+    """
+
+    def __init__(self, board, bcm, presses):
+        presses = [(float(a), float(b)) for a, b in presses]
+        for (a, b), nxt in zip(presses, presses[1:] + [(math.inf, math.inf)]):
+            if not 0 <= a < b < nxt[0]:
+                raise ValueError(f"presses must be (down, up) with 0 <= down < up < the next "
+                                 f"down, got {presses!r}")
+        self.presses = presses
+        super().__init__(board, bcm, None, [(t, lv) for a, b in presses for t, lv in ((a, 0), (b, None))])
 
 
 class StepSchedule:

@@ -27,6 +27,14 @@ and lines whose level changes by itself (a device such as the HC-SR04's ECHO, or
 found with ``Board.next_change`` whenever time has passed. ``event_detected`` is a latch, one flag
 per line. Callbacks run one after another on a single daemon thread; an exception in a callback
 is printed with its traceback and swallowed.
+
+RPi.GPIO 0.7.1 finds edges through sysfs: a new record exports its line
+(``/sys/class/gpio/gpioN`` appears, see :mod:`qavoid.pi.sim.kernel`) and removing it unexports
+it. On kernel 6.6+ the export of the BCM number fails (the chip's base moved to 512), so a new
+record fails: "Failed to add edge detection" / "Error waiting for edge", as on a real Pi.
+With ``debounce="stable"`` (rpi-lgpio, over lgpio) an edge is reported only once the line has
+stayed at its new level for ``bouncetime`` ms, at that later time, instead of RPi.GPIO's
+"drop edges within ``bouncetime`` of the last reported one"; no sysfs is used.
 """
 import math
 import threading
@@ -49,6 +57,7 @@ class Record:
         self.callbacks, self.flag = [], False
         self.waits = []                 # [hit count] of running wait_for_edge calls
         self.level = self.scan_t = None
+        self.pending = None             # (t, level) of a change waiting to be stable (lgpio)
 
     def watched(self):
         return self.thread_added or bool(self.waits)
@@ -61,9 +70,11 @@ class EdgeEngine:
     The caller checks arguments; this class raises only the two "conflicting" RuntimeErrors.
     """
 
-    def __init__(self, board, channel_of):
+    def __init__(self, board, channel_of, debounce="timestamp", sysfs=True):
         self.board, self.channel_of = board, channel_of
+        self.debounce, self.sysfs = debounce, sysfs
         self.records = {}          # bcm -> Record
+        self.closed = False
         self._queue = []           # (callback, bcm) for the callback thread
         self._cond = threading.Condition(board.lock)
         self._thread = None
@@ -78,7 +89,8 @@ class EdgeEngine:
         with self.board.lock:
             rec = self.records.get(bcm)
             if rec is None:
-                rec = self.records[bcm] = Record(bcm, edge, bouncetime)
+                rec = self.records[bcm] = self._new_record(bcm, edge, bouncetime,
+                                                           "Failed to add edge detection")
             elif rec.edge != edge or rec.thread_added or (
                     bouncetime != NO_BOUNCE and rec.bouncetime != bouncetime):
                 raise RuntimeError(MSG_CONFLICT_ADD)
@@ -100,11 +112,31 @@ class EdgeEngine:
     def remove(self, bcm=None):
         """Delete the record of ``bcm`` (of every line if None): detection, callbacks, flag, lastcall."""
         with self.board.lock:
-            if bcm is None:
-                self.records.clear()
-            else:
-                self.records.pop(bcm, None)
+            gone = list(self.records) if bcm is None else [bcm] if bcm in self.records else []
+            for b in gone:
+                del self.records[b]
+                if self.sysfs:
+                    self.board.unexport(b)      # gpio_unexport, whoever exported it
             self._cond.notify_all()        # a callback thread with nothing left to watch ends
+
+    def _new_record(self, bcm, edge, bouncetime, failure):
+        """``new_gpio``: export the line through sysfs (RPi.GPIO) and make its record."""
+        if self.sysfs:
+            base = self.board.gpio_base
+            if base != 0:       # "bcm" written to export is not a line of a chip based at 512
+                raise RuntimeError(failure)
+            self.board.export(bcm)      # EBUSY (already exported) is ignored, as in C
+        return Record(bcm, edge, bouncetime)
+
+    def close(self):
+        """End of the simulated process: forget every record (unexporting it) and end the thread."""
+        self.remove()
+        with self.board.lock:
+            self.closed = True
+            self._cond.notify_all()
+        thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(2.0)
 
     def take_flag(self, bcm):
         """The ``event_detected`` latch: True once per reported edge, then False."""
@@ -116,10 +148,13 @@ class EdgeEngine:
             rec.flag = False
             return True
 
-    def wait(self, bcm, edge, bouncetime, timeout_s):
+    def wait(self, bcm, edge, bouncetime, timeout_s, restarted=None):
         """``wait_for_edge``: block until an accepted ``edge`` on ``bcm`` (True) or ``timeout_s`` (False).
 
-        ``timeout_s`` is seconds (``inf``: no timeout). The waiting thread sleeps (through the
+        ``timeout_s`` is seconds (``inf``: no timeout). ``restarted()``, if given, returns the
+        board time of the last signal received during the wait (or None): RPi.GPIO 0.7.1 restarts
+        ``epoll_wait`` with the full timeout after EINTR, so the deadline moves to that time plus
+        ``timeout_s``. The waiting thread sleeps (through the
         board's clock) until the line's next known change, the deadline, or a pin write by
         another thread, whichever comes first.
         """
@@ -129,7 +164,8 @@ class EdgeEngine:
             if rec is not None and rec.callbacks:
                 raise RuntimeError(MSG_CONFLICT_WAIT)
             if rec is None:
-                rec = self.records[bcm] = Record(bcm, edge, bouncetime)
+                rec = self.records[bcm] = self._new_record(bcm, edge, bouncetime,
+                                                           "Error waiting for edge")
             elif rec.edge == edge:
                 if rec.bouncetime != NO_BOUNCE and rec.bouncetime != bouncetime:
                     raise RuntimeError(MSG_CONFLICT_WAIT)
@@ -143,12 +179,15 @@ class EdgeEngine:
             try:
                 while True:
                     now = clock.now()
+                    t_signal = restarted() if restarted is not None else None
+                    if t_signal is not None:
+                        deadline = max(deadline, t_signal + timeout_s)
                     self.scan(min(now, deadline))
                     if hits[0]:
                         return True
                     if now >= deadline:
                         return False
-                    wake = min(self.board.next_change(bcm, now), deadline)
+                    wake = min(self.board.next_change(bcm, now), deadline, self._confirm_at(rec))
                     clock.wait(self._cond, None if wake == math.inf else max(wake - now, 0.0) + 1e-6)
             finally:
                 rec.waits.remove(hits)
@@ -167,14 +206,45 @@ class EdgeEngine:
         for rec in list(self.records.values()):
             if not rec.watched():
                 continue
+            seen = self._stable_seen if self._stable(rec) else self._level_seen
             for _ in range(_MAX_EDGES_PER_SCAN):
                 tc = self.board.next_change(rec.bcm, rec.scan_t)
                 if tc > t_end:
                     break
-                self._level_seen(rec, self.board.level(rec.bcm, tc), tc)
+                seen(rec, self.board.level(rec.bcm, tc), tc)
                 rec.scan_t = tc
             rec.scan_t = max(rec.scan_t, t_end)
-            self._level_seen(rec, self.board.level(rec.bcm, t_end), t_end)
+            seen(rec, self.board.level(rec.bcm, t_end), t_end)
+            if self._stable(rec):
+                self._confirm(rec, t_end)
+
+    def _stable(self, rec):
+        return self.debounce == "stable" and rec.bouncetime != NO_BOUNCE
+
+    def _confirm_at(self, rec):
+        """When the pending change of ``rec`` will have been stable for its bouncetime (lgpio)."""
+        if rec.pending is None:
+            return math.inf
+        return rec.pending[0] + rec.bouncetime / 1000.0
+
+    def _stable_seen(self, rec, level, t):
+        """lgpio's debounce: a change counts once the line stays at it for ``bouncetime``."""
+        self._confirm(rec, t)
+        if rec.pending is not None and rec.pending[1] == level:
+            return
+        if rec.pending is None and level == rec.level:
+            return
+        rec.pending = None if level == rec.level else (t, level)
+
+    def _confirm(self, rec, t):
+        if rec.pending is not None and t >= self._confirm_at(rec):
+            t_ok, level = self._confirm_at(rec), rec.pending[1]
+            rec.pending = None
+            bounce, rec.bouncetime = rec.bouncetime, NO_BOUNCE
+            try:
+                self._level_seen(rec, level, t_ok)
+            finally:
+                rec.bouncetime = bounce
 
     def poll(self, t):
         """Catch up to ``t`` if anything is being detected (cheap otherwise)."""
@@ -213,12 +283,13 @@ class EdgeEngine:
             with self.board.lock:
                 while not self._queue:
                     threaded = [r for r in self.records.values() if r.thread_added]
-                    if not threaded:
+                    if not threaded or self.closed:
                         self._thread = None
                         return
                     # wake at the next change a device or PWM will make (or on a pin write)
                     now = clock.peek()
-                    wake = min(self.board.next_change(r.bcm, now) for r in threaded)
+                    wake = min(min(self.board.next_change(r.bcm, now), self._confirm_at(r))
+                               for r in threaded)
                     timeout = max(wake - now, 0.0) + 1e-6
                     clock.wait(self._cond, timeout if clock.virtual else min(timeout, 0.05))
                     self.scan(clock.peek())

@@ -7,9 +7,28 @@ as RPi.GPIO 0.7.1 (see the project's reference notes on the C source). Each modu
 array, while the board (pin functions and levels) outlives it, as real hardware does.
 
 Edge detection lives in :mod:`qavoid.pi.sim.events`; this module checks the arguments.
+
+``library`` picks which package answers ``import RPi.GPIO``:
+
+* ``"rpi.gpio"``: RPi.GPIO 0.7.1 (apt ``python3-rpi.gpio``). On kernel 6.6+ (the board's
+  ``system="bookworm"``) its sysfs edge detection fails ("Failed to add edge detection", "Error
+  waiting for edge"); polling still works. On a Pi 5 the first ``setup`` or ``gpio_function``
+  fails: "Cannot determine SOC peripheral base address". During ``wait_for_edge`` no Python
+  signal handler runs (the C code waits with the GIL released and retries ``epoll_wait`` on
+  EINTR with the full timeout): a Ctrl-C is raised as KeyboardInterrupt only once the edge or
+  the timeout comes.
+* ``"rpi-lgpio"``: rpi-lgpio (``python3-rpi-lgpio``, over lgpio and ``/dev/gpiochip``), as its
+  "differences" page documents it: ``VERSION`` 0.7.2, ``RPI_INFO['RAM']`` like ``'1GB'``,
+  ``gpio_function`` returns only IN or OUT, ``setup`` takes ``None`` for ``pull_up_down`` and
+  ``initial``, debounce waits for the line to be stable for ``bouncetime``, a PWM object whose
+  pin was switched to an input fails with ``lgpio.error: 'bad PWM micros'`` the next time it is
+  used, edge detection works on every kernel and model, and ``wait_for_edge`` is a Python wait
+  that Ctrl-C interrupts at once.
 """
 import math
 import operator
+import signal
+import threading
 import types
 import warnings
 
@@ -24,6 +43,8 @@ SERIAL, SPI, I2C, HARD_PWM = 40, 41, 42, 43
 VERSION = "0.7.1"
 RPI_INFO = {"P1_REVISION": 3, "REVISION": "a02082", "TYPE": "Pi 3 Model B",
             "MANUFACTURER": "Sony UK", "PROCESSOR": "BCM2837", "RAM": "1G"}
+LIBRARIES = ("rpi.gpio", "rpi-lgpio")
+MSG_PI5 = "Cannot determine SOC peripheral base address"
 
 # physical header pin -> BCM GPIO on a 40-pin board (pin_to_gpio_rev3); missing pins are power/GND/ID
 BOARD_TO_BCM = {3: 2, 5: 3, 7: 4, 8: 14, 10: 15, 11: 17, 12: 18, 13: 27, 15: 22, 16: 23, 18: 24,
@@ -49,6 +70,63 @@ WARN_CLEANUP = ("No channels have been set up yet - nothing to clean up!  "
 _MISSING = object()        # callback not passed at all (an explicit None is an error in C)
 
 
+class LgpioError(Exception):
+    """``lgpio.error``, what rpi-lgpio lets through from lgpio (its ``str`` is lgpio's message)."""
+
+
+LgpioError.__module__, LgpioError.__name__, LgpioError.__qualname__ = "lgpio", "error", "error"
+
+
+class _DeferredSignals:
+    """RPi.GPIO 0.7.1's ``wait_for_edge``: Python signal handlers wait until the call returns.
+
+    In the main thread, every signal with a Python handler gets a recorder for the ``with`` body
+    (the wait goes on); on exit the handlers are put back and called for what was recorded, in
+    order, so a default SIGINT handler raises KeyboardInterrupt right after the wait, as the C
+    module's caller sees it. ``last_t()`` is the clock time of the last recorded signal (None if
+    none): 0.7.1 restarts its timeout after each one.
+    """
+
+    def __init__(self, clock):
+        self.clock, self.got, self._old, self._t = clock, [], {}, None
+
+    def last_t(self):
+        return self._t
+
+    def _record(self, signum, frame):
+        self.got.append(signum)
+        self._t = self.clock.peek()
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for s in signal.valid_signals():
+                try:
+                    h = signal.getsignal(s)
+                except (ValueError, OSError):
+                    continue
+                if callable(h):
+                    self._old[s] = h
+                    signal.signal(s, self._record)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+        got, self.got = self.got, []
+        for i, s in enumerate(got):
+            handler = self._old.get(s)
+            if not callable(handler):
+                continue
+            try:
+                handler(s, None)
+            except BaseException:
+                for later in got[i + 1:]:       # still pending: delivered at the next check
+                    signal.raise_signal(later)
+                if exc[0] is None:
+                    raise
+        return False
+
+
 def _i(x):
     """Parse like PyArg_ParseTuple's "i": ints and bools, TypeError for anything else."""
     return operator.index(x)
@@ -64,14 +142,24 @@ def _f(x):
 class SimGPIO:
     """The state of one RPi.GPIO "process" on a board; its bound methods become the module's functions."""
 
-    def __init__(self, board):
-        self.board = board
+    def __init__(self, board, library="rpi.gpio"):
+        if library not in LIBRARIES:
+            raise ValueError(f"library must be one of {LIBRARIES}, got {library!r}")
+        self.board, self.library = board, library
+        self.lgpio = library == "rpi-lgpio"
         self._mode = None
         self._warnings = True
         self._direction = {}          # bcm -> IN/OUT, channels this process set up
         self._module_setup = False
         self._pwm = {}                # bcm -> {"freq", "duty", "running"} (soft_pwm.c records)
-        self.events = EdgeEngine(board, self._channel_of)
+        self.events = EdgeEngine(board, self._channel_of,
+                                 debounce="stable" if self.lgpio else "timestamp",
+                                 sysfs=not self.lgpio)
+
+    def _mmap(self):
+        """RPi.GPIO's ``mmap_gpio_mem``: on a Pi 5 there are no BCM2835 registers to map."""
+        if not self.lgpio and self.board.pi == 5:
+            raise RuntimeError(MSG_PI5)
 
     # -- numbering ----------------------------------------------------------------------------
     def _gpio_number(self, channel):
@@ -105,8 +193,12 @@ class SimGPIO:
 
     # -- setup / output / input -----------------------------------------------------------------
     def setup(self, channel, direction, pull_up_down=PUD_OFF, initial=-1):
+        if self.lgpio:          # rpi-lgpio takes None for both
+            pull_up_down = PUD_OFF if pull_up_down is None else pull_up_down
+            initial = -1 if initial is None else initial
         direction, pud, initial = _i(direction), _i(pull_up_down), _i(initial)
         channels = _channel_list(channel)
+        self._mmap()
         if direction not in (IN, OUT):
             raise ValueError("An invalid direction was passed to setup()")
         if direction == OUT and pud != PUD_OFF:
@@ -169,8 +261,11 @@ class SimGPIO:
 
     def gpio_function(self, channel, /):
         bcm = self._gpio_number(_i(channel))
+        self._mmap()
         self._module_setup = True
         f = self.board.pins[bcm].function
+        if self.lgpio:          # the gpiochip device reports no alternate functions
+            return OUT if f == OUT else IN
         return f if f in (IN, OUT, SERIAL, SPI, I2C, HARD_PWM) else UNKNOWN
 
     # -- cleanup ----------------------------------------------------------------------------------
@@ -260,7 +355,12 @@ class SimGPIO:
         bcm = self._edge_args(channel, edge, bouncetime)
         if timeout <= 0 and timeout != -1:
             raise ValueError("Timeout must be greater than 0")
-        hit = self.events.wait(bcm, edge, bouncetime, math.inf if timeout == -1 else timeout / 1000.0)
+        timeout_s = math.inf if timeout == -1 else timeout / 1000.0
+        if self.lgpio:
+            hit = self.events.wait(bcm, edge, bouncetime, timeout_s)
+        else:
+            with _DeferredSignals(self.board.clock) as deferred:
+                hit = self.events.wait(bcm, edge, bouncetime, timeout_s, deferred.last_t)
         return channel if hit else None
 
 
@@ -271,9 +371,13 @@ class _PWMBase:
 
     def __init__(self, channel, frequency, /):
         g = self._gpio
+        self._bcm = 0 if not g.lgpio else None    # the C object starts zeroed: gpio 0
         channel, frequency = _i(channel), _f(frequency)
-        self._bcm = None
         bcm = g._gpio_number(channel)
+        if not g.lgpio:
+            # set before the checks, as PWM_init sets self->gpio: if a check fails, the object's
+            # dealloc still calls pwm_stop(gpio), which stops a PWM already running on the pin
+            self._bcm = bcm
         if bcm in g._pwm:
             raise RuntimeError("A PWM object already exists for this GPIO channel")
         if g._direction.get(bcm) != OUT:
@@ -283,7 +387,13 @@ class _PWMBase:
         self._bcm, self._freq = bcm, frequency
         g._pwm_record(bcm)["freq"] = frequency
 
+    def _lgpio_check(self):
+        g = self._gpio
+        if g.lgpio and g._direction.get(self._bcm) != OUT:
+            raise LgpioError("bad PWM micros")
+
     def start(self, dutycycle, /):
+        self._lgpio_check()
         dc = _f(dutycycle)
         if not 0.0 <= dc <= 100.0:
             raise ValueError(MSG_DUTY)
@@ -293,6 +403,7 @@ class _PWMBase:
         self._gpio._pwm_apply(self._bcm)
 
     def ChangeDutyCycle(self, dutycycle, /):
+        self._lgpio_check()
         dc = _f(dutycycle)
         if not 0.0 <= dc <= 100.0:
             raise ValueError(MSG_DUTY)
@@ -300,6 +411,7 @@ class _PWMBase:
         self._gpio._pwm_apply(self._bcm)
 
     def ChangeFrequency(self, frequency, /):
+        self._lgpio_check()
         f = _f(frequency)
         if f <= 0.0:
             raise ValueError(MSG_FREQ)
@@ -309,6 +421,8 @@ class _PWMBase:
 
     def stop(self, /):
         g = self._gpio
+        if g.lgpio and self._bcm in g._pwm:
+            self._lgpio_check()
         rec = g._pwm.pop(self._bcm, None)
         if rec is not None and rec["running"]:
             g.board.set_pwm(self._bcm, None, None)     # the thread drives the pin LOW and exits
@@ -337,14 +451,21 @@ _FUNCTIONS = ("setmode", "getmode", "setwarnings", "setup", "output", "input", "
               "event_detected", "wait_for_edge")
 
 
-def make_gpio(board=None):
-    """A fresh ``RPi.GPIO``-compatible module object on ``board`` (a new Board if None)."""
+def make_gpio(board=None, library="rpi.gpio"):
+    """A fresh ``RPi.GPIO``-compatible module object on ``board`` (a new Board if None).
+
+    ``library``: ``"rpi.gpio"`` (RPi.GPIO 0.7.1) or ``"rpi-lgpio"`` (see the module docstring).
+    """
+    from .kernel import MODELS
     board = _board.Board() if board is None else board
-    state = SimGPIO(board)
-    mod = types.ModuleType("RPi.GPIO", "Simulated RPi.GPIO 0.7.1 (qavoid.pi.sim).")
+    state = SimGPIO(board, library)
+    mod = types.ModuleType("RPi.GPIO", f"Simulated {'rpi-lgpio' if state.lgpio else 'RPi.GPIO 0.7.1'} "
+                                       "(qavoid.pi.sim).")
     mod.__dict__.update(_CONSTANTS)
-    mod.VERSION = VERSION
-    mod.RPI_INFO = dict(RPI_INFO, REVISION=board.revision)
+    mod.VERSION = "0.7.2" if state.lgpio else VERSION
+    m = MODELS[board.pi]
+    mod.RPI_INFO = dict(RPI_INFO, REVISION=board.revision, TYPE=m["type"], PROCESSOR=m["processor"],
+                        RAM=m["ram"] + ("B" if state.lgpio else ""))
     mod.RPI_REVISION = RPI_INFO["P1_REVISION"]
     for name in _FUNCTIONS:
         setattr(mod, name, getattr(state, name))

@@ -20,9 +20,12 @@ and a busy loop that never reads a clock or a pin are not virtualised either (th
 real time; the second stops virtual time, since the clock moves only when every thread waits).
 """
 import ast
+import builtins
 import sys
 import threading
 import time
+
+_real_open = builtins.open      # the monitor reads /proc/self/task on the host, never the simulated files
 
 _TIME_NAMES = ("sleep", "time", "perf_counter", "monotonic", "time_ns", "perf_counter_ns",
                "monotonic_ns")
@@ -123,3 +126,133 @@ def restore():
     for (owner, name), value in _saved.items():
         setattr(owner, name, value)
     _saved = None
+
+
+class StallMonitor:
+    """Keeps a virtual clock from freezing silently under a busy loop that calls nothing it sees.
+
+    The clock moves only when every participant thread waits, or by a tick per clock or GPIO
+    call. A loop such as ``while not done: pass`` (polling a flag a callback sets) makes neither
+    happen, and virtual time would stand still for ever. A real-time daemon thread (not a
+    participant) looks every ``period_s`` of real time: when the clock has not moved for
+    ``after_s`` while a participant thread runs *the script's own code* (its innermost frame is
+    outside qavoid and the standard library and site-packages) and uses the CPU, virtual time
+    follows real time from then on, for as long as that lasts, and one warning on ``stream`` says
+    where and what to do. ``stalls`` counts the stalls seen; ``credited_s`` the virtual seconds
+    added.
+    """
+
+    def __init__(self, clock, after_s=0.2, period_s=0.02, stream=None):
+        import os
+        import sysconfig
+        self.clock, self.after_s, self.period_s = clock, float(after_s), float(period_s)
+        self.stream = sys.stderr if stream is None else stream
+        self.stalls, self.credited_s, self.warned = 0, 0.0, False
+        paths = sysconfig.get_paths()
+        here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        self._library = tuple({os.path.abspath(paths[k]) + os.sep for k in
+                               ("stdlib", "platstdlib", "purelib", "platlib") if k in paths}
+                              | {here + os.sep})
+        self._stop = threading.Event()
+        self._thread = None
+
+    def start(self):
+        """Start watching (a daemon thread that is not a participant of the clock)."""
+        from ..clock import _perf_counter
+        self._real = _perf_counter
+        self._thread = threading.Thread(target=self._run, name="qavoid-stall-monitor", daemon=True)
+        # started with the original Thread.start, so that it never joins the virtual clock
+        _saved_start = _saved[(threading.Thread, "start")] if _saved else threading.Thread.start
+        _saved_start(self._thread)
+        return self
+
+    def stop(self):
+        """Stop watching; waits for the thread to end."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(1.0)
+
+    def _user_frame(self, ident):
+        frame = sys._current_frames().get(ident)
+        if frame is None:
+            return None
+        f = frame.f_code.co_filename
+        if f.startswith("<") or f.startswith(self._library):
+            return None
+        return frame
+
+    @staticmethod
+    def _cpu_ticks(native_id):
+        try:
+            with _real_open(f"/proc/self/task/{native_id}/stat", "rb") as fh:
+                fields = fh.read().rsplit(b")", 1)[1].split()
+            return int(fields[11]) + int(fields[12])      # utime + stime, clock ticks
+        except (OSError, IndexError, ValueError):
+            return None
+
+    def _busy(self, ident, since):
+        """The frame of participant ``ident`` if it runs the script's own code on the CPU, else None.
+
+        CPU use is read from ``/proc/self/task/N/stat`` over windows of at least 0.1 s (where
+        that file does not exist, running user code counts as busy).
+        """
+        frame = self._user_frame(ident)
+        if frame is None:
+            return None
+        native = {t.ident: t.native_id for t in threading.enumerate()}.get(ident)
+        ticks = self._cpu_ticks(native) if native is not None else None
+        if ticks is None:
+            return frame
+        now = self._real()
+        base = since.get(ident)
+        if base is None or base[2] is None and now - base[1] < 0.1:
+            if base is None:
+                since[ident] = (ticks, now, None)
+            return None
+        if now - base[1] >= 0.1:
+            since[ident] = base = (ticks, now, ticks > base[0])
+        return frame if base[2] else None
+
+    def _run(self):
+        clock = self.clock
+        last_t, last_move = clock._t, self._real()
+        prev = self._real()
+        ticks, spinner = {}, None
+        while not self._stop.wait(self.period_s):
+            now = self._real()
+            dt, prev = now - prev, now
+            if spinner is not None:             # crediting: as long as that thread spins
+                if clock._threads.get(spinner) and self._busy(spinner, ticks) is not None:
+                    self._credit(dt)
+                    continue
+                spinner, last_t, last_move = None, clock._t, now
+                continue
+            if clock._t != last_t:
+                last_t, last_move = clock._t, now
+                continue
+            if now - last_move < self.after_s:
+                continue
+            for ident in [i for i, r in list(clock._threads.items()) if r]:
+                frame = self._busy(ident, ticks)
+                if frame is not None:
+                    spinner = ident
+                    break
+            if spinner is None:
+                continue
+            self.stalls += 1
+            if not self.warned:
+                self.warned = True
+                where = f"{frame.f_code.co_filename}:{frame.f_lineno}"
+                print(f"qavoid.pi.sim: virtual time has stood still for {now - last_move:.1f} s of "
+                      f"real time while {where} runs without calling time, sleep or GPIO (a busy "
+                      "loop polling a variable?). From now on virtual time follows real time while "
+                      "that lasts. To keep the run on virtual time, add a short time.sleep(0.01) "
+                      "to the loop (or wait on a threading.Event); or run without --virtual-clock.",
+                      file=self.stream, flush=True)
+            self._credit(now - last_move)
+
+    def _credit(self, dt):
+        clock = self.clock
+        with clock._lock:
+            clock._advance_to(clock._t + dt)
+            self.credited_s += dt
