@@ -11,6 +11,7 @@ import pytest
 
 from qavoid import pi
 from qavoid.pi import GO, STOP, FAULT, SafetyGate, StopGo, Reading, sim
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples" / "pi"
 CYCLE = 0.06

@@ -12,6 +12,7 @@ import pytest
 from qavoid import pi
 from qavoid.pi import sim
 from qavoid.pi.systemd import Notifier
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples" / "pi"
 INSTALL = EXAMPLES / "install.sh"

@@ -4,6 +4,7 @@ import math
 import pytest
 
 from qavoid.pi import HCSR04, L298N, SensorError, sim
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
 
 
 @pytest.fixture

@@ -20,6 +20,7 @@ from qavoid import pi
 from qavoid.pi import StopGo, sim
 from qavoid.pi.failsafe import StopSignals
 from qavoid.pi.hcsr04 import Reading
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples" / "pi"
 W = pi.Wiring()

@@ -8,6 +8,7 @@ import pytest
 
 from qavoid.pi import sim
 from qavoid.pi.sim import rpigpio
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
 
 MODE_MSG = "Please set pin numbering mode using GPIO.setmode(GPIO.BOARD) or GPIO.setmode(GPIO.BCM)"
 INVALID = "The channel sent is invalid on a Raspberry Pi"

@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
 
 SCRIPTS = pathlib.Path(__file__).parent / "pi_scripts"
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from qavoid.pi.sim.floor import Floor
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
 
 SCRIPTS = pathlib.Path(__file__).parent / "pi_scripts"
 

@@ -252,6 +252,26 @@ def build_devices(opts, board):
     return sonars, bridges, car, line, inputs
 
 
+def pin_report(board):
+    """``--report`` lines for the pins the script drove: writes per output, PWM settings in order."""
+    out = []
+    writes = {}
+    for _, bcm, level in board.trace:
+        writes.setdefault(bcm, []).append(level)
+    for bcm in sorted(writes):
+        levels = writes[bcm]
+        out.append(f"gpio {bcm}: {len(levels)} writes, {sum(levels)} HIGH, last "
+                   f"{'HIGH' if levels[-1] else 'LOW'}")
+    waves = {}
+    for _, bcm, freq, duty in board.pwm_trace:
+        step = "stopped" if duty is None else f"{freq:g} Hz {duty:g}%"
+        if waves.get(bcm, [None])[-1] != step:
+            waves.setdefault(bcm, []).append(step)
+    for bcm in sorted(waves):
+        out.append(f"pwm {bcm}: " + " -> ".join(waves[bcm]))
+    return out
+
+
 def report(sonars, bridges, car, line, inputs=()):
     """The ``--report`` lines (a list of str)."""
     out = []
@@ -335,7 +355,7 @@ def main(argv=None):
         board.persist(None)
         board.save_state(state)
         if opts.report:
-            print("\n".join(report(*devices)), file=sys.stderr, flush=True)
+            print("\n".join(report(*devices) + pin_report(board)), file=sys.stderr, flush=True)
 
     atexit.register(at_exit)
     sys.argv = [opts.script] + opts.args

@@ -31,6 +31,10 @@ IN, OUT = 1, 0          # same values as RPi.GPIO's direction constants
 PULL_OFF, PULL_DOWN, PULL_UP = 0, 1, 2
 
 
+_LIVE_MAGIC = b"qavoid-pi-sim-live-board "      # the persist() form of the state file
+_LIVE_SLOT = 16384
+
+
 class Pin:
     """State of one BCM line. ``function``: IN, OUT or an alternate-function code."""
 
@@ -68,7 +72,7 @@ class Board:
         self.revision = MODELS[pi]["revision"] if revision is None else revision
         self.gpio_base = SYSTEMS[system]["base"][pi]
         self.exported = {}
-        self._state_path = self._saved_json = None
+        self._state_path = self._saved_json = self._map = None
         self.floating_level = int(floating_level)
         # power-on pulls of the BCM2835 (GPIO0-8 up, the rest down)
         self.pins = [Pin(n, PULL_UP if n <= 8 else PULL_DOWN) for n in range(N_GPIO)]
@@ -272,16 +276,30 @@ class Board:
         os.replace(tmp, path)      # atomic: a run killed mid-write never leaves half a file
 
     def persist(self, path):
-        """From now on write the state to ``path`` at every pin change and sysfs store.
+        """From now on keep the state in ``path`` at every pin change and sysfs store.
 
-        Each write is whole (a temporary file renamed over the old one), so a process killed at
-        any instant, SIGKILL included, leaves the state of its last completed change. ``None``
-        stops it.
+        The file is mapped into memory (``mmap``), so each change costs a copy into memory, not a
+        write to disk, and is in the file (the kernel's page cache) at once: a process killed at
+        any instant, SIGKILL included, leaves the state of its last completed change. The file
+        holds two slots and a header naming the complete one, so a kill in the middle of a copy
+        leaves the previous state, never half of one. :meth:`load_state` reads this form and the
+        plain JSON of :meth:`save_state`. ``None`` stops it (the file stays as it is).
         """
-        self._state_path = path
-        self._saved_json = None
-        if path is not None:
-            self._write_state(self.clock.peek())
+        import mmap
+        if self._state_path is not None:
+            self._map.close()
+            self._state_path = self._map = None
+        if path is None:
+            return
+        size = len(_LIVE_MAGIC) + 2 + 2 * _LIVE_SLOT
+        tmp = f"{path}.tmp{os.getpid()}"
+        with open(tmp, "wb") as f:
+            f.write(_LIVE_MAGIC + b"0\n" + b" " * (2 * _LIVE_SLOT))
+        os.replace(tmp, path)
+        with open(path, "r+b") as f:
+            self._map = mmap.mmap(f.fileno(), size)
+        self._state_path, self._saved_json, self._slot = path, None, 0
+        self._write_state(self.clock.peek())
 
     def state_changed(self):
         """Called after a change outside the pins (a sysfs export or setting): persist it."""
@@ -289,14 +307,17 @@ class Board:
             self._write_state(self.clock.peek())
 
     def _write_state(self, t):
-        data = json.dumps(self.state(t))
+        data = json.dumps(self.state(t)).encode()
         if data == self._saved_json:
             return
-        tmp = f"{self._state_path}.tmp{os.getpid()}"
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(data)
-        os.replace(tmp, self._state_path)
-        self._saved_json = data
+        if len(data) > _LIVE_SLOT:
+            raise RuntimeError(f"board state of {len(data)} bytes does not fit the {_LIVE_SLOT} "
+                               "bytes of a live state slot")
+        slot = 1 - self._slot
+        start = len(_LIVE_MAGIC) + 2 + slot * _LIVE_SLOT
+        self._map[start:start + _LIVE_SLOT] = data.ljust(_LIVE_SLOT)
+        self._map[len(_LIVE_MAGIC)] = ord("0") + slot      # one byte: the switch is atomic
+        self._slot, self._saved_json = slot, data
 
     def load_state(self, path):
         """Set the pins from a file written by :meth:`save_state`; a missing file means power-on state.
@@ -317,8 +338,13 @@ class Board:
         except OSError:
             pass
         try:
-            with open(path, encoding="utf-8") as f:
-                data = json.load(f)
+            with open(path, "rb") as f:
+                raw = f.read()
+            if raw.startswith(_LIVE_MAGIC):          # left by a run that did not exit normally
+                slot = raw[len(_LIVE_MAGIC)] - ord("0")
+                start = len(_LIVE_MAGIC) + 2 + slot * _LIVE_SLOT
+                raw = raw[start:start + _LIVE_SLOT]
+            data = json.loads(raw.decode("utf-8"))
         except FileNotFoundError:
             return
         except (OSError, ValueError) as e:

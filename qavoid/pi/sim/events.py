@@ -39,12 +39,22 @@ stayed at its new level for ``bouncetime`` ms, at that later time, instead of RP
 import math
 import threading
 import traceback
+import weakref
 
 RISING, FALLING, BOTH = 31, 32, 33      # RPi.GPIO edge constants (30 + 1/2/3)
 NO_BOUNCE = -666                 # the C library's "bouncetime not given"
 _MAX_EDGES_PER_SCAN = 100_000    # a bound for PWM waves over long virtual jumps
 MSG_CONFLICT_ADD = "Conflicting edge detection already enabled for this GPIO channel"
 MSG_CONFLICT_WAIT = "Conflicting edge detection events already exist for this GPIO channel"
+
+
+_ENGINES = weakref.WeakSet()    # every engine alive, for close_all
+
+
+def close_all():
+    """End every simulated process's edge detection and its thread (what a process exit does)."""
+    for engine in list(_ENGINES):
+        engine.close()
 
 
 class Record:
@@ -75,6 +85,7 @@ class EdgeEngine:
         self.debounce, self.sysfs = debounce, sysfs
         self.records = {}          # bcm -> Record
         self.closed = False
+        _ENGINES.add(self)
         self._queue = []           # (callback, bcm) for the callback thread
         self._cond = threading.Condition(board.lock)
         self._thread = None

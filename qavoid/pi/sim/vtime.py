@@ -221,12 +221,6 @@ class StallMonitor:
         while not self._stop.wait(self.period_s):
             now = self._real()
             dt, prev = now - prev, now
-            if spinner is not None:             # crediting: as long as that thread spins
-                if clock._threads.get(spinner) and self._busy(spinner, ticks) is not None:
-                    self._credit(dt)
-                    continue
-                spinner, last_t, last_move = None, clock._t, now
-                continue
             if clock._t != last_t:
                 last_t, last_move = clock._t, now
                 continue
@@ -249,10 +243,35 @@ class StallMonitor:
                       "that lasts. To keep the run on virtual time, add a short time.sleep(0.01) "
                       "to the loop (or wait on a threading.Event); or run without --virtual-clock.",
                       file=self.stream, flush=True)
-            self._credit(now - last_move)
+            self._follow(spinner, ticks)
+            spinner, last_t, last_move, prev = None, clock._t, self._real(), self._real()
 
-    def _credit(self, dt):
+    def _follow(self, spinner, ticks):
+        """Virtual time follows real time while thread ``spinner`` spins (checked every 50 ms).
+
+        Time moves one sleeper's deadline at a time, each woken thread running until it waits
+        again before time moves on, so a thread that samples every 10 ms still samples every
+        10 ms of virtual time, and the spinning thread has the real time to react in between.
+        """
+        from ..clock import _sleep
         clock = self.clock
-        with clock._lock:
-            clock._advance_to(clock._t + dt)
-            self.credited_s += dt
+        r0, v0 = self._real(), clock._t
+        next_check = r0 + 0.05
+        while not self._stop.is_set():
+            now = self._real()
+            if now >= next_check:
+                next_check = now + 0.05
+                if not clock._threads.get(spinner) or self._busy(spinner, ticks) is None:
+                    return
+            with clock._lock:
+                target = v0 + (now - r0)
+                if clock._sleepers and clock._sleepers[0][0] <= target:
+                    target = max(clock._sleepers[0][0], clock._t)
+                if target > clock._t:
+                    self.credited_s += target - clock._t
+                    clock._advance_to(target)
+            give_up = self._real() + 0.01
+            while self._real() < give_up and any(
+                    r for i, r in list(clock._threads.items()) if i != spinner):
+                _sleep(0.0002)
+            _sleep(0.0005)
