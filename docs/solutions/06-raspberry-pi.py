@@ -10,8 +10,8 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # docs/, w
 
 from checks.ch06 import check_ping_cm, check_stop_m  # noqa: E402
 
-v = (0.6 - 0.15) / 0.85 * 0.5   # m/s
-stop_m = 0.20 + v * (0.060 + 0.030)   # rest gap >= stop_m - v (T_cycle + tau_brake), solved for 20 cm
+v = 0.6 * 0.5                   # m/s: no dead-band, 0.5 m/s at full duty
+stop_m = 0.20 + v * (0.060 + 0.050)   # rest gap >= stop_m - v (T_cycle + tau_brake), solved for 20 cm
 check_stop_m(stop_m)
 
 

@@ -4,11 +4,17 @@
 #   cd ~/qavoid && bash examples/pi/install.sh          # install, enable and start the service
 #   bash examples/pi/install.sh --no-service            # only the venv (run the examples by hand)
 #   bash examples/pi/install.sh --print-unit            # show the unit it would install, change nothing
+#   bash examples/pi/install.sh --print-gpio-package    # which RPi.GPIO package it would install
 #   DRY_RUN=1 bash examples/pi/install.sh               # print every command instead of running it
 #
 # What it does:
-#   1. apt: python3-venv and RPi.GPIO from Raspberry Pi OS (python3-rpi.gpio; set
-#      GPIO_PKG=python3-rpi-lgpio for the drop-in that works with edge detection on kernel >= 6.6);
+#   1. apt: python3-venv and the package that provides `import RPi.GPIO` here: python3-rpi.gpio
+#      (RPi.GPIO 0.7.1) on a Pi 1-4 with a kernel before 6.6; python3-rpi-lgpio (rpi-lgpio, the
+#      drop-in over lgpio) on a Pi 5 (RPi.GPIO fails there: "Cannot determine SOC peripheral base
+#      address") or a kernel >= 6.6 (RPi.GPIO's edge detection fails there: "Failed to add edge
+#      detection"); the two cannot be installed together, so the other one is removed. Set
+#      GPIO_PKG to choose yourself; PI_MODEL and KERNEL override what is read from the board
+#      (/proc/device-tree/model, uname -r), for a dry run elsewhere;
 #   2. a venv in $APP_DIR/.venv *with --system-site-packages*, so it sees the apt RPi.GPIO;
 #   3. pip: numpy and qavoid only (qavoid with --no-deps: the car needs neither pygame nor
 #      matplotlib);
@@ -17,7 +23,27 @@ set -euo pipefail
 
 APP_DIR="${APP_DIR:-$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)}"
 RUN_USER="${RUN_USER:-${SUDO_USER:-$(id -un)}}"
-GPIO_PKG="${GPIO_PKG:-python3-rpi.gpio}"
+PI_MODEL="${PI_MODEL:-$(tr -d '\0' < /proc/device-tree/model 2>/dev/null || echo unknown)}"
+KERNEL="${KERNEL:-$(uname -r)}"
+
+gpio_package() {
+    # rpi-lgpio on a Pi 5 or on kernel 6.6 and later; RPi.GPIO 0.7.1 otherwise
+    local major minor
+    major="${KERNEL%%.*}"; minor="${KERNEL#*.}"; minor="${minor%%[!0-9]*}"
+    case "$PI_MODEL" in
+        *"Raspberry Pi 5"*) echo python3-rpi-lgpio; return ;;
+    esac
+    if [ "${major:-0}" -gt 6 ] || { [ "${major:-0}" -eq 6 ] && [ "${minor:-0}" -ge 6 ]; }; then
+        echo python3-rpi-lgpio
+    else
+        echo python3-rpi.gpio
+    fi
+}
+GPIO_PKG="${GPIO_PKG:-$(gpio_package)}"
+case "$GPIO_PKG" in
+    python3-rpi-lgpio) OTHER_PKG=python3-rpi.gpio ;;
+    *) OTHER_PKG=python3-rpi-lgpio ;;
+esac
 VENV="$APP_DIR/.venv"
 SERVICE="qavoid-stopgo"
 UNIT_SRC="$APP_DIR/examples/pi/$SERVICE.service"
@@ -38,8 +64,9 @@ unit_text() {
 
 case "${1:-}" in
     --print-unit) unit_text; exit 0 ;;
+    --print-gpio-package) echo "$GPIO_PKG"; exit 0 ;;
     --no-service|"") ;;
-    *) echo "usage: $0 [--no-service | --print-unit]" >&2; exit 2 ;;
+    *) echo "usage: $0 [--no-service | --print-unit | --print-gpio-package]" >&2; exit 2 ;;
 esac
 
 if [ ! -f "$APP_DIR/pyproject.toml" ]; then
@@ -47,8 +74,9 @@ if [ ! -f "$APP_DIR/pyproject.toml" ]; then
     exit 1
 fi
 
-echo "== 1/4 system packages ($GPIO_PKG)"
+echo "== 1/4 system packages ($GPIO_PKG on $PI_MODEL, kernel $KERNEL)"
 run sudo apt-get update
+run sudo apt-get remove -y "$OTHER_PKG" || true     # both provide RPi.GPIO: only one may be there
 run sudo apt-get install -y python3-venv python3-pip "$GPIO_PKG"
 run sudo usermod -aG gpio "$RUN_USER"
 

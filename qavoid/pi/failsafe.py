@@ -124,7 +124,9 @@ class LateSignals:
     a handler that records it in ``record`` and does nothing else, for ``grace_s`` seconds of
     real time; one that comes later gets the default back and is delivered again, so a program
     that goes on after its car stopped can still be stopped. Handlers the program installed
-    itself, and ignored signals, are left alone.
+    itself, and ignored signals, are left alone. If the program exits within the grace time,
+    the signals are ignored (``SIG_IGN``) from its ``atexit`` handlers on: Python puts the
+    default handlers back while it shuts down, and a repeat arriving then would kill it.
     """
 
     def __init__(self, record, grace_s=1.0, signals=STOP_SIGNALS):
@@ -137,8 +139,10 @@ class LateSignals:
         import time
         if threading.current_thread() is not threading.main_thread():
             return self
+        import atexit
         self._until = time.monotonic() + self.grace_s
         self._clock = time.monotonic
+        atexit.register(self._ignore_at_exit)
         for s in self.signals:
             h = signal.getsignal(s)
             if h == signal.SIG_DFL or (s == signal.SIGINT and h is signal.default_int_handler):
@@ -152,6 +156,12 @@ class LateSignals:
             if signal.getsignal(s) == self._handler:
                 signal.signal(s, h)
         self.installed = []
+
+    def _ignore_at_exit(self):
+        if self.installed and self._clock() <= self._until:
+            for s, _ in self.installed:
+                if signal.getsignal(s) == self._handler:
+                    signal.signal(s, signal.SIG_IGN)
 
     def _handler(self, signum, frame):
         if self._clock() <= self._until:

@@ -1,0 +1,96 @@
+"""gpiozero scripts, unmodified, under ``python -m qavoid.pi.sim``: LED, Button, DistanceSensor,
+Robot and PWMOutputDevice in the style of gpiozero's documentation, and the board-identity files
+gpiozero reads. Expected values are worked out by hand from the scripts' own timings."""
+import os
+import pathlib
+import re
+import subprocess
+import sys
+
+import pytest
+
+from pi_scripts.threadcheck import no_threads_left  # noqa: F401 (autouse: no thread outlives a test)
+
+pytest.importorskip("gpiozero", reason="gpiozero is in the dev extra (pip install -e .[dev])")
+
+SCRIPTS = pathlib.Path(__file__).parent / "pi_scripts"
+WIRING = ["--virtual-clock", "--reset-state", "--report"]
+
+
+def run_sim(*args, input=None, timeout=120):
+    env = dict(os.environ)
+    env.pop("GPIOZERO_PIN_FACTORY", None)           # no help from the environment
+    return subprocess.run([sys.executable, "-W", "ignore::Warning", "-m", "qavoid.pi.sim",
+                           *map(str, args)], input=input, capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_gpiozero_led_blinks_with_no_environment_variable_and_no_patch():
+    out = run_sim(*WIRING, SCRIPTS / "gpiozero_led.py")
+    assert out.returncode == 0, out.stderr
+    # on 0.5 s, then three blinks of 0.1 s on / 0.2 s off: 1.4 s
+    assert out.stdout.strip() == "lit=False after 1.40 s"
+    writes = re.search(r"gpio 17: (\d+) writes, (\d+) HIGH, last LOW", out.stderr)
+    assert writes and int(writes.group(2)) == 4          # on() and three blinks
+
+
+def test_gpiozero_button_sees_a_press_from_the_command_line():
+    out = run_sim(*WIRING, "--button", "2:1.5-2.5", SCRIPTS / "gpiozero_button.py")
+    assert out.returncode == 0, out.stderr
+    assert "pressed at 1.50 s" in out.stdout
+    # when_pressed ran once; when_released switched the LED off again; released at the end
+    assert "presses [1.5] held now False led False" in out.stdout
+
+
+def test_gpiozero_distance_sensor_reads_the_simulated_distance():
+    out = run_sim(*WIRING, "--hcsr04", "trig=23,echo=24,distance_cm=42", SCRIPTS / "gpiozero_distance.py")
+    assert out.returncode == 0, out.stderr
+    readings = [float(x) for x in re.findall(r"distance ([\d.]+) cm", out.stdout)]
+    assert len(readings) == 3 and all(abs(r - 42.0) <= 0.5 for r in readings), readings
+
+
+def test_gpiozero_robot_drives_the_kit_robot_at_half_speed():
+    out = run_sim(*WIRING, "--l298n", "in1=10,in2=9,in3=8,in4=7", "--line", "pin=25,track=oval",
+                  SCRIPTS / "gpiozero_robot.py", 2)
+    assert out.returncode == 0, out.stderr
+    assert "left_motor=0.5, right_motor=0.5" in out.stdout
+    travelled = float(re.search(r"([\d.]+) m along the line", out.stderr).group(1))
+    # 0.3 m/s full speed x 0.5 x 2 s = 0.30 m, less the 50 ms motor time constant's lag (~7 mm)
+    assert 0.28 <= travelled <= 0.30, travelled
+
+
+def test_gpiozero_pwm_output_device_sets_the_duty_cycles_in_order():
+    out = run_sim(*WIRING, SCRIPTS / "gpiozero_pwm.py")
+    assert out.returncode == 0, out.stderr
+    assert "value 0.75 frequency 100" in out.stdout
+    assert "pwm 18: 100 Hz 0% -> 100 Hz 25% -> 100 Hz 75% -> 100 Hz 0% -> stopped" in out.stderr
+
+
+@pytest.mark.parametrize("pi, model", [(3, "3B"), (4, "4B"), (5, "5B")])
+def test_gpiozero_learns_the_simulated_model_from_the_kernel_files(tmp_path, pi, model):
+    script = tmp_path / "which.py"
+    script.write_text("from gpiozero import Device, LED\nLED(17)\n"
+                      "print(Device.pin_factory.board_info.model, type(Device.pin_factory).__name__)\n")
+    out = run_sim("--reset-state", "--pi", pi, "--gpio", "rpi-lgpio" if pi == 5 else "rpi.gpio", script)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [model, "RPiGPIOFactory"]
+
+
+def test_gpiozero_on_a_pi5_with_rpi_gpio_fails_as_on_the_real_board(tmp_path):
+    script = tmp_path / "led.py"
+    script.write_text("from gpiozero import LED\nLED(17)\n")
+    out = run_sim("--reset-state", "--pi", 5, script)
+    assert out.returncode == 1
+    assert "RuntimeError: Cannot determine SOC peripheral base address" in out.stderr
+
+
+def test_gpiozero_busy_loop_line_follower_reaches_the_curve():
+    """CamJam's GPIO Zero pattern: callbacks set a flag that a busy loop polls, calling nothing
+    the clock sees; the simulator warns once and lets virtual time follow real time."""
+    out = run_sim("--virtual-clock", "--reset-state", "--report", "--l298n", "in1=10,in2=9,in3=8,in4=7",
+                  "--line", "pin=25,track=oval", SCRIPTS / "busy_line_gpiozero.py", 6)
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.count("virtual time has stood still") == 1
+    assert "busy_line_gpiozero.py:" in out.stderr and "time.sleep(0.01)" in out.stderr
+    travelled = float(re.search(r"(-?[\d.]+) m along the line", out.stderr).group(1))
+    assert travelled > 0.6        # the straight's first curve begins 0.5 m from the start
