@@ -382,3 +382,27 @@ def test_rpi_gpio_own_test_suite_passes_in_full_on_both_clocks(tmp_path):
                       path, "--non_interactive", input="y\ny\n", timeout=600)
         assert out.returncode == 0, out.stderr[-3000:]
         assert re.search(r"Ran 36 tests .*\n\nOK \(skipped=3\)", out.stderr), out.stderr[-2000:]
+
+
+def test_the_chapters_commands_for_today_s_pi_os_print_what_it_shows():
+    pytest.importorskip("gpiozero", reason="gpiozero is in the dev extra (pip install -e .[dev])")
+    root = pathlib.Path(__file__).parent.parent
+    text = (root / "docs" / "06-raspberry-pi.md").read_text()
+    block = re.search(r"### A Pi 4 or Pi 5 on today's Raspberry Pi OS.*?```console\n(.*?)```",
+                      text, re.S).group(1)
+    runs = re.findall(r"^\$ python -m qavoid\.pi\.sim (.*)\n((?:[^$].*\n)*)", block, re.M)
+    assert len(runs) == 2
+    for command, shown in runs:
+        out = subprocess.run([sys.executable, "-W", "ignore::Warning", "-m", "qavoid.pi.sim",
+                              "--reset-state", *command.split()], capture_output=True, text=True,
+                             timeout=120, cwd=root, env=dict(os.environ))
+        assert out.returncode == 0, (command, out.stderr)
+        for line in shown.splitlines():
+            assert line in out.stdout.splitlines(), (command, line, out.stdout)
+
+
+def test_gpiozero_callbacks_on_bookworm_with_rpi_gpio_fail_as_on_the_real_board():
+    pytest.importorskip("gpiozero", reason="gpiozero is in the dev extra (pip install -e .[dev])")
+    out = run_sim("--pi", 4, "--os", "bookworm", "--virtual-clock", "--reset-state", "--button", "2:1",
+                  SCRIPTS / "gpiozero_button.py")
+    assert out.returncode == 1 and "RuntimeError: Failed to add edge detection" in out.stderr
