@@ -15,6 +15,9 @@ pytest.importorskip("gpiozero", reason="gpiozero is in the dev extra (pip instal
 
 SCRIPTS = pathlib.Path(__file__).parent / "pi_scripts"
 WIRING = ["--virtual-clock", "--reset-state", "--report"]
+# gpiozero's two local pin factories: RPi.GPIO (the simulated RPi.GPIO 0.7.1), and lgpio (the
+# simulated lgpio that comes with rpi-lgpio, gpiozero's first choice when it imports)
+FACTORIES = pytest.mark.parametrize("library", ["rpi.gpio", "rpi-lgpio"])
 
 
 def run_sim(*args, input=None, timeout=120):
@@ -25,8 +28,9 @@ def run_sim(*args, input=None, timeout=120):
                           timeout=timeout, env=env)
 
 
-def test_gpiozero_led_blinks_with_no_environment_variable_and_no_patch():
-    out = run_sim(*WIRING, SCRIPTS / "gpiozero_led.py")
+@FACTORIES
+def test_gpiozero_led_blinks_with_no_environment_variable_and_no_patch(library):
+    out = run_sim(*WIRING, "--gpio", library, SCRIPTS / "gpiozero_led.py")
     assert out.returncode == 0, out.stderr
     # on 0.5 s, then three blinks of 0.1 s on / 0.2 s off: 1.4 s
     assert out.stdout.strip() == "lit=False after 1.40 s"
@@ -34,23 +38,26 @@ def test_gpiozero_led_blinks_with_no_environment_variable_and_no_patch():
     assert writes and int(writes.group(2)) == 4          # on() and three blinks
 
 
-def test_gpiozero_button_sees_a_press_from_the_command_line():
-    out = run_sim(*WIRING, "--button", "2:1.5-2.5", SCRIPTS / "gpiozero_button.py")
+@FACTORIES
+def test_gpiozero_button_sees_a_press_from_the_command_line(library):
+    out = run_sim(*WIRING, "--gpio", library, "--button", "2:1.5-2.5", SCRIPTS / "gpiozero_button.py")
     assert out.returncode == 0, out.stderr
     assert "pressed at 1.50 s" in out.stdout
     # when_pressed ran once; when_released switched the LED off again; released at the end
     assert "presses [1.5] held now False led False" in out.stdout
 
 
-def test_gpiozero_distance_sensor_reads_the_simulated_distance():
-    out = run_sim(*WIRING, "--hcsr04", "trig=23,echo=24,distance_cm=42", SCRIPTS / "gpiozero_distance.py")
+@FACTORIES
+def test_gpiozero_distance_sensor_reads_the_simulated_distance(library):
+    out = run_sim(*WIRING, "--gpio", library, "--hcsr04", "trig=23,echo=24,distance_cm=42", SCRIPTS / "gpiozero_distance.py")
     assert out.returncode == 0, out.stderr
     readings = [float(x) for x in re.findall(r"distance ([\d.]+) cm", out.stdout)]
     assert len(readings) == 3 and all(abs(r - 42.0) <= 0.5 for r in readings), readings
 
 
-def test_gpiozero_robot_drives_the_kit_robot_at_half_speed():
-    out = run_sim(*WIRING, "--l298n", "in1=10,in2=9,in3=8,in4=7", "--line", "pin=25,track=oval",
+@FACTORIES
+def test_gpiozero_robot_drives_the_kit_robot_at_half_speed(library):
+    out = run_sim(*WIRING, "--gpio", library, "--l298n", "in1=10,in2=9,in3=8,in4=7", "--line", "pin=25,track=oval",
                   SCRIPTS / "gpiozero_robot.py", 2)
     assert out.returncode == 0, out.stderr
     assert "left_motor=0.5, right_motor=0.5" in out.stdout
@@ -59,21 +66,25 @@ def test_gpiozero_robot_drives_the_kit_robot_at_half_speed():
     assert 0.28 <= travelled <= 0.30, travelled
 
 
-def test_gpiozero_pwm_output_device_sets_the_duty_cycles_in_order():
-    out = run_sim(*WIRING, SCRIPTS / "gpiozero_pwm.py")
+@FACTORIES
+def test_gpiozero_pwm_output_device_sets_the_duty_cycles_in_order(library):
+    out = run_sim(*WIRING, "--gpio", library, SCRIPTS / "gpiozero_pwm.py")
     assert out.returncode == 0, out.stderr
     assert "value 0.75 frequency 100" in out.stdout
     assert "pwm 18: 100 Hz 0% -> 100 Hz 25% -> 100 Hz 75% -> 100 Hz 0% -> stopped" in out.stderr
 
 
-@pytest.mark.parametrize("pi, model", [(3, "3B"), (4, "4B"), (5, "5B")])
-def test_gpiozero_learns_the_simulated_model_from_the_kernel_files(tmp_path, pi, model):
+@pytest.mark.parametrize("pi, model, library, factory", [
+    (3, "3B", "rpi.gpio", "RPiGPIOFactory"), (4, "4B", "rpi.gpio", "RPiGPIOFactory"),
+    (3, "3B", "rpi-lgpio", "LGPIOFactory"), (4, "4B", "rpi-lgpio", "LGPIOFactory"),
+    (5, "5B", "rpi-lgpio", "LGPIOFactory")])       # (RPi.GPIO on a Pi 5: the next test)
+def test_gpiozero_learns_the_simulated_model_from_the_kernel_files(tmp_path, pi, model, library, factory):
     script = tmp_path / "which.py"
     script.write_text("from gpiozero import Device, LED\nLED(17)\n"
                       "print(Device.pin_factory.board_info.model, type(Device.pin_factory).__name__)\n")
-    out = run_sim("--reset-state", "--pi", pi, "--gpio", "rpi-lgpio" if pi == 5 else "rpi.gpio", script)
+    out = run_sim("--reset-state", "--pi", pi, "--gpio", library, script)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == [model, "RPiGPIOFactory"]
+    assert out.stdout.split() == [model, factory]
 
 
 def test_gpiozero_on_a_pi5_with_rpi_gpio_fails_as_on_the_real_board(tmp_path):

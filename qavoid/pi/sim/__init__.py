@@ -21,9 +21,12 @@ created on disk: the modules live only in ``sys.modules``, so on a Pi the real o
 
 ``install`` also shows the script the board's kernel files (its identity in ``/proc/cpuinfo``
 and ``/proc/device-tree``, the sysfs GPIO interface; see :mod:`qavoid.pi.sim.kernel`), which is
-what gpiozero reads to know what Pi it runs on, and makes ``import lgpio`` and ``import pigpio``
-fail, so that gpiozero's default pin factory is the simulated RPi.GPIO (rpi-lgpio's ``lgpio`` and
-the pigpio daemon would talk to the host's real devices).
+what gpiozero reads to know what Pi it runs on. With ``library="rpi-lgpio"``, ``import lgpio``
+gives a simulated lgpio on the same board (:mod:`qavoid.pi.sim.lgpio`; rpi-lgpio needs it, and
+gpiozero's default pin factory then uses it, as on Pi OS bookworm); otherwise ``import lgpio``
+fails, as where it is not installed, and gpiozero falls back to the simulated RPi.GPIO.
+``import pigpio`` always fails (the pigpio daemon would be the host's). The real ``lgpio`` and
+``pigpio`` would talk to the host's real devices, so they are never reached.
 """
 import sys
 import types
@@ -80,6 +83,9 @@ def install(board=None, clock=None, library="rpi.gpio", files=True):
     for name in _BLOCKED:
         prev_modules[name] = sys.modules.pop(name, None)
     sys.meta_path.insert(0, _Absent)
+    if library == "rpi-lgpio":
+        from .lgpio import make_lgpio
+        sys.modules["lgpio"] = make_lgpio(board)
     if files:
         kernel.patch(board)
     if board.clock.virtual:
@@ -94,6 +100,7 @@ def uninstall():
     global _saved, _installed
     if _saved is None:
         return
+    lg = sys.modules.get("lgpio")
     for name, mod in _saved.items():
         if mod is None:
             sys.modules.pop(name, None)
@@ -105,6 +112,8 @@ def uninstall():
     kernel.restore()
     if _installed is not None:
         _installed._sim.events.close()      # the "process" ends: its edge thread with it
+        if getattr(lg, "_sim", None) is not None:
+            lg._sim.events.close()
     _installed = None
     _saved = None
 

@@ -80,13 +80,14 @@ class EdgeEngine:
     The caller checks arguments; this class raises only the two "conflicting" RuntimeErrors.
     """
 
-    def __init__(self, board, channel_of, debounce="timestamp", sysfs=True):
+    def __init__(self, board, channel_of, debounce="timestamp", sysfs=True, calls="channel"):
         self.board, self.channel_of = board, channel_of
         self.debounce, self.sysfs = debounce, sysfs
+        self.calls = calls         # "channel": cb(channel); "lgpio": cb(bcm, level, t_s)
         self.records = {}          # bcm -> Record
         self.closed = False
         _ENGINES.add(self)
-        self._queue = []           # (callback, bcm) for the callback thread
+        self._queue = []           # (callback, bcm, level, t) for the callback thread
         self._cond = threading.Condition(board.lock)
         self._thread = None
         board.before_change.append(self.poll)
@@ -277,7 +278,7 @@ class EdgeEngine:
         if rec.thread_added:
             rec.flag = True
             for cb in rec.callbacks:
-                self._queue.append((cb, rec.bcm))
+                self._queue.append((cb, rec.bcm, level, t))
         self._cond.notify_all()
 
     def _after_change(self, t):
@@ -305,8 +306,15 @@ class EdgeEngine:
                     clock.wait(self._cond, timeout if clock.virtual else min(timeout, 0.05))
                     self.scan(clock.peek())
                 batch, self._queue = self._queue, []
-            for cb, bcm in batch:     # outside the lock: callbacks may call GPIO functions
+            for cb, bcm, level, t in batch:   # outside the lock: callbacks may call GPIO functions
+                with self.board.lock:          # removed meanwhile: C looks the callback up at delivery
+                    rec = self.records.get(bcm)
+                    if rec is None or cb not in rec.callbacks:
+                        continue
                 try:
-                    cb(self.channel_of(bcm))
+                    if self.calls == "lgpio":
+                        cb(bcm, level, t)
+                    else:
+                        cb(self.channel_of(bcm))
                 except Exception:
                     traceback.print_exc()

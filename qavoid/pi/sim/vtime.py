@@ -16,8 +16,9 @@ selectors' event loops, ``select``, ``multiprocessing`` (other processes have th
 ``sched`` (it captured ``time.monotonic`` at import), ``signal.alarm``/``setitimer``/``pause``/
 ``sigtimedwait`` (kernel timers), ``time.clock_gettime`` and ``datetime``'s ``now``/``today``/
 ``utcnow`` (real time, which would give wrong durations). A plain ``Lock.acquire(timeout=...)``
-and a busy loop that never reads a clock or a pin are not virtualised either (the first waits in
-real time; the second stops virtual time, since the clock moves only when every thread waits).
+is not virtualised either (it waits in real time). A busy loop that never reads a clock or a pin
+would stop virtual time, since the clock moves only when every thread waits: :class:`StallMonitor`
+(which the CLI starts) notices, warns once, and lets virtual time follow real time while it spins.
 """
 import ast
 import builtins
