@@ -406,3 +406,22 @@ def test_gpiozero_callbacks_on_bookworm_with_rpi_gpio_fail_as_on_the_real_board(
     out = run_sim("--pi", 4, "--os", "bookworm", "--virtual-clock", "--reset-state", "--button", "2:1",
                   SCRIPTS / "gpiozero_button.py")
     assert out.returncode == 1 and "RuntimeError: Failed to add edge detection" in out.stderr
+
+
+def test_a_real_clock_read_long_after_an_echo_edge_warns_that_the_reading_is_unreliable():
+    board = Board()                                   # real time
+    GPIO = sim.make_gpio(board)
+    sonar = sim.SimHCSR04(board, 23, 24, distance=1.0)
+    GPIO.setmode(GPIO.BCM)
+    GPIO.setup(23, GPIO.OUT, initial=GPIO.LOW)
+    GPIO.setup(24, GPIO.IN)
+    GPIO.output(23, GPIO.HIGH)
+    time.sleep(20e-6)
+    GPIO.output(23, GPIO.LOW)
+    assert GPIO.input(24) == 0                        # ECHO rises 430 us after the trigger
+    time.sleep(0.005)                                 # "descheduled" for 5 ms
+    with pytest.warns(RuntimeWarning, match=r"HC-SR04 echo=24: the script read ECHO \d+\.\d ms after") as w:
+        GPIO.input(24)
+    assert str(w[0].filename) == __file__             # pointed at the caller, not the simulator
+    assert len(sonar.late_reads) == 1 and sonar.late_reads[0][1] > 0.004
+    GPIO.cleanup()

@@ -6,7 +6,10 @@ from qavoid import pi
 from qavoid.pi import sim
 
 CRUISE = 0.6
-SPEED_MPS = (CRUISE - 0.15) / 0.85 * 0.5  # the simulated car's speed at cruise 0.6 (chapter 6's motor model)
+# the simulated car's speed at cruise 0.6: the corridor car's 0.5 m/s times the duty (SimMotor has
+# no dead-band), and the motor's braking time constant (SimMotor.brake_tau_s, 50 ms)
+SPEED_MPS = CRUISE * sim.Corridor().max_speed_mps
+TAU_BRAKE_S = 0.05
 
 
 @check("stop_m")
@@ -23,7 +26,8 @@ def check_stop_m(stop_m, seconds=5.0):
     rest = car.world.front_distance_m()
     if rest < 0.20:
         return False, (f"stop_m = {stop_m * 100:.1f} cm rests {rest * 100:.1f} cm from the box, under 20 cm: "
-                       f"the car goes on for up to a ping cycle, then brakes; add v * (T_cycle + tau_brake)")
+                       f"the car goes on for up to a ping cycle, then brakes; add v * (T_cycle + tau_brake) "
+                       f"= {SPEED_MPS:.2f} m/s * (0.060 + {TAU_BRAKE_S:.3f}) s")
     if rest >= 0.23:
         return False, f"stop_m = {stop_m * 100:.1f} cm rests {rest * 100:.1f} cm away: safe, but further than needed"
     return True, f"stop_m = {stop_m * 100:.1f} cm: the car rests {rest * 100:.1f} cm from the box"
