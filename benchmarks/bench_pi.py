@@ -7,6 +7,8 @@
 2. StopGo on a virtual clock: the delay from a sensor fault (at 50 random times) to the brakes,
    and from the box being removed to GO.
 3. Speed: virtual seconds of StopGo simulated per real second.
+4. The latching board: the cost of one pin write with and without the durable state file
+   (``Board.persist``), measured alternately in one run.
 Prints numbers; asserts nothing.
 """
 import argparse
@@ -79,6 +81,22 @@ def resume_and_speed(seconds=30.0):
     return go[-1] - 5.0, seconds / wall
 
 
+def write_cost(persist, n=5000):
+    """Microseconds per ``Board.write`` (a pin toggling), with the state kept in a file or not."""
+    import tempfile
+    board = sim.Board()
+    board.set_function(17, 0)
+    folder = tempfile.mkdtemp()
+    if persist:
+        board.persist(os.path.join(folder, "state.json"))
+    t0 = time.perf_counter()
+    for i in range(n):
+        board.write(17, i & 1)
+    dt = (time.perf_counter() - t0) / n * 1e6
+    board.persist(None)
+    return dt
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--readings", type=int, default=40)
@@ -95,6 +113,12 @@ def main():
     resume, speed = resume_and_speed()
     print(f"   box removed -> GO: {resume * 1e3:.0f} ms (3 clear readings at the 60 ms cycle)")
     print(f"3. StopGo on a virtual clock: {speed:.0f} simulated seconds per real second")
+    plain, durable = [], []
+    for _ in range(5):                  # alternated: the host's load swings
+        plain.append(write_cost(False))
+        durable.append(write_cost(True))
+    print(f"4. one pin write: {np.median(plain):.1f} us, {np.median(durable):.1f} us with the state "
+          f"written at every change (medians of 5 alternated runs)")
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ def test_the_script_sees_the_boards_identity_and_never_the_hosts_files():
         assert open("/proc/device-tree/model", "rb").read() == b"Raspberry Pi 4 Model B Rev 1.4\0"
         assert os.listdir("/sys/class/gpio") == ["export", "unexport", "gpiochip512"]
         assert not os.path.exists("/proc/device-tree/no-such-node")
-        with pytest.raises(PermissionError):       # RPi.GPIO's registers are simulated, not mapped
+        with pytest.raises(FileNotFoundError):     # RPi.GPIO's registers are simulated, not mapped
             open("/dev/gpiomem", "rb")
         with pytest.raises(PermissionError):
             open("/proc/cpuinfo", "w")
@@ -206,7 +206,8 @@ def test_a_killed_script_leaves_its_pins_as_they_were_for_the_next_run(tmp_path,
         n = int(rng.integers(3, 40))
         lines = [proc.stdout.readline() for _ in range(n)]
         proc.send_signal(getattr(signal, signame))
-        rest, _ = proc.communicate(timeout=20)
+        rest = proc.stdout.read()          # (not communicate(): it would skip what readline buffered)
+        proc.wait(timeout=20)
         assert proc.returncode == -getattr(signal, signame)   # killed: no cleanup ran
         last = int((lines + rest.split())[-1])               # the last step it printed
         board = Board()
@@ -366,7 +367,9 @@ def test_a_late_second_signal_after_the_car_stopped_keeps_the_exit_status(tmp_pa
     while "shutdown:" not in line and time.monotonic() < deadline:
         line = proc.stdout.readline()
     proc.send_signal(signal.SIGTERM)              # after run() returned: the car is stopped
-    rest, err = proc.communicate(timeout=30)
+    rest = proc.stdout.read()                     # (communicate() would skip what readline buffered)
+    err = proc.stderr.read()
+    proc.wait(timeout=30)
     assert proc.returncode == 0, err
     assert "outputs left []" in rest
 

@@ -105,7 +105,7 @@ class RunSummary:
     ``reason`` is "seconds", "steps", "interrupted" (Ctrl-C / SIGINT) or the stop signal's name
     in lower case ("sigterm", "sighup", "sigquit", "sigabrt", "sigusr1", "sigusr2").
     ``signals`` names every stop signal received during the run, in order (a second Ctrl-C
-    during the shutdown is recorded here, not raised); a repeat that comes within a second after
+    during the shutdown is recorded here, not raised); a repeat that comes within two seconds after
     ``run()`` returned is appended too (see :class:`~qavoid.pi.failsafe.LateSignals`), so the
     tuple may grow after the summary is made.
     """
@@ -146,7 +146,7 @@ class ControlLoop:
       can never interrupt the shutdown.
     * :meth:`shutdown` runs its steps with the stop signals masked, each even if an earlier one
       raised, ``GPIO.cleanup()`` last; it is idempotent and re-entrant.
-    * A run ended by a stop signal stays ended cleanly: for one second after :meth:`run`
+    * A run ended by a stop signal stays ended cleanly: for two seconds after :meth:`run`
       returns, a repeated stop signal whose handler is Python's default is only recorded in the
       summary's ``signals`` (it would otherwise kill the process and change its exit status);
       after that the default applies again. A budget run restores the handlers exactly.

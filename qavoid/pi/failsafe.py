@@ -129,7 +129,7 @@ class LateSignals:
     default handlers back while it shuts down, and a repeat arriving then would kill it.
     """
 
-    def __init__(self, record, grace_s=1.0, signals=STOP_SIGNALS):
+    def __init__(self, record, grace_s=2.0, signals=STOP_SIGNALS):
         self.record, self.grace_s, self.signals = record, float(grace_s), tuple(signals)
         self.installed = []
         self._until = None

@@ -22,7 +22,9 @@ kernels before 6.6 and 512 from 6.6 on (571 on a Pi 5), so on current Pi OS writ
 paths are never opened, listed or shown to the script. :func:`restore` undoes it.
 
 Not simulated: ``poll()``/``select()`` on a ``value`` file for edges (there is no file
-descriptor; use RPi.GPIO's edge detection), and ``os.open`` on these paths (PermissionError).
+descriptor; use RPi.GPIO's edge detection), ``os.open`` on these paths (PermissionError), and
+``/dev/gpiomem``, ``/dev/mem`` and ``/dev/gpiochipN``, which do not exist for the script (the
+simulated RPi.GPIO and lgpio need no device files).
 """
 import builtins
 import errno
@@ -221,7 +223,7 @@ class KernelFiles:
         e = self._entry(p)
         creating = any(c in mode for c in "wax")
         if e is None:
-            raise _oserror(errno.EACCES if creating or p.startswith("/dev/") else errno.ENOENT, p)
+            raise _oserror(errno.EACCES if creating and not p.startswith("/dev/") else errno.ENOENT, p)
         if e[0] == "dir":
             raise _oserror(errno.EISDIR, p)
         _, read, write = e
