@@ -299,6 +299,7 @@ class Board:
         with open(path, "r+b") as f:
             self._map = mmap.mmap(f.fileno(), size)
         self._state_path, self._saved_json, self._slot = path, None, 0
+        self._slot_len = [0, 0]
         self._write_state(self.clock.peek())
 
     def state_changed(self):
@@ -315,9 +316,12 @@ class Board:
                                "bytes of a live state slot")
         slot = 1 - self._slot
         start = len(_LIVE_MAGIC) + 2 + slot * _LIVE_SLOT
-        self._map[start:start + _LIVE_SLOT] = data.ljust(_LIVE_SLOT)
+        # the new text, and spaces over what is left of the slot's previous (longer) text
+        size = max(len(data), self._slot_len[slot])
+        self._map[start:start + size] = data.ljust(size)
         self._map[len(_LIVE_MAGIC)] = ord("0") + slot      # one byte: the switch is atomic
         self._slot, self._saved_json = slot, data
+        self._slot_len[slot] = len(data)
 
     def load_state(self, path):
         """Set the pins from a file written by :meth:`save_state`; a missing file means power-on state.
