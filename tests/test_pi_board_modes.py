@@ -428,3 +428,17 @@ def test_a_real_clock_read_long_after_an_echo_edge_warns_that_the_reading_is_unr
     assert str(w[0].filename) == __file__             # pointed at the caller, not the simulator
     assert len(sonar.late_reads) == 1 and sonar.late_reads[0][1] > 0.004
     GPIO.cleanup()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--pi", 5, "--os", "bullseye"], "bullseye does not run on a Pi 5 (the Pi 5 needs bookworm)"),
+    (["--input", "4:2"], "argument --input: level '2' is not 0, 1 or z (not driven)"),
+    (["--input", "4:0,2=1"], "bad item '2=1' in '4:0,2=1'; expected tSECONDS=LEVEL"),
+    (["--button", "17:3,2"], "--button 17: presses must be (down, up)"),
+    (["--gpio", "lgpio"], "argument --gpio: invalid choice: 'lgpio'"),
+])
+def test_bad_board_and_input_options_name_the_problem(tmp_path, args, message):
+    script = tmp_path / "noop.py"
+    script.write_text("")
+    out = run_sim(*args, script)
+    assert out.returncode in (1, 2) and message in out.stderr, out.stderr

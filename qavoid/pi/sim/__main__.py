@@ -108,10 +108,10 @@ def parse_button(text):
             presses.append((float(down), float(up) if dash else float(down) + 0.1))
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"--button: {text!r} is not PIN:T[-T2],... (BCM pin, then press times in seconds, "
+            f"{text!r} is not PIN:T[-T2],... (BCM pin, then press times in seconds, "
             f"e.g. 17:2,5-6.5)") from None
     if not sep or not presses:
-        raise argparse.ArgumentTypeError(f"--button: {text!r} has no press times (e.g. 17:2,5-6.5)")
+        raise argparse.ArgumentTypeError(f"{text!r} has no press times (e.g. 17:2,5-6.5)")
     return bcm, presses
 
 
@@ -120,7 +120,7 @@ def _level(text, what):
         return int(text)
     if text in ("z", "Z"):
         return None
-    raise argparse.ArgumentTypeError(f"{what}: level {text!r} is not 0, 1 or z (not driven)")
+    raise argparse.ArgumentTypeError(f"level {text!r} is not 0, 1 or z (not driven)")
 
 
 def parse_input(text):
@@ -130,14 +130,14 @@ def parse_input(text):
     try:
         bcm = int(pin)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--input: {text!r}: {pin!r} is not a BCM pin") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: {pin!r} is not a BCM pin") from None
     if not sep or not items[0]:
-        raise argparse.ArgumentTypeError(f"--input: {text!r} is not PIN:LEVEL[,tS=LEVEL...]")
+        raise argparse.ArgumentTypeError(f"{text!r} is not PIN:LEVEL[,tS=LEVEL...] (e.g. 4:0,t2=1,t3=z)")
     initial, schedule = _level(items[0], "--input"), []
     for item in items[1:]:
         name, eq, value = item.partition("=")
         if not eq or not _SCHEDULE_KEY.match(name):
-            raise argparse.ArgumentTypeError(f"--input: bad item {item!r}; expected tSECONDS=LEVEL")
+            raise argparse.ArgumentTypeError(f"bad item {item!r} in {text!r}; expected tSECONDS=LEVEL")
         schedule.append((float(name[1:]), _level(value, "--input")))
     return bcm, initial, schedule
 
