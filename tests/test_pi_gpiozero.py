@@ -4,8 +4,10 @@ gpiozero reads. Expected values are worked out by hand from the scripts' own tim
 import os
 import pathlib
 import re
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -105,3 +107,21 @@ def test_gpiozero_busy_loop_line_follower_reaches_the_curve():
     assert "busy_line_gpiozero.py:" in out.stderr and "time.sleep(0.01)" in out.stderr
     travelled = float(re.search(r"(-?[\d.]+) m along the line", out.stderr).group(1))
     assert travelled > 0.55       # the first curve begins 0.5 m from the start
+
+
+@FACTORIES
+def test_gpiozero_recipe_ending_in_pause_runs_on_the_virtual_clock_until_ctrl_c(library):
+    """The documentation's Button/LED recipe, ``pause()`` and all: virtual time goes on while
+    it waits, the two presses light the LED twice, and Ctrl-C ends it as it ends plain Python."""
+    env = dict(os.environ)
+    env.pop("GPIOZERO_PIN_FACTORY", None)
+    proc = subprocess.Popen([sys.executable, "-W", "ignore::Warning", "-m", "qavoid.pi.sim",
+                             "--virtual-clock", "--reset-state", "--report", "--gpio", library,
+                             "--button", "2:1-2,3", str(SCRIPTS / "gpiozero_pause.py")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    time.sleep(3.0)                  # the presses take no real time; then it waits in pause()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGINT, err       # KeyboardInterrupt, as without the simulator
+    assert "KeyboardInterrupt" in err
+    assert re.search(r"gpio 17: \d+ writes, 2 HIGH, last LOW", err), err

@@ -262,7 +262,14 @@ class VirtualClock:
                 self._run_if_idle()
             saved = self._lock._release_save()     # let go of every level the caller holds
             try:
-                w.lock.acquire()
+                if me == threading.main_thread().ident:
+                    # wake every 50 ms of real time: a signal the kernel handed to another thread
+                    # does not interrupt this wait, and Python runs its handler only in the main
+                    # thread, between bytecodes; so look for one now and then (Ctrl-C raises here)
+                    while not w.lock.acquire(timeout=0.05):
+                        pass
+                else:
+                    w.lock.acquire()
             except BaseException:                  # Ctrl-C while blocked
                 self._lock._acquire_restore(saved)
                 w.done = True

@@ -8,12 +8,15 @@
   ``queue.Queue.get/put`` and ``threading.Timer``, with or without a timeout;
 * ``threading.Thread.start`` (every thread the script starts becomes a participant of the
   clock's scheduler) and ``Thread.join`` (its timeout is virtual);
+* ``signal.pause`` (gpiozero's recipes end with it): the thread waits without holding virtual
+  time back until a signal handler raises (Ctrl-C: KeyboardInterrupt); unlike the real one, a
+  handler that returns does not end the wait;
 * the clocks ``threading`` and ``queue`` captured at import (their timeouts are computed on them).
 
 Edge callbacks and ``wait_for_edge`` timeouts run on the board's clock already. What cannot be
 pointed at the clock is refused before the script starts by :func:`check_script`: asyncio's and
 selectors' event loops, ``select``, ``multiprocessing`` (other processes have their own clock),
-``sched`` (it captured ``time.monotonic`` at import), ``signal.alarm``/``setitimer``/``pause``/
+``sched`` (it captured ``time.monotonic`` at import), ``signal.alarm``/``setitimer``/
 ``sigtimedwait`` (kernel timers), ``time.clock_gettime`` and ``datetime``'s ``now``/``today``/
 ``utcnow`` (real time, which would give wrong durations). A plain ``Lock.acquire(timeout=...)``
 is not virtualised either (it waits in real time). A busy loop that never reads a clock or a pin
@@ -37,7 +40,7 @@ REFUSED_MODULES = {"asyncio": "its event loop waits on the real clock",
                    "sched": "it captured time.monotonic at import",
                    "trio": "its event loop waits on the real clock",
                    "twisted": "its reactor waits on the real clock"}
-REFUSED_ATTRS = {("signal", "alarm"), ("signal", "setitimer"), ("signal", "pause"),
+REFUSED_ATTRS = {("signal", "alarm"), ("signal", "setitimer"),
                  ("signal", "sigtimedwait"), ("time", "clock_gettime"),
                  ("time", "clock_gettime_ns"), ("datetime", "now"), ("datetime", "today"),
                  ("datetime", "utcnow")}
@@ -87,6 +90,19 @@ def patch(clock):
     queue = sys.modules.get("queue")
     if queue is not None:
         saved[(queue, "time")] = queue.time
+    import signal
+    if hasattr(signal, "pause"):
+        saved[(signal, "pause")] = real_pause = signal.pause
+
+        def virtual_pause():
+            if threading.get_ident() not in clock._threads:
+                return real_pause()
+            cond = threading.Condition(threading.Lock())
+            with cond:
+                while True:               # only an exception (from a signal handler) ends it
+                    clock.wait(cond, None)
+
+        signal.pause = virtual_pause
 
     def virtual_wait(cond, timeout=None):
         if threading.get_ident() in clock._threads:
