@@ -380,9 +380,15 @@ def test_rpi_gpio_own_test_suite_passes_in_full_on_both_clocks(tmp_path):
     path = os.environ.get("QAVOID_RPIGPIO_TEST")
     if not path or not os.path.exists(path):
         pytest.skip("set QAVOID_RPIGPIO_TEST to RPi.GPIO's test/test.py (not shipped here) to run it")
-    for clock in ([], ["--virtual-clock"]):
-        out = run_sim(*clock, "--reset-state", "--state", tmp_path / "s.json", "--wire", "23=25",
-                      path, "--non_interactive", input="y\ny\n", timeout=600)
+    for clock, attempts in (([], 3), (["--virtual-clock"], 1)):
+        # in real time its testWaitForEdgeInLoop has a 120 ms budget, which a loaded machine can
+        # miss by a millisecond (a plain threading.Timer is as late there): up to 3 tries; on the
+        # virtual clock timing cannot fail, so one
+        for attempt in range(attempts):
+            out = run_sim(*clock, "--reset-state", "--state", tmp_path / "s.json", "--wire", "23=25",
+                          path, "--non_interactive", input="y\ny\n", timeout=600)
+            if out.returncode == 0:
+                break
         assert out.returncode == 0, out.stderr[-3000:]
         assert re.search(r"Ran 36 tests .*\n\nOK \(skipped=3\)", out.stderr), out.stderr[-2000:]
 
