@@ -25,14 +25,19 @@ from qavoid.layouts import BORDER, LAYOUT_NAMES, OBSTACLE
 from qavoid.options import check_options, check_sensors
 from qavoid.rewards import REWARD_CRASH, step_reward
 from qavoid.towns import Towns
+from qavoid.views import EngineViews
 
 # crash code by shape kind; the last entry is also index -1, "nothing hit" (one lookup)
 _CODE_OF_KIND = np.zeros(max(BORDER, OBSTACLE) + 2, dtype=np.int8)
 _CODE_OF_KIND[BORDER], _CODE_OF_KIND[OBSTACLE] = CRASH_BORDER, CRASH_OBSTACLE
 
 
-class Engine:
-    """The town(s), the sensors, the car model and N cars' state (see the module docstring)."""
+class Engine(worldstate.EngineState, EngineViews):
+    """The town(s), the sensors, the car model and N cars' state (see the module docstring).
+
+    Its plain state (``state_dict``, ``load_state_dict``) is :class:`qavoid.worldstate.EngineState`'s,
+    its drawing and front distance :class:`qavoid.views.EngineViews`'.
+    """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
 
@@ -358,136 +363,6 @@ class Engine:
             distances = h.reshape(len(h), -1)
         return np.divide(distances, self.max_range, dtype=np.float32)
 
-    def front_distance_m(self, car=0):
-        """Distance straight ahead of car ``car``'s front bumper, metres, through a 15-degree cone.
-
-        What an HC-SR04 on the bonnet would measure (used by :mod:`qavoid.pi`'s simulation).
-        """
-        if self._poses is None:
-            raise RuntimeError("call reset() before front_distance_m()")
-        x, y, h = self._poses[car]
-        origin = np.array([front(x, y, h, self.car_length)])
-        cone = np.radians([-7.5, 0.0, 7.5])
-        d = self.scene.cast(self.towns.shift(origin, self._town[car:car + 1]), h + cone[None, :]).min()
-        if self._movers is not None:
-            rows = np.array([car])
-            d = min(d, self._movers.cast(origin, np.array([h]), cone, self.max_range, rows).min())
-        return float(d)
-
-    # -- plain state ----------------------------------------------------------------------
-    def _config_state(self):
-        config = {"kind": type(self).__name__, "layout": self.layout_name,
-                  "n_cars": self._n, "sensor_angles": self.sensor_angles.copy()}
-        config.update({f"option.{k}": worldstate.plain(v) for k, v in self.options.items()})
-        return config
-
-    def state_dict(self):
-        """Everything needed to continue exactly where this World is, as a plain dict.
-
-        Configuration (kind, layout, n_cars, sensor angles, every option), the generator's
-        state and the cars' poses, towns, step counters, current readings and done flags: numpy
-        arrays, numbers and strings only, so ``np.savez(path, **state)`` saves it and
-        ``np.load(path, allow_pickle=False)`` reads it back. Keys: see
-        :mod:`qavoid.worldstate`; with ``obs_history`` > 1 also ``history`` (N, k, n_sensors)
-        metres, with traffic also the movers' arrays ``movers.NAME`` (see
-        :meth:`qavoid.traffic.Movers.state_dict`). The arrays are copies.
-        """
-        state = self._config_state()
-        state.update(worldstate.generator_state(self._rng))
-        started = self._poses is not None
-        state.update({
-            "started": started,
-            "poses": self._poses.copy() if started else np.zeros((self._n, 3)),
-            "town": self._town.copy(),
-            "steps": self._steps.copy(),
-            "distances": (self._distances.copy() if started
-                          else np.full((self._n, self.n_sensors), self.max_range)),
-            "done": self._done.copy()})
-        if self.obs_history > 1:
-            state["history"] = (self._history.copy() if started else
-                                np.full((self._n, self.obs_history, self.n_sensors), self.max_range))
-        if self._movers is not None:
-            state.update({f"movers.{k}": v for k, v in self._movers.state_dict().items()})
-        return state
-
-    def load_state_dict(self, state):
-        """Continue from ``state`` (what :meth:`state_dict` returned, or its .npz read back).
-
-        The whole state is checked first (its configuration against this World's, every key,
-        shape, dtype and range, the cars on the road of their towns), then assigned: a refused
-        state leaves the World exactly as it was. Raises ValueError naming what is wrong.
-        """
-        if not hasattr(state, "keys"):
-            raise TypeError(f"state must be a dict (or an .npz file's mapping), got "
-                            f"{type(state).__name__}")
-        state = {k: state[k] for k in state.keys()}
-        worldstate.check_config(self._config_state(), state, type(self).__name__)
-        own = self.state_dict()
-        unknown = sorted(set(state) - set(own))
-        if unknown:
-            raise ValueError(f"state has entries this {type(self).__name__} does not know: {unknown}")
-        rng = worldstate.generator_from_state(state)
-        cars = worldstate.cars_from_state(state, self._n, self.n_sensors, self.n_towns,
-                                          self.max_range, self.max_steps)
-        if cars.started:
-            for i in range(self._n):
-                try:
-                    self._check_pose(cars.poses[i], int(cars.town[i]))
-                except ValueError as exc:
-                    raise ValueError(f"state['poses'][{i}] {tuple(cars.poses[i].tolist())} is not a "
-                                     f"car on the road of town {int(cars.town[i])}: {exc}") from None
-        history = None
-        if self.obs_history > 1:
-            history = worldstate.array_entry(state, "history", own["history"])
-            if not ((history >= 0) & (history <= self.max_range)).all():
-                raise ValueError(f"state['history'] must hold readings in [0, {self.max_range:g}] m")
-        movers = None
-        if self._movers is not None:
-            movers = self._movers.check_state({k[len("movers."):]: state.get(k) for k in own
-                                               if k.startswith("movers.")})
-        self._rng = rng
-        self._poses, self._distances = (cars.poses, cars.distances) if cars.started else (None, None)
-        self._town, self._steps, self._done = cars.town, cars.steps, cars.done
-        self._history = history if cars.started else None
-        if movers is not None:
-            self._movers.load_state_dict(movers)
-
-    # -- drawing --------------------------------------------------------------------------
-    def _draw(self, hud=None):
-        """Draw car 0's town with the cars in it (see World.render)."""
-        from qavoid.render import Renderer
-
-        if self.render_mode is None:
-            raise RuntimeError(f'render() needs render_mode="rgb_array" or "human" when the '
-                               f'{type(self).__name__} is made')
-        if self._poses is None:
-            raise RuntimeError("call reset() before render()")
-        town = int(self._town[0])
-        if town not in self._renderers:
-            if len(self._renderers) >= 4:         # a pool's towns: keep a few drawn
-                self.close()
-            self._renderers[town] = Renderer(self.towns.layouts[town], self.options["px_per_m"],
-                                             window=self.render_mode == "human",
-                                             fps=self.metadata["render_fps"], view_m=self.options["view_m"])
-        here = self._town == town
-        return self._renderers[town].draw(self._poses[here], self.sensor_angles, self._distances[here],
-                                          self.car_length, self.car_width, hud=hud, **self.mover_drawing())
-
-    def mover_drawing(self):
-        """The renderer's keywords for car 0's movers ({} without traffic)."""
-        if self._movers is None:
-            return {}
-        from qavoid.roads import CAR_LENGTH_M, CAR_WIDTH_M
-        from qavoid.traffic import PEDESTRIAN_RADIUS_M
-
-        return {"movers": self._movers.poses()[0], "n_traffic": self._movers.nc,
-                "mover_size": (CAR_LENGTH_M, CAR_WIDTH_M, PEDESTRIAN_RADIUS_M)}
-
-    def close(self):
-        """Release the renderers (and close their windows in "human" mode)."""
-        for renderer in self._renderers.values():
-            renderer.close()
-        self._renderers = {}
 
 
 def action_arcs_of(engine, actions):

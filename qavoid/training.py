@@ -18,126 +18,19 @@ Example::
     history = train(agent, world, iterations=100_000, seed=0)
     print(history.episode_return[-10:].mean(), history.crashes.sum())
 """
-import dataclasses
-import json
-import os
 import sys
 import time
-from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
 from qavoid import checks
-from qavoid.io import check_writable, load_npz, save_npz, split_state
-from qavoid.actions import CRASH_BORDER, CRASH_OBSTACLE, CRASH_PEDESTRIAN, CRASH_VEHICLE, COLLISION_NAMES, Action
+from qavoid.checkpoints import restore_checkpoint, write_checkpoint
+from qavoid.history import CurvePoint, Episode, History, LoopState, history_of  # noqa: F401 (History: re-exported)
+from qavoid.io import check_writable
+from qavoid.actions import COLLISION_NAMES, Action
 
+__all__ = ["train", "History", "duration_text"]
 
-
-@dataclass
-class History:
-    """What happened during training, as numpy arrays.
-
-    Per iteration (one car transition), length ``iterations``:
-        loss: float64, the loss (MLPQ) or TD error (QTable) returned by ``observe``; NaN
-            where the agent did not learn.
-    Per finished episode, in the order they ended (crash or time limit):
-        episode_return: float64, sum of rewards;  episode_length: int64, steps;
-        episode_end: int64, the iteration at which it ended;  episode_crashed: bool.
-    Per window of ``window`` iterations:
-        crashes_obstacle, crashes_border: int64 crash counts;  epsilon: float64,
-        the exploration rate at the window's end;  crashes_vehicle, crashes_pedestrian:
-        int64 counts of crashes into other cars and pedestrians (World options traffic,
-        pedestrians; zeros without them).
-    Per greedy check (``train(..., curve_every=k)``: every k iterations the greedy policy
-    drives ``curve_steps`` steps on ``curve_world``; empty arrays when not asked for):
-        curve_iteration: int64, the iteration of the check;  curve_crashes_per_km,
-        curve_net_km_per_1000 (net forward km per 1,000 steps: 1.0 is driving straight on
-        all the time, 0.0 is rocking on the spot), curve_reverse_share,
-        curve_cells_visited: float64/int64, the :class:`~qavoid.evaluation.Report` metrics.
-    """
-
-    window: int
-    loss: np.ndarray
-    episode_return: np.ndarray
-    episode_length: np.ndarray
-    episode_end: np.ndarray
-    episode_crashed: np.ndarray
-    crashes_obstacle: np.ndarray
-    crashes_border: np.ndarray
-    epsilon: np.ndarray
-    curve_iteration: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-    curve_crashes_per_km: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    curve_net_km_per_1000: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    curve_reverse_share: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    curve_cells_visited: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-    crashes_vehicle: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-    crashes_pedestrian: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-
-    @property
-    def crashes(self):
-        """Crashes of any kind per window, int64 ``(n_windows,)``."""
-        return self.crashes_obstacle + self.crashes_border + self.crashes_vehicle + self.crashes_pedestrian
-
-    def to_dict(self):
-        """The fields as ``{name: array}`` (``window`` as a 0-d array)."""
-        return {f.name: np.asarray(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
-    def save(self, path):
-        """Write the history to ``path`` as an .npz file (atomic)."""
-        save_npz(path, "history", 1, self.to_dict(), {})
-
-    @classmethod
-    def load(cls, path):
-        """Read a history written by :meth:`save`."""
-        arrays, _ = load_npz(path, "history", 1)
-        return cls._from_arrays(arrays, path)
-
-    @classmethod
-    def _from_arrays(cls, arrays, path):
-        # the curve_* fields are empty for a run without greedy checks
-        names = [f.name for f in dataclasses.fields(cls) if f.name in arrays or not f.name.startswith("curve_")]
-        missing = [n for n in names if n not in arrays]
-        if missing:
-            raise ValueError(f"file {os.fspath(path)!r} has no history array(s) {missing}")
-        values = {n: arrays[n] for n in names}
-        values["window"] = int(values["window"])
-        return cls(**values)
-
-
-class Episode(NamedTuple):
-    """One finished episode: its return, length (steps), the iteration it ended at, and
-    whether it ended in a crash (else a time-limit truncation)."""
-
-    ret: float
-    length: int
-    end: int
-    crashed: bool
-
-
-class CurvePoint(NamedTuple):
-    """One greedy check of the driving curve (``train(..., curve_every=k)``)."""
-
-    iteration: int
-    crashes_per_km: float
-    net_km_per_1000: float
-    reverse_share: float
-    cells_visited: int
-
-
-@dataclass
-class _Loop:
-    """Everything the training loop carries from one iteration to the next (a checkpoint holds it all)."""
-
-    it: int
-    obs: np.ndarray
-    ep_return: np.ndarray
-    ep_length: np.ndarray
-    loss: np.ndarray
-    crashes: np.ndarray          # (windows, collision codes): crashes per window, by kind
-    epsilon: np.ndarray
-    episodes: list = dataclasses.field(default_factory=list)
-    curve: list = dataclasses.field(default_factory=list)
 
 
 def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None, checkpoint_every=None,
@@ -187,7 +80,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     reset_batch = world.reset if batched else world.reset_batch
     step_batch = world.step if batched else world.step_batch
     if resume is not None:
-        loop = _restore_checkpoint(resume, agent, world, iterations, log_every)
+        loop = restore_checkpoint(resume, agent, world, iterations, log_every)
     else:
         loop = _new_loop(reset_batch, iterations, log_every, n_cars, seed)
     start_it = loop.it
@@ -230,13 +123,13 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         if curve_every and loop.it % curve_every == 0:
             loop.curve.append(_greedy_check(agent, curve_world, curve_steps, loop.it))
         if checkpoint_every and loop.it % checkpoint_every == 0 and loop.it < iterations:
-            _write_checkpoint(checkpoint_path, loop, agent, world, log_every)
+            write_checkpoint(checkpoint_path, loop, agent, world, log_every)
 
     if checkpoint_path:  # the end, before the last partial window is filled in: a run to extend
-        _write_checkpoint(checkpoint_path, loop, agent, world, log_every)
+        write_checkpoint(checkpoint_path, loop, agent, world, log_every)
     if len(loop.epsilon) and np.isnan(loop.epsilon[-1]):
         loop.epsilon[-1] = agent.epsilon  # a last, partial window
-    return _history(log_every, loop)
+    return history_of(log_every, loop)
 
 
 def _check_train_arguments(world, iterations, log_every, checkpoint_every, checkpoint_path, curve_every,
@@ -271,7 +164,7 @@ def _check_train_arguments(world, iterations, log_every, checkpoint_every, check
 def _new_loop(reset_batch, iterations, log_every, n_cars, seed):
     obs, _ = reset_batch(seed=seed)
     n_windows = -(-iterations // log_every)
-    return _Loop(it=0, obs=obs, ep_return=np.zeros(n_cars), ep_length=np.zeros(n_cars, dtype=np.int64),
+    return LoopState(it=0, obs=obs, ep_return=np.zeros(n_cars), ep_length=np.zeros(n_cars, dtype=np.int64),
                  loss=np.full(iterations, np.nan),
                  crashes=np.zeros((n_windows, len(COLLISION_NAMES)), dtype=np.int64),
                  epsilon=np.full(n_windows, np.nan))
@@ -332,20 +225,6 @@ def _greedy_check(agent, world, steps, it):
                       report.cells_visited)
 
 
-def _history(log_every, loop):
-    ep = np.array(loop.episodes, dtype=np.float64).reshape(-1, 4)
-    c = np.array(loop.curve, dtype=np.float64).reshape(-1, 5)
-    crashes = loop.crashes
-    return History(window=log_every, loss=loop.loss, episode_return=ep[:, 0],
-                   episode_length=ep[:, 1].astype(np.int64), episode_end=ep[:, 2].astype(np.int64),
-                   episode_crashed=ep[:, 3].astype(bool), crashes_obstacle=crashes[:, CRASH_OBSTACLE].copy(),
-                   crashes_border=crashes[:, CRASH_BORDER].copy(), crashes_vehicle=crashes[:, CRASH_VEHICLE].copy(),
-                   crashes_pedestrian=crashes[:, CRASH_PEDESTRIAN].copy(), epsilon=loop.epsilon,
-                   curve_iteration=c[:, 0].astype(np.int64), curve_crashes_per_km=c[:, 1],
-                   curve_net_km_per_1000=c[:, 2], curve_reverse_share=c[:, 3],
-                   curve_cells_visited=c[:, 4].astype(np.int64))
-
-
 def duration_text(seconds):
     """'42 s', '3 min 05 s' or '1 h 02 min': a time a person reads at a glance."""
     seconds = int(round(seconds))
@@ -373,69 +252,3 @@ def _print_progress(loop, iterations, start_it, start_time, agent, reverse_share
     print(line, file=sys.stderr, flush=True)
 
 
-# ---- checkpoints ---------------------------------------------------------------------------
-# A checkpoint is one .npz built from plain state: the agent's state_dict under "agent.*",
-# the World's under "world.*", the loop's arrays, and in its config what they belong to (the
-# agent's kind, sizes and hyperparameters, the World's layout, sensors and options).
-
-def _write_checkpoint(path, loop, agent, env, log_every):
-    agent_arrays, agent_meta = split_state(agent.state_dict())
-    world_arrays, world_meta = split_state(env.state_dict())
-    arrays = {f"agent.{k}": v for k, v in agent_arrays.items()}
-    arrays.update({f"world.{k}": v for k, v in world_arrays.items()})
-    arrays.update(obs=loop.obs, ep_return=loop.ep_return, ep_length=loop.ep_length, loss=loop.loss[:loop.it],
-                  crashes=loop.crashes, epsilon=loop.epsilon,
-                  episodes=np.array(loop.episodes, dtype=np.float64).reshape(-1, 4),
-                  curve=np.array(loop.curve, dtype=np.float64).reshape(-1, 5))
-    config = {"iteration": loop.it, "log_every": log_every,
-              "agent": {"kind": agent.kind, **agent.config_dict()}, "agent_state": agent_meta,
-              "world": _world_config(env), "world_state": world_meta}
-    save_npz(path, "checkpoint", 2, arrays, config)
-
-
-def _restore_checkpoint(path, agent, env, iterations, log_every):
-    """The loop's state of a checkpoint, with ``agent`` and ``env`` restored from it (checked first)."""
-    arrays, config = load_npz(path, "checkpoint", 2)
-    where = f"checkpoint {os.fspath(path)!r}"
-    _same(where, "World", config["world"], _world_config(env))
-    _same(where, "agent", config["agent"], {"kind": agent.kind, **agent.config_dict()})
-    it = int(config["iteration"])
-    if config["log_every"] != log_every:
-        raise ValueError(f"{where} was written with log_every={config['log_every']}, this run has {log_every}")
-    if it > iterations:
-        raise ValueError(f"{where} is at iteration {it:,}, past this run's iterations={iterations:,}")
-    loop = _Loop(it=it, obs=arrays["obs"], ep_return=arrays["ep_return"], ep_length=arrays["ep_length"],
-                 loss=np.full(iterations, np.nan), crashes=None, epsilon=None)
-    n_windows = -(-iterations // log_every)
-    loop.crashes = np.zeros((n_windows, len(COLLISION_NAMES)), dtype=np.int64)
-    loop.epsilon = np.full(n_windows, np.nan)
-    # the run may be longer than the checkpointed one (extending it): fill the prefix
-    loop.loss[:it] = arrays["loss"]
-    n = min(len(arrays["crashes"]), n_windows)
-    loop.crashes[:n], loop.epsilon[:n] = arrays["crashes"][:n], arrays["epsilon"][:n]
-    agent.load_state_dict({**config["agent_state"], **_sub(arrays, "agent.")})
-    env.load_state_dict({**config["world_state"], **_sub(arrays, "world.")})
-    loop.episodes = [Episode(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
-    loop.curve = [CurvePoint(int(i), c, k, r, int(v)) for i, c, k, r, v in arrays["curve"].tolist()]
-    return loop
-
-
-def _same(where, what, saved, current):
-    """Refuse to restore into a set-up other than the one saved (compared as JSON)."""
-    saved, current = json.loads(json.dumps(saved)), json.loads(json.dumps(current, default=str))
-    if saved != current:
-        keys = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
-        diffs = "; ".join(f"{k}: saved {saved.get(k)!r}, given {current.get(k)!r}" for k in keys)
-        raise ValueError(f"{where} belongs to another {what}: {diffs}")
-
-
-def _sub(state, prefix):
-    return {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
-
-
-def _world_config(world):
-    """What the World is: layout, sensors, options and number of cars (JSON-able)."""
-    return {"type": type(world).__name__, "layout": world.layout_name,
-            "sensor_angles": [float(a) for a in world.sensor_angles],
-            "options": {k: v for k, v in sorted(world.options.items())},
-            "n_cars": getattr(world, "n_cars", 1)}

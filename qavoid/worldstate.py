@@ -172,3 +172,84 @@ def cars_from_state(state, n_cars, n_sensors, n_towns, max_range, max_steps):
     if (np.abs(arrays["poses"][:, 2]) > np.pi).any():
         raise ValueError(f"state['poses'] headings must lie in [-pi, pi], got {arrays['poses'][:, 2]!r}")
     return Cars(started, **arrays)
+
+
+class EngineState:
+    """The plain state of :class:`qavoid.engine.Engine` (World and BatchWorld): the methods the
+    engine inherits to save and load itself, as the functions above describe and check it."""
+    def _config_state(self):
+        config = {"kind": type(self).__name__, "layout": self.layout_name,
+                  "n_cars": self._n, "sensor_angles": self.sensor_angles.copy()}
+        config.update({f"option.{k}": plain(v) for k, v in self.options.items()})
+        return config
+
+    def state_dict(self):
+        """Everything needed to continue exactly where this World is, as a plain dict.
+
+        Configuration (kind, layout, n_cars, sensor angles, every option), the generator's
+        state and the cars' poses, towns, step counters, current readings and done flags: numpy
+        arrays, numbers and strings only, so ``np.savez(path, **state)`` saves it and
+        ``np.load(path, allow_pickle=False)`` reads it back. Keys: see
+        :mod:`qavoid.worldstate`; with ``obs_history`` > 1 also ``history`` (N, k, n_sensors)
+        metres, with traffic also the movers' arrays ``movers.NAME`` (see
+        :meth:`qavoid.traffic.Movers.state_dict`). The arrays are copies.
+        """
+        state = self._config_state()
+        state.update(generator_state(self._rng))
+        started = self._poses is not None
+        state.update({
+            "started": started,
+            "poses": self._poses.copy() if started else np.zeros((self._n, 3)),
+            "town": self._town.copy(),
+            "steps": self._steps.copy(),
+            "distances": (self._distances.copy() if started
+                          else np.full((self._n, self.n_sensors), self.max_range)),
+            "done": self._done.copy()})
+        if self.obs_history > 1:
+            state["history"] = (self._history.copy() if started else
+                                np.full((self._n, self.obs_history, self.n_sensors), self.max_range))
+        if self._movers is not None:
+            state.update({f"movers.{k}": v for k, v in self._movers.state_dict().items()})
+        return state
+
+    def load_state_dict(self, state):
+        """Continue from ``state`` (what :meth:`state_dict` returned, or its .npz read back).
+
+        The whole state is checked first (its configuration against this World's, every key,
+        shape, dtype and range, the cars on the road of their towns), then assigned: a refused
+        state leaves the World exactly as it was. Raises ValueError naming what is wrong.
+        """
+        if not hasattr(state, "keys"):
+            raise TypeError(f"state must be a dict (or an .npz file's mapping), got "
+                            f"{type(state).__name__}")
+        state = {k: state[k] for k in state.keys()}
+        check_config(self._config_state(), state, type(self).__name__)
+        own = self.state_dict()
+        unknown = sorted(set(state) - set(own))
+        if unknown:
+            raise ValueError(f"state has entries this {type(self).__name__} does not know: {unknown}")
+        rng = generator_from_state(state)
+        cars = cars_from_state(state, self._n, self.n_sensors, self.n_towns,
+                                          self.max_range, self.max_steps)
+        if cars.started:
+            for i in range(self._n):
+                try:
+                    self._check_pose(cars.poses[i], int(cars.town[i]))
+                except ValueError as exc:
+                    raise ValueError(f"state['poses'][{i}] {tuple(cars.poses[i].tolist())} is not a "
+                                     f"car on the road of town {int(cars.town[i])}: {exc}") from None
+        history = None
+        if self.obs_history > 1:
+            history = array_entry(state, "history", own["history"])
+            if not ((history >= 0) & (history <= self.max_range)).all():
+                raise ValueError(f"state['history'] must hold readings in [0, {self.max_range:g}] m")
+        movers = None
+        if self._movers is not None:
+            movers = self._movers.check_state({k[len("movers."):]: state.get(k) for k in own
+                                               if k.startswith("movers.")})
+        self._rng = rng
+        self._poses, self._distances = (cars.poses, cars.distances) if cars.started else (None, None)
+        self._town, self._steps, self._done = cars.town, cars.steps, cars.done
+        self._history = history if cars.started else None
+        if movers is not None:
+            self._movers.load_state_dict(movers)

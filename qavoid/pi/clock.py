@@ -29,6 +29,9 @@ from _thread import allocate_lock as _allocate_lock
 _perf_counter = time.perf_counter
 _sleep = time.sleep
 _time = time.time
+# the host's own clock, taken before the simulator's virtual clock can stand in for time's
+# functions: what the simulator itself uses to watch real time go by
+real_perf_counter, real_sleep = _perf_counter, _sleep
 
 
 class RealClock:

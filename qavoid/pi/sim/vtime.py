@@ -175,8 +175,8 @@ class StallMonitor:
 
     def start(self):
         """Start watching (a daemon thread that is not a participant of the clock)."""
-        from ..clock import _perf_counter
-        self._real = _perf_counter
+        from ..clock import real_perf_counter
+        self._real = real_perf_counter
         self._thread = threading.Thread(target=self._run, name="qavoid-stall-monitor", daemon=True)
         # started with the original Thread.start, so that it never joins the virtual clock
         _saved_start = _saved[(threading.Thread, "start")] if _saved else threading.Thread.start
@@ -270,7 +270,7 @@ class StallMonitor:
         again before time moves on, so a thread that samples every 10 ms still samples every
         10 ms of virtual time, and the spinning thread has the real time to react in between.
         """
-        from ..clock import _sleep
+        from ..clock import real_sleep as _sleep
         clock = self.clock
         r0, v0 = self._real(), clock._t
         next_check = r0 + 0.05
