@@ -25,8 +25,9 @@ import numpy as np
 
 from qavoid import checks
 from qavoid.io import load_npz, save_npz, split_state
+from qavoid.learning_step import LearningStep
 from qavoid.mlp import LOSSES, MLP
-from qavoid.optim import OPTIMIZERS, clip_grad_norm
+from qavoid.optim import OPTIMIZERS
 from qavoid.replay import ReplayBuffer
 
 TARGET_UPDATES = ("hard", "polyak", "none")
@@ -156,7 +157,6 @@ class MLPQ:
         # operation each instead of one per array (numpy's per-call cost dominates at
         # these sizes). The maths is the same, element by element.
         self._flat_params, self._flat_grads = _flatten(self.online)
-        self._grad_views = self.online.grads
         self._target_flat = self._flat_params if self.target is self.online else _flatten(self.target)[0]
         self.replay = ReplayBuffer(c.buffer_size, self.obs_dim, seed=np.random.default_rng(replay_seed))
         self.rng = np.random.default_rng(act_seed)
@@ -164,7 +164,7 @@ class MLPQ:
         self.loss_fn = LOSSES[c.loss]
         self.steps = 0
         self.updates = 0
-        self._rows = np.arange(c.batch_size)
+        self._learning_step = None  # LearningStep's arrays, made at the first learning step
 
     @classmethod
     def for_world(cls, world, *, config=None, **fields):
@@ -252,6 +252,9 @@ class MLPQ:
             a* = argmax_a' Q_online(s', a')       (double DQN)
         """
         c = self.config
+        # in the network's dtype (the replay stores float32): float64 networks compute in float64
+        reward = np.asarray(reward, self.online.dtype)
+        terminated = np.asarray(terminated, self.online.dtype)
         next_q = self.target(next_obs)                                   # (B, n_actions)
         if c.double_dqn:
             next_action = np.argmax(self.online(next_obs), axis=1)       # chosen by the online net
@@ -262,21 +265,25 @@ class MLPQ:
         return c.reward_scale * reward + c.gamma * (1.0 - terminated) * next_value
 
     def learn(self):
-        """One minibatch gradient step of Algorithm 2; returns the loss (float)."""
-        c = self.config
-        batch = self.replay.sample(c.batch_size)
-        td_target = self.td_target(batch.reward, batch.next_obs, batch.terminated)
-        q = self.online.forward(batch.obs)                               # (B, n_actions), cached
-        q_taken = q[self._rows, batch.action]                            # Q(s, a) of the taken actions
-        loss, dq_taken = self.loss_fn(q_taken, td_target)
-        dq = np.zeros_like(q)
-        dq[self._rows, batch.action] = dq_taken                          # other actions: no gradient
-        grads = self.online.backward(dq)                                 # aligned with online.params
-        if grads[0] is not self._grad_views[0]:  # the MLP handed back new arrays: gather them
-            np.concatenate([g.ravel() for g in grads], out=self._flat_grads)
-        if c.grad_clip:
-            clip_grad_norm([self._flat_grads], c.grad_clip)
-        self.optimiser.step([self._flat_grads])                          # updates every W, b in place
+        """One minibatch gradient step of Algorithm 2; returns the loss (float).
+
+        The step is the textbook one of chapter 4, line by line::
+
+            batch = replay.sample(batch_size)
+            td_target = self.td_target(batch.reward, batch.next_obs, batch.terminated)
+            q = online.forward(batch.obs);  loss, dq_taken = loss_fn(q[rows, batch.action], td_target)
+            dq = zeros_like(q);  dq[rows, batch.action] = dq_taken     # other actions: no gradient
+            grads = online.backward(dq);  clip_grad_norm(grads, grad_clip);  optimiser.step(grads)
+
+        then the target update. :class:`~qavoid.learning_step.LearningStep` computes it with
+        preallocated arrays and the fewest numpy passes (same numbers to float32 rounding).
+        """
+        if self.replay.size == 0:
+            raise ValueError("cannot sample from an empty ReplayBuffer: add transitions first")
+        step = self._learning_step
+        if step is None or step.batch_size != self.config.batch_size:
+            step = self._learning_step = LearningStep(self, self.config.batch_size)
+        loss = step.run()
         self.updates += 1
         self._update_target()
         return loss

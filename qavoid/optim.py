@@ -51,6 +51,10 @@ class Optimizer:
         for i, (p, g) in enumerate(zip(self.params, grads)):
             if g.shape != p.shape:
                 raise ValueError(f"grads[{i}] must have shape {p.shape}, got {g.shape}")
+        self._step(grads)
+
+    def _step(self, grads):
+        """``step`` without its checks, for a caller whose ``grads`` are aligned by construction."""
         self.t += 1
         for i, (p, g) in enumerate(zip(self.params, grads)):
             self._update(i, p, g)
@@ -179,13 +183,13 @@ class Adam(Optimizer):
         self.betas = (_fraction("betas[0]", beta1), _fraction("betas[1]", beta2))
         self.eps = _positive("eps", eps)
 
-    def step(self, grads):
+    def _step(self, grads):
         beta1, beta2 = self.betas
         t = self.t + 1                           # the base class increments self.t
         correction2 = math.sqrt(1.0 - beta2 ** t)
         self._step_size = self.lr * correction2 / (1.0 - beta1 ** t)
         self._eps_hat = self.eps * correction2
-        super().step(grads)
+        super()._step(grads)
 
     def _update(self, i, p, g):
         m, v, tmp = self.state["m"][i], self.state["v"][i], self._tmp[i]

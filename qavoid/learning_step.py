@@ -1,0 +1,203 @@
+"""MLPQ's learning step in the fewest numpy passes: the textbook step of chapter 4, preallocated.
+
+Chapter 4 writes one learning step as the textbook does::
+
+    batch = replay.sample(B)
+    td_target = agent.td_target(batch.reward, batch.next_obs, batch.terminated)
+    q = online.forward(batch.obs)
+    loss, dq_taken = huber(q[rows, batch.action], td_target);  dq[rows, batch.action] = dq_taken
+    grads = online.backward(dq);  clip_grad_norm(grads, clip);  optimiser.step(grads)
+
+At the paper's sizes (7-256-4, batch 100) its arrays hold at most 51,200 numbers, so what it
+costs is not arithmetic but the number of numpy calls and the fresh arrays each one makes.
+:class:`LearningStep` computes the same numbers with every array made once, ahead of time:
+
+- **One forward pass for s and s'.** The online network's values on ``obs`` (for the loss)
+  and on ``next_obs`` (double DQN's argmax) come from one stacked (2B, n_in) batch.
+- **Biases inside the products.** In the agent's flat parameter vector each ``b`` follows
+  its ``W``, so ``[W; b]`` is one (fan_in + 1, fan_out) array; a layer's input carries a
+  column of ones, and ``[A, 1] @ [W; b]`` adds the bias in the product. Backward,
+  ``[A, 1].T @ dZ`` gives ``dW`` and ``db = dZ.sum(axis=0)`` in one product too.
+- **ReLU and its mask in place.** ``A = max(Z, 0)`` is written over ``Z``; backward uses
+  ``sign(A)`` (1 where Z > 0, else 0) as ``g'(Z)``, a float mask, which multiplies fast.
+- **The taken actions by flat index.** ``Q[rows, action]`` is ``Q.ravel()[rows * n + action]``,
+  and so is the scatter of ``dq``.
+- **Huber in three passes.** With ``c = clip(e, -delta, delta)``, the loss
+  ``0.5 c**2 + delta (|e| - |c|)`` equals ``c * (e - c / 2)``, so the mean is
+  ``(c . e - c . c / 2) / B``, two dot products, and the gradient is ``c / B``.
+- **No checks inside.** The arrays are the agent's own and have the right shapes by
+  construction; the public methods that took them in (``observe``, ``add``) checked them.
+
+The optimiser's update and the gradient clipping are the library's own (on the one flat
+vector, so one pass each). The results equal the textbook step's to float32 rounding: the
+sums are taken in a different order (tests/test_mlpq.py compares the two for every loss,
+optimiser, target and clipping setting).
+"""
+
+import numpy as np
+
+from qavoid.mlp import huber, l1, mse
+
+
+class LearningStep:
+    """The preallocated arrays of one learning step of ``agent`` (an MLPQ), for minibatches of ``batch_size``.
+
+    ``run()`` draws a minibatch from ``agent.replay``, computes the loss and the gradient of
+    the online network into ``agent._flat_grads``, clips it and applies the optimiser;
+    returns the loss (a float). The agent counts the step and updates the target network.
+    Settings that may change between steps (``gamma``, ``reward_scale``, ``double_dqn``,
+    ``grad_clip``) are read from ``agent.config`` at every step.
+    """
+
+    def __init__(self, agent, batch_size):
+        net = agent.online
+        self.agent, self.batch_size = agent, batch_size
+        B, dtype, sizes = batch_size, net.dtype, net.sizes
+        self.n_in, self.n_out = sizes[0], sizes[-1]
+        self.scalar = dtype.type   # constants as numpy scalars of the network's dtype
+        # [W; b] of every layer, as views into the flat vectors (params, grads, target params)
+        self.w = _layer_views(agent._flat_params, sizes)
+        self.dw = _layer_views(agent._flat_grads, sizes)
+        self.w_target = _layer_views(agent._target_flat, sizes)
+        # inputs of every layer with their column of ones: rows 0..B-1 for s, B..2B-1 for s'
+        self.a = [_with_ones(2 * B, n, dtype) for n in sizes[:-1]]
+        self.a_target = [None] + [_with_ones(B, n, dtype) for n in sizes[1:-1]]
+        self.q = np.empty((2 * B, self.n_out), dtype)
+        self.q_target = np.empty((B, self.n_out), dtype)
+        self.dq = np.zeros((B, self.n_out), dtype)
+        self.da = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]   # dA of each hidden layer
+        self.mask = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]  # g'(Z) of each hidden layer
+        self.gather = dtype == agent.replay.obs.dtype  # np.take can write straight into the inputs
+        self.row_start = np.arange(B) * self.n_out     # flat index of (row, 0) in q and dq
+        self.taken = np.empty(B, np.int64)             # flat index of (row, action)
+        self.next_taken = np.empty(B, np.int64)        # flat index of (row, a*) in q_target
+        self.action = np.empty(B, np.int64)
+        self.reward = np.empty(B, np.float32)
+        self.terminated = np.empty(B, np.float32)
+        self.td_target = np.empty(B, dtype)
+        self.scaled_reward = np.empty(B, dtype)
+        self.q_taken = np.empty(B, dtype)
+        self.error = np.empty(B, dtype)
+        self.grad = np.empty(B, dtype)
+        self.grads = [agent._flat_grads]
+
+    # ------------------------------------------------------------------ the step
+    def run(self):
+        agent, c, B = self.agent, self.agent.config, self.batch_size
+        replay = agent.replay
+        idx = replay.rng.integers(0, replay.size, size=B)     # the draw ReplayBuffer.sample makes
+        x = self.a[0]
+        if self.gather:    # mode="wrap" writes into the strided view unbuffered; idx is in range
+            np.take(replay.obs, idx, axis=0, out=x[:B, :self.n_in], mode="wrap")
+            np.take(replay.next_obs, idx, axis=0, out=x[B:, :self.n_in], mode="wrap")
+        else:
+            x[:B, :self.n_in] = replay.obs[idx]
+            x[B:, :self.n_in] = replay.next_obs[idx]
+        np.take(replay.action, idx, out=self.action, mode="wrap")
+        np.take(replay.reward, idx, out=self.reward, mode="wrap")
+        np.take(replay.terminated, idx, out=self.terminated, mode="wrap")
+
+        # forward: the online network on s and s' at once (s alone if only the target
+        # network looks at s'), the target network on s'
+        shared = agent.target is agent.online
+        rows = 2 * B if c.double_dqn or shared else B
+        q = self._forward([a[:rows] for a in self.a], self.w, self.q[:rows])
+        target_next = q[B:] if shared else \
+            self._forward([x[B:]] + self.a_target[1:], self.w_target, self.q_target)
+
+        # td_target = reward_scale * r + gamma * (1 - terminated) * Q_target(s', a*)
+        y = self.td_target
+        if c.double_dqn:   # a* by the online network, valued by the target network
+            np.add(np.argmax(q[B:], axis=1), self.row_start, out=self.next_taken)
+            np.take(target_next.ravel(), self.next_taken, out=self.scaled_reward, mode="wrap")
+        else:
+            np.max(target_next, axis=1, out=self.scaled_reward)
+        next_value = self.scaled_reward
+        np.subtract(1.0, self.terminated, out=y)
+        y *= self.scalar(c.gamma)                          # in the network's dtype, as td_target
+        y *= next_value
+        np.multiply(self.reward, self.scalar(c.reward_scale), out=self.scaled_reward)
+        y += self.scaled_reward
+
+        # the loss on the taken actions, and dLoss/dq (zero for the other actions)
+        np.add(self.action, self.row_start, out=self.taken)
+        q_taken, e = self.q_taken, self.error
+        np.take(q.ravel(), self.taken, out=q_taken, mode="wrap")   # Q(s, a)
+        np.subtract(q_taken, y, out=e)
+        loss = self._loss(q_taken, y, e)
+        dq = self.dq
+        dq.fill(0.0)
+        dq.ravel()[self.taken] = self.grad
+
+        self._backward(dq)
+        if c.grad_clip:
+            flat = self.grads[0]
+            total_norm = float(np.dot(flat, flat)) ** 0.5   # as clip_grad_norm computes it
+            if total_norm > c.grad_clip:
+                flat *= c.grad_clip / total_norm
+        agent.optimiser._step(self.grads)
+        return loss
+
+    def _forward(self, inputs, weights, out):
+        """Q-values of the rows of ``inputs[0]`` into ``out``; every hidden layer's output into ``inputs[l]``."""
+        last = len(weights) - 1
+        for l, w in enumerate(weights):
+            a = inputs[l]
+            if l == last:
+                np.matmul(a, w, out=out)
+            else:
+                z = inputs[l + 1]
+                np.matmul(a, w, out=z[:, :-1])              # Z = [A, 1] @ [W; b]
+                np.maximum(z, 0.0, out=z)                   # relu in place (the ones stay 1)
+        return out
+
+    def _backward(self, dq):
+        """dLoss/d[W; b] of every layer into the flat gradient, from dLoss/dq of the s rows."""
+        B, dz = self.batch_size, dq
+        for l in range(len(self.w) - 1, -1, -1):
+            a = self.a[l][:B]
+            np.matmul(a.T, dz, out=self.dw[l])               # [dW; db] = [A, 1].T @ dZ
+            if l == 0:
+                break
+            da, mask = self.da[l - 1], self.mask[l - 1]
+            np.matmul(dz, self.w[l].T, out=da)               # dA = dZ @ [W; b].T (last column unused)
+            np.sign(a, out=mask)                             # relu'(Z): 1 where A > 0, else 0
+            da *= mask
+            dz = da[:, :-1]
+
+    def _loss(self, q_taken, y, e):
+        """The mean loss of the TD errors ``e = q_taken - y``; its gradient dLoss/dq_taken into ``self.grad``."""
+        loss_fn, n, grad = self.agent.loss_fn, e.size, self.grad
+        if loss_fn is huber:
+            np.minimum(e, 1.0, out=grad)                    # c = clip(e, -delta, delta), delta = 1
+            np.maximum(grad, -1.0, out=grad)
+            loss = (float(np.dot(grad, e)) - 0.5 * float(np.dot(grad, grad))) / n
+            grad *= 1.0 / n
+        elif loss_fn is mse:
+            loss = float(np.dot(e, e)) / n
+            np.multiply(e, 2.0 / n, out=grad)
+        elif loss_fn is l1:
+            np.sign(e, out=grad)
+            loss = float(np.dot(grad, e)) / n               # sign(e) . e = sum |e|
+            grad *= 1.0 / n
+        else:   # a loss function of the user's: the (loss, grad) protocol of qavoid.mlp
+            loss, g = loss_fn(q_taken, y)
+            grad[...] = g
+        return float(loss)
+
+
+def _layer_views(flat, sizes):
+    """``[W; b]`` of every layer as (fan_in + 1, fan_out) views into the flat parameter vector."""
+    views, offset = [], 0
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+        n = (fan_in + 1) * fan_out
+        views.append(flat[offset:offset + n].reshape(fan_in + 1, fan_out))
+        offset += n
+    return views
+
+
+def _with_ones(rows, n, dtype):
+    """A (rows, n + 1) array whose last column is 1: a layer input that adds the bias in the product."""
+    a = np.empty((rows, n + 1), dtype)
+    a[:, -1] = 1.0
+    return a
