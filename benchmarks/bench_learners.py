@@ -12,12 +12,26 @@ Measures, on this machine:
    steps, acting and bookkeeping included) against 100,000 bare learning steps.
    Target: ratio <= 1.5.
 
-Run: ``python benchmarks/bench_learners.py`` (``--quick`` for a short run with fewer steps).
+3. Side by side (``--before FOLDER``): the learning step of 1 for the ``qavoid`` in FOLDER (e.g. a
+   checkout made with ``git worktree add /tmp/before <commit>``) and for this repository, each
+   in fresh processes, in alternating order, for ``--rounds`` rounds; and the step's 9 matrix
+   products alone (its floor: the forward passes on s, s' through the online and the target
+   network, and backward's dW2, dA1, dW1), timed the same way. Prints the best and the median
+   of the rounds, the ratio before / after and the ratio of each to the floor. By default the
+   children run with ``OPENBLAS_NUM_THREADS=1`` (the step's own cost); ``--blas-threads-free``
+   leaves the variable unset, as a user's script does, and ``--batch 400`` sets the minibatch.
+
+Run: ``python benchmarks/bench_learners.py`` (``--quick`` for a short run with fewer steps),
+``python benchmarks/bench_learners.py --before /tmp/before [--rounds 7] [--batch 400]``.
 """
 import argparse
 import contextlib
+import json
 import os
 import platform
+import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -67,10 +81,13 @@ def timed(fn):
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
 # ---- 1a. qavoid --------------------------------------------------------------------------
-def qavoid_step(data):
+def qavoid_step(data, batch=BATCH):
     from qavoid.mlpq import MLPQ
-    agent = MLPQ(OBS_DIM, N_ACTIONS, hidden=(HIDDEN,), batch_size=BATCH, buffer_size=BUFFER, lr=LR, gamma=GAMMA,
+    agent = MLPQ(OBS_DIM, N_ACTIONS, hidden=(HIDDEN,), batch_size=batch, buffer_size=BUFFER, lr=LR, gamma=GAMMA,
                  loss="huber", optimiser="adam", double_dqn=True, grad_clip=CLIP, target_update="hard",
                  target_update_every=TARGET_EVERY, reward_scale=1.0, seed=0)
     agent.replay.add_batch(*data)
@@ -163,6 +180,97 @@ def torch_step(data):
     return step, torch
 
 
+# ---- 1d. the floor: the step's 9 matrix products alone -------------------------------------
+def matmul_floor(batch=BATCH):
+    """The 9 products of one learning step, on preallocated arrays of the step's shapes."""
+    rng = np.random.default_rng(0)
+    x, x_next = (rng.random((batch, OBS_DIM), dtype=np.float32) for _ in range(2))
+    w1, w1_target = (rng.random((OBS_DIM, HIDDEN), dtype=np.float32) for _ in range(2))
+    w2, w2_target = (rng.random((HIDDEN, N_ACTIONS), dtype=np.float32) for _ in range(2))
+    h, h_next, h_target = (np.empty((batch, HIDDEN), np.float32) for _ in range(3))
+    q, q_next, q_target = (np.empty((batch, N_ACTIONS), np.float32) for _ in range(3))
+    dq = rng.random((batch, N_ACTIONS), dtype=np.float32)
+    dw1, dw2, dh = np.empty_like(w1), np.empty_like(w2), np.empty((batch, HIDDEN), np.float32)
+
+    def products():
+        np.dot(x_next, w1_target, out=h_target)      # Q_target(s')
+        np.dot(h_target, w2_target, out=q_target)
+        np.dot(x_next, w1, out=h_next)               # Q_online(s'), double DQN's argmax
+        np.dot(h_next, w2, out=q_next)
+        np.dot(x, w1, out=h)                         # Q_online(s)
+        np.dot(h, w2, out=q)
+        np.dot(h.T, dq, out=dw2)                     # backward
+        np.dot(dq, w2.T, out=dh)
+        np.dot(x.T, dh, out=dw1)
+    return products
+
+
+def measure_step(batch, n_steps, repeats):
+    """Seconds per call of the learning step and of its floor, one entry per repeat (child process)."""
+    import qavoid
+    data = random_buffer(np.random.default_rng(0))
+    out = {"qavoid": qavoid.__file__}
+    for name, fn in (("step", qavoid_step(data, batch)), ("floor", matmul_floor(batch))):
+        for _ in range(200):
+            fn()
+        walls, cpus = [], []
+        for _ in range(repeats):
+            wall, cpu = time.perf_counter(), time.process_time()
+            for _ in range(n_steps):
+                fn()
+            walls.append((time.perf_counter() - wall) / n_steps)
+            cpus.append((time.process_time() - cpu) / n_steps)
+        out[name] = {"wall": walls, "cpu": cpus}
+    return out
+
+
+def _child(folder, batch, n_steps, repeats, blas_free):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.path.abspath(folder), HERE]))
+    if blas_free:
+        env.pop("OPENBLAS_NUM_THREADS", None)
+    else:
+        env["OPENBLAS_NUM_THREADS"] = "1"
+    code = (f"import json, sys; sys.path[:0] = [{os.path.abspath(folder)!r}, {HERE!r}]; "
+            f"import bench_learners; "
+            f"print(json.dumps(bench_learners.measure_step({batch}, {n_steps}, {repeats})))")
+    done = subprocess.run([sys.executable, "-c", code], env=env, cwd=HERE, check=True, capture_output=True,
+                          text=True)
+    got = json.loads(done.stdout.strip().splitlines()[-1])
+    assert got["qavoid"].startswith(os.path.abspath(folder)), got["qavoid"]
+    return got
+
+
+def side_by_side(before, after, rounds, batch, n_steps, repeats, blas_free):
+    """Part 3: before and after in fresh processes, turn about; prints best and median of the rounds."""
+    times = {side: {"step": {"wall": [], "cpu": []}, "floor": {"wall": [], "cpu": []}} for side in ("before", "after")}
+    folders = {"before": before, "after": after}
+    for r in range(rounds):
+        for side in (("before", "after") if r % 2 == 0 else ("after", "before")):
+            got = _child(folders[side], batch, n_steps, repeats, blas_free)
+            for what in ("step", "floor"):
+                for clock in ("wall", "cpu"):
+                    times[side][what][clock] += got[what][clock]
+        print(f"round {r + 1}/{rounds} done", file=sys.stderr, flush=True)
+    threads = "unset" if blas_free else "1"
+    print(f"\n3. one learning step side by side: {OBS_DIM}-{HIDDEN}-{N_ACTIONS}, batch {batch}, buffer "
+          f"{BUFFER:,}, Adam, Huber, double DQN, hard target, clip {CLIP:g}; OPENBLAS_NUM_THREADS {threads}")
+    print(f"   {rounds} rounds turn about x {repeats} repeats of {n_steps:,} steps; microseconds per step, "
+          f"best / median")
+    print(f"   before: {os.path.abspath(before)}\n   after:  {os.path.abspath(after)}")
+    summary = {}
+    for clock in ("cpu", "wall"):
+        print(f"   {clock} time:")
+        for side in ("before", "after"):
+            step, floor = times[side]["step"][clock], times[side]["floor"][clock]
+            best, median = min(step), statistics.median(step)
+            fbest, fmedian = min(floor), statistics.median(floor)
+            summary[side, clock] = (best, median)
+            print(f"     {side:6s} step {best * 1e6:8.1f} / {median * 1e6:8.1f}    9 products {fbest * 1e6:6.1f} / "
+                  f"{fmedian * 1e6:6.1f}    step / products {best / fbest:5.2f} / {median / fmedian:5.2f}")
+        (b_best, b_med), (a_best, a_med) = summary["before", clock], summary["after", clock]
+        print(f"     speed-up before / after: {b_best / a_best:.2f}x best, {b_med / a_med:.2f}x median")
+
+
 # ---- 2. training with the World in the loop -------------------------------------------------
 def training_ratio(iterations, n_cars):
     """(wall, CPU) seconds of train() for ``iterations``, and of as many bare learning steps."""
@@ -187,7 +295,17 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps (a rough measurement in seconds)")
     parser.add_argument("--n-cars", type=int, default=16, help="cars in the BatchWorld of part 2")
+    parser.add_argument("--before", help="part 3 only: folder holding the qavoid to compare the step against")
+    parser.add_argument("--rounds", type=int, default=6, help="part 3: rounds, turn about")
+    parser.add_argument("--batch", type=int, default=BATCH, help="part 3: minibatch size")
+    parser.add_argument("--blas-threads-free", action="store_true",
+                        help="part 3: leave OPENBLAS_NUM_THREADS unset in the children")
     args = parser.parse_args()
+    if args.before:
+        print(f"machine: {machine()}")
+        side_by_side(args.before, os.path.dirname(HERE), args.rounds, args.batch, 300 if args.quick else 2000,
+                     3, args.blas_threads_free)
+        return
     n_steps = 500 if args.quick else 5000
     iterations = 10_000 if args.quick else 100_000
     print(f"machine: {machine()}")

@@ -18,8 +18,8 @@ costs is not arithmetic but the number of numpy calls and the fresh arrays each 
   its ``W``, so ``[W; b]`` is one (fan_in + 1, fan_out) array; a layer's input carries a
   column of ones, and ``[A, 1] @ [W; b]`` adds the bias in the product. Backward,
   ``[A, 1].T @ dZ`` gives ``dW`` and ``db = dZ.sum(axis=0)`` in one product too.
-- **ReLU and its mask in place.** ``A = max(Z, 0)`` is written over ``Z``; backward uses
-  ``sign(A)`` (1 where Z > 0, else 0) as ``g'(Z)``, a float mask, which multiplies fast.
+- **ReLU in place.** ``A = max(Z, 0)`` is written over ``Z``; backward takes ``g'(Z)`` as
+  ``A > 0`` (the same as ``Z > 0``) into a preallocated mask.
 - **The taken actions by flat index.** ``Q[rows, action]`` is ``Q.ravel()[rows * n + action]``,
   and so is the scatter of ``dq``.
 - **Huber in three passes.** With ``c = clip(e, -delta, delta)``, the loss
@@ -53,28 +53,41 @@ class LearningStep:
         net = agent.online
         self.agent, self.batch_size = agent, batch_size
         B, dtype, sizes = batch_size, net.dtype, net.sizes
-        self.n_in, self.n_out = sizes[0], sizes[-1]
+        n_in, n_out = sizes[0], sizes[-1]
         self.scalar = dtype.type   # constants as numpy scalars of the network's dtype
+        self.zero = self.scalar(0.0)
         # [W; b] of every layer, as views into the flat vectors (params, grads, target params)
-        self.w = _layer_views(agent._flat_params, sizes)
-        self.dw = _layer_views(agent._flat_grads, sizes)
-        self.w_target = _layer_views(agent._target_flat, sizes)
+        w = _layer_views(agent._flat_params, sizes)
+        dw = _layer_views(agent._flat_grads, sizes)
+        w_target = _layer_views(agent._target_flat, sizes)
         # inputs of every layer with their column of ones: rows 0..B-1 for s, B..2B-1 for s'
-        self.a = [_with_ones(2 * B, n, dtype) for n in sizes[:-1]]
-        self.a_target = [None] + [_with_ones(B, n, dtype) for n in sizes[1:-1]]
-        self.q = np.empty((2 * B, self.n_out), dtype)
-        self.q_target = np.empty((B, self.n_out), dtype)
-        self.dq = np.zeros((B, self.n_out), dtype)
-        self.da = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]   # dA of each hidden layer
-        self.mask = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]  # g'(Z) of each hidden layer
+        a = [_with_ones(2 * B, n, dtype) for n in sizes[:-1]]
+        a_target = [a[0][B:]] + [_with_ones(B, n, dtype) for n in sizes[1:-1]]
+        self.q = np.empty((2 * B, n_out), dtype)
+        self.q_target = np.empty((B, n_out), dtype)
+        self.dq = np.zeros((B, n_out), dtype)
+        da = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]     # dA of each hidden layer
+        mask = [np.empty((B, n + 1), bool) for n in sizes[1:-1]]    # g'(Z) of each hidden layer
+        # every view the step uses, made once: (input, [W; b], output, output with its ones)
+        self.online_pass = {rows: _forward_pass([x[:rows] for x in a], w, self.q[:rows]) for rows in (B, 2 * B)}
+        self.target_pass = _forward_pass(a_target, w_target, self.q_target)
+        self.backward_pass = []
+        for l in range(len(w) - 1, -1, -1):
+            dz = self.dq if l == len(w) - 1 else da[l][:, :-1]
+            hidden = (w[l].T, da[l - 1], mask[l - 1], a[l][:B]) if l > 0 else None
+            self.backward_pass.append((np.dot if dz is self.dq else np.matmul, a[l][:B].T, dz, dw[l], hidden))
+        self.obs_rows, self.next_obs_rows = a[0][:B, :n_in], a[0][B:, :n_in]
         self.gather = dtype == agent.replay.obs.dtype  # np.take can write straight into the inputs
-        self.row_start = np.arange(B) * self.n_out     # flat index of (row, 0) in q and dq
+        self.q_flat, self.q_next = self.q.ravel(), self.q[B:]
+        self.q_target_flat, self.dq_flat = self.q_target.ravel(), self.dq.ravel()
+        self.row_start = np.arange(B) * n_out          # flat index of (row, 0) in q and dq
         self.taken = np.empty(B, np.int64)             # flat index of (row, action)
         self.next_taken = np.empty(B, np.int64)        # flat index of (row, a*) in q_target
         self.action = np.empty(B, np.int64)
         self.reward = np.empty(B, np.float32)
         self.terminated = np.empty(B, np.float32)
         self.td_target = np.empty(B, dtype)
+        self.next_value = np.empty(B, dtype)
         self.scaled_reward = np.empty(B, dtype)
         self.q_taken = np.empty(B, dtype)
         self.error = np.empty(B, dtype)
@@ -86,13 +99,12 @@ class LearningStep:
         agent, c, B = self.agent, self.agent.config, self.batch_size
         replay = agent.replay
         idx = replay.rng.integers(0, replay.size, size=B)     # the draw ReplayBuffer.sample makes
-        x = self.a[0]
         if self.gather:    # mode="wrap" writes into the strided view unbuffered; idx is in range
-            np.take(replay.obs, idx, axis=0, out=x[:B, :self.n_in], mode="wrap")
-            np.take(replay.next_obs, idx, axis=0, out=x[B:, :self.n_in], mode="wrap")
+            np.take(replay.obs, idx, axis=0, out=self.obs_rows, mode="wrap")
+            np.take(replay.next_obs, idx, axis=0, out=self.next_obs_rows, mode="wrap")
         else:
-            x[:B, :self.n_in] = replay.obs[idx]
-            x[B:, :self.n_in] = replay.next_obs[idx]
+            self.obs_rows[...] = replay.obs[idx]
+            self.next_obs_rows[...] = replay.next_obs[idx]
         np.take(replay.action, idx, out=self.action, mode="wrap")
         np.take(replay.reward, idx, out=self.reward, mode="wrap")
         np.take(replay.terminated, idx, out=self.terminated, mode="wrap")
@@ -100,19 +112,20 @@ class LearningStep:
         # forward: the online network on s and s' at once (s alone if only the target
         # network looks at s'), the target network on s'
         shared = agent.target is agent.online
-        rows = 2 * B if c.double_dqn or shared else B
-        q = self._forward([a[:rows] for a in self.a], self.w, self.q[:rows])
-        target_next = q[B:] if shared else \
-            self._forward([x[B:]] + self.a_target[1:], self.w_target, self.q_target)
+        self._forward(self.online_pass[2 * B if c.double_dqn or shared else B])
+        if shared:
+            q_target, q_target_flat = self.q_next, self.q_flat[B * self.q.shape[1]:]
+        else:
+            self._forward(self.target_pass)
+            q_target, q_target_flat = self.q_target, self.q_target_flat
 
         # td_target = reward_scale * r + gamma * (1 - terminated) * Q_target(s', a*)
-        y = self.td_target
+        next_value, y = self.next_value, self.td_target
         if c.double_dqn:   # a* by the online network, valued by the target network
-            np.add(np.argmax(q[B:], axis=1), self.row_start, out=self.next_taken)
-            np.take(target_next.ravel(), self.next_taken, out=self.scaled_reward, mode="wrap")
+            np.add(np.argmax(self.q_next, axis=1), self.row_start, out=self.next_taken)
+            np.take(q_target_flat, self.next_taken, out=next_value, mode="wrap")
         else:
-            np.max(target_next, axis=1, out=self.scaled_reward)
-        next_value = self.scaled_reward
+            np.max(q_target, axis=1, out=next_value)
         np.subtract(1.0, self.terminated, out=y)
         y *= self.scalar(c.gamma)                          # in the network's dtype, as td_target
         y *= next_value
@@ -122,14 +135,13 @@ class LearningStep:
         # the loss on the taken actions, and dLoss/dq (zero for the other actions)
         np.add(self.action, self.row_start, out=self.taken)
         q_taken, e = self.q_taken, self.error
-        np.take(q.ravel(), self.taken, out=q_taken, mode="wrap")   # Q(s, a)
+        np.take(self.q_flat, self.taken, out=q_taken, mode="wrap")   # Q(s, a)
         np.subtract(q_taken, y, out=e)
         loss = self._loss(q_taken, y, e)
-        dq = self.dq
-        dq.fill(0.0)
-        dq.ravel()[self.taken] = self.grad
+        self.dq.fill(0.0)
+        self.dq_flat[self.taken] = self.grad
 
-        self._backward(dq)
+        self._backward()
         if c.grad_clip:
             flat = self.grads[0]
             total_norm = float(np.dot(flat, flat)) ** 0.5   # as clip_grad_norm computes it
@@ -138,32 +150,24 @@ class LearningStep:
         agent.optimiser._step(self.grads)
         return loss
 
-    def _forward(self, inputs, weights, out):
-        """Q-values of the rows of ``inputs[0]`` into ``out``; every hidden layer's output into ``inputs[l]``."""
-        last = len(weights) - 1
-        for l, w in enumerate(weights):
-            a = inputs[l]
-            if l == last:
-                np.matmul(a, w, out=out)
-            else:
-                z = inputs[l + 1]
-                np.matmul(a, w, out=z[:, :-1])              # Z = [A, 1] @ [W; b]
-                np.maximum(z, 0.0, out=z)                   # relu in place (the ones stay 1)
-        return out
+    def _forward(self, layers):
+        """One forward pass: each layer's output into the next one's input, the Q-values into the last output."""
+        zero = self.zero
+        for product, a, w, z, z_with_ones in layers:
+            product(a, w, out=z)                            # Z = [A, 1] @ [W; b]
+            if z_with_ones is not None:
+                np.maximum(z_with_ones, zero, out=z_with_ones)   # relu in place (the ones stay 1)
 
-    def _backward(self, dq):
-        """dLoss/d[W; b] of every layer into the flat gradient, from dLoss/dq of the s rows."""
-        B, dz = self.batch_size, dq
-        for l in range(len(self.w) - 1, -1, -1):
-            a = self.a[l][:B]
-            np.matmul(a.T, dz, out=self.dw[l])               # [dW; db] = [A, 1].T @ dZ
-            if l == 0:
-                break
-            da, mask = self.da[l - 1], self.mask[l - 1]
-            np.matmul(dz, self.w[l].T, out=da)               # dA = dZ @ [W; b].T (last column unused)
-            np.sign(a, out=mask)                             # relu'(Z): 1 where A > 0, else 0
-            da *= mask
-            dz = da[:, :-1]
+    def _backward(self):
+        """dLoss/d[W; b] of every layer into the flat gradient, from dLoss/dq of the s rows in ``self.dq``."""
+        zero = self.zero
+        for product, a_t, dz, dw, hidden in self.backward_pass:
+            product(a_t, dz, out=dw)                        # [dW; db] = [A, 1].T @ dZ
+            if hidden is not None:
+                w_t, da, mask, a = hidden
+                np.matmul(dz, w_t, out=da)                  # dA = dZ @ [W; b].T (last column unused)
+                np.greater(a, zero, out=mask)               # relu'(Z) = (Z > 0) = (A > 0)
+                da *= mask                                  # dZ of the layer below: da[:, :-1]
 
     def _loss(self, q_taken, y, e):
         """The mean loss of the TD errors ``e = q_taken - y``; its gradient dLoss/dq_taken into ``self.grad``."""
@@ -194,6 +198,23 @@ def _layer_views(flat, sizes):
         views.append(flat[offset:offset + n].reshape(fan_in + 1, fan_out))
         offset += n
     return views
+
+
+def _forward_pass(inputs, weights, out):
+    """The views of one forward pass: ``(product, input, [W; b], output, output with its ones or None)`` per layer.
+
+    The output of a hidden layer is the next layer's input without its column of ones
+    (``np.matmul`` writes into that strided view); the last layer writes the Q-values into
+    ``out`` (contiguous, where ``np.dot`` is a little faster).
+    """
+    layers = []
+    for l, w in enumerate(weights):
+        if l == len(weights) - 1:
+            layers.append((np.dot, inputs[l], w, out, None))
+        else:
+            nxt = inputs[l + 1]
+            layers.append((np.matmul, inputs[l], w, nxt[:, :-1], nxt))
+    return layers
 
 
 def _with_ones(rows, n, dtype):
