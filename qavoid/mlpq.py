@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qavoid import checks
+from qavoid.blas_threads import one_blas_thread
 from qavoid.io import load_npz, save_npz, split_state
 from qavoid.learning_step import LearningStep
 from qavoid.mlp import LOSSES, MLP
@@ -197,6 +198,7 @@ class MLPQ:
             return int(self.rng.integers(self.n_actions))
         return int(np.argmax(self.online(obs)))
 
+    @one_blas_thread  # small products: one BLAS thread is faster (qavoid.blas_threads)
     def act_batch(self, obs, explore=True):
         """Epsilon-greedy actions for a batch: obs ``(N, obs_dim)`` -> int64 ``(N,)``."""
         obs = checks.observation("obs", obs, self.obs_dim, batch=True)
@@ -222,6 +224,7 @@ class MLPQ:
             return self.learn()
         return None
 
+    @one_blas_thread  # small products: one BLAS thread is faster (qavoid.blas_threads)
     def observe_batch(self, obs, actions, rewards, next_obs, terminated):
         """Store N transitions (one per car) and take the learning steps they make due.
 
@@ -264,6 +267,7 @@ class MLPQ:
         # no bootstrap past a crash: (1 - terminated) zeroes the future
         return c.reward_scale * reward + c.gamma * (1.0 - terminated) * next_value
 
+    @one_blas_thread  # small products: one BLAS thread is faster (qavoid.blas_threads)
     def learn(self):
         """One minibatch gradient step of Algorithm 2; returns the loss (float).
 
