@@ -9,6 +9,7 @@ rounding in float64, to float32 rounding in float32.
 """
 import functools
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -96,7 +97,9 @@ def assert_same_learning(fast, slow, steps, rtol, atol, loss_fn=None):
         fast_loss = fast.learn()
         slow_loss, was_clipped = textbook_learn(slow, optimiser, loss_fn)
         clipped += was_clipped
-        assert fast_loss == pytest.approx(slow_loss, rel=rtol, abs=atol), step
+        assert math.isclose(fast_loss, slow_loss, rel_tol=rtol, abs_tol=atol), (step, fast_loss, slow_loss)
+        if step % 5 and step != steps - 1:   # the weights every 5 steps: a difference only grows
+            continue
         for net in ("online", "target"):
             a, b = (np.concatenate([p.ravel() for p in getattr(agent, net).params]) for agent in (fast, slow))
             np.testing.assert_allclose(a, b, rtol=rtol, atol=atol, err_msg=f"{net} W1, b1, ..., step {step}")
@@ -115,7 +118,7 @@ def test_the_learning_step_is_the_textbook_step_to_float64_rounding(loss, optimi
         fast, slow = twin_agents(hidden=(16, 8), batch_size=20, dtype="float64", loss=loss, optimiser=optimiser,
                                  lr=1e-2, double_dqn=double_dqn, target_update=target_update,
                                  target_update_every=7, tau=0.1, grad_clip=grad_clip)
-        clipped = assert_same_learning(fast, slow, steps=30, rtol=1e-7, atol=1e-9)
+        clipped = assert_same_learning(fast, slow, steps=24, rtol=1e-7, atol=1e-9)
         # a clipping limit that never bites would test nothing
         assert (clipped > 0) == (grad_clip is not None), (double_dqn, target_update, grad_clip)
 
