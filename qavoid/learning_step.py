@@ -30,7 +30,7 @@ costs is not arithmetic but the number of numpy calls and the fresh arrays each 
 
 The optimiser's update and the gradient clipping are the library's own (on the one flat
 vector, so one pass each). The results equal the textbook step's to float32 rounding: the
-sums are taken in a different order (tests/test_mlpq.py compares the two for every loss,
+sums are taken in a different order (tests/test_learning_step.py compares the two for every loss,
 optimiser, target and clipping setting).
 """
 
@@ -99,15 +99,17 @@ class LearningStep:
         agent, c, B = self.agent, self.agent.config, self.batch_size
         replay = agent.replay
         idx = replay.rng.integers(0, replay.size, size=B)     # the draw ReplayBuffer.sample makes
-        if self.gather:    # mode="wrap" writes into the strided view unbuffered; idx is in range
-            np.take(replay.obs, idx, axis=0, out=self.obs_rows, mode="wrap")
-            np.take(replay.next_obs, idx, axis=0, out=self.next_obs_rows, mode="wrap")
+        # ndarray.take, not np.take: the same call without np.take's Python wrapper (1 us each);
+        # mode "wrap" writes into a strided view unbuffered (the indices are in range anyway)
+        if self.gather:
+            replay.obs.take(idx, 0, self.obs_rows, "wrap")
+            replay.next_obs.take(idx, 0, self.next_obs_rows, "wrap")
         else:
             self.obs_rows[...] = replay.obs[idx]
             self.next_obs_rows[...] = replay.next_obs[idx]
-        np.take(replay.action, idx, out=self.action, mode="wrap")
-        np.take(replay.reward, idx, out=self.reward, mode="wrap")
-        np.take(replay.terminated, idx, out=self.terminated, mode="wrap")
+        replay.action.take(idx, None, self.action, "wrap")
+        replay.reward.take(idx, None, self.reward, "wrap")
+        replay.terminated.take(idx, None, self.terminated, "wrap")
 
         # forward: the online network on s and s' at once (s alone if only the target
         # network looks at s'), the target network on s'
@@ -122,10 +124,10 @@ class LearningStep:
         # td_target = reward_scale * r + gamma * (1 - terminated) * Q_target(s', a*)
         next_value, y = self.next_value, self.td_target
         if c.double_dqn:   # a* by the online network, valued by the target network
-            np.add(np.argmax(self.q_next, axis=1), self.row_start, out=self.next_taken)
-            np.take(q_target_flat, self.next_taken, out=next_value, mode="wrap")
+            np.add(self.q_next.argmax(axis=1), self.row_start, out=self.next_taken)
+            q_target_flat.take(self.next_taken, None, next_value, "wrap")
         else:
-            np.max(q_target, axis=1, out=next_value)
+            q_target.max(axis=1, out=next_value)
         np.subtract(1.0, self.terminated, out=y)
         y *= self.scalar(c.gamma)                          # in the network's dtype, as td_target
         y *= next_value
@@ -135,7 +137,7 @@ class LearningStep:
         # the loss on the taken actions, and dLoss/dq (zero for the other actions)
         np.add(self.action, self.row_start, out=self.taken)
         q_taken, e = self.q_taken, self.error
-        np.take(self.q_flat, self.taken, out=q_taken, mode="wrap")   # Q(s, a)
+        self.q_flat.take(self.taken, None, q_taken, "wrap")   # Q(s, a)
         np.subtract(q_taken, y, out=e)
         loss = self._loss(q_taken, y, e)
         self.dq.fill(0.0)

@@ -25,8 +25,9 @@ from qavoid import reproduce as rp
 distributed = pytest.importorskip(
     "distributed", reason="dask.distributed is not installed: pip install -e '.[dev]' (or '.[cluster]')")
 
-TINY = dict(iterations=1_500, seeds=1, sensors=(3,), batch_sizes=(100,), buffer_sizes=(50_000,),
-            eval_steps=300, gif_steps=10, drive_study=True, curve_points=2)
+# 1,100 iterations: the MLPs take 100 learning steps (they start at 1,000), enough for a loss curve
+TINY = dict(iterations=1_100, seeds=1, sensors=(3,), batch_sizes=(100,), buffer_sizes=(50_000,),
+            eval_steps=150, gif_steps=10, drive_study=True, curve_points=2)
 CONFIG = rp.ReproduceConfig(**TINY)
 N_RUNS = 7  # by hand: qtable + mlpq, both again under "progress", reflex, lane-keeper, rocking
 DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs" / "05-reproducing-the-paper.md"
@@ -201,7 +202,7 @@ def test_local_cluster_gives_results_json_and_cache_identical_to_local_processes
     assert all(any(v is not None for v in r["loss_curve"]) for r in by_agent["mlpq"])
     assert {r["label"].split()[-1] for r in by_agent["qtable"] + by_agent["mlpq"]} == {"seed0", "progress"}
     for r in by_agent["qtable"] + by_agent["mlpq"]:
-        assert r["drive_curve"]["iteration"] == [750, 1500] and len(r["drive_curve"]["crashes_per_km"]) == 2
+        assert r["drive_curve"]["iteration"] == [TINY["iterations"] // 2, TINY["iterations"]] and len(r["drive_curve"]["crashes_per_km"]) == 2
     for name in ("reflex", "lane-keeper", "rocking"):
         (r,) = by_agent[name]
         assert (r["model"], r["drive_curve"], r["loss_curve"], r["spec"]["iterations"]) == (None, {}, [], 0)

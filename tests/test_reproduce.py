@@ -193,7 +193,7 @@ def test_best_result_has_fewest_crashes_among_runs_that_drive():
 
 # ---- the whole job --------------------------------------------------------------------------
 
-TINY = dict(iterations=1_500, eval_steps=300, gif_steps=20)
+TINY = dict(iterations=1_100, eval_steps=150, gif_steps=20)  # the MLPs learn from 1,000 on: 100 steps
 
 
 def _reproduce_cli(out):
