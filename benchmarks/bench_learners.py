@@ -20,9 +20,13 @@ Measures, on this machine:
    of the rounds, the ratio before / after and the ratio of each to the floor. By default the
    children run with ``OPENBLAS_NUM_THREADS=1`` (the step's own cost); ``--blas-threads-free``
    leaves the variable unset, as a user's script does, and ``--batch 400`` sets the minibatch.
+4. ``--blas``: the learning step at ``--batch`` in this process, with the BLAS's own thread
+   count (run it without ``OPENBLAS_NUM_THREADS``), limited to one thread as ``MLPQ.learn`` runs
+   and with the limit switched off, turn about.
 
 Run: ``python benchmarks/bench_learners.py`` (``--quick`` for a short run with fewer steps),
-``python benchmarks/bench_learners.py --before /tmp/before [--rounds 7] [--batch 400]``.
+``python benchmarks/bench_learners.py --before /tmp/before [--rounds 7] [--batch 400]``,
+``env -u OPENBLAS_NUM_THREADS python benchmarks/bench_learners.py --blas --batch 400``.
 """
 import argparse
 import contextlib
@@ -271,6 +275,35 @@ def side_by_side(before, after, rounds, batch, n_steps, repeats, blas_free):
         print(f"     speed-up before / after: {b_best / a_best:.2f}x best, {b_med / a_med:.2f}x median")
 
 
+# ---- 4. the library's one-BLAS-thread limit ---------------------------------------------------
+def blas_limit_effect(batch, n_steps, rounds):
+    """Part 4: the learning step at ``batch`` with the BLAS's own thread count, limited to one
+    thread (as MLPQ.learn runs) and not limited (qavoid.blas_threads switched off), turn about."""
+    import qavoid.blas_threads as blas_threads
+    libraries = blas_threads.blas_libraries()
+    if not libraries:
+        print("\n4. threadpoolctl is not installed: the library cannot limit the BLAS threads")
+        return
+    counts = [lib.get_num_threads() for lib in libraries]
+    learn = qavoid_step(random_buffer(np.random.default_rng(0)), batch)
+    times = {"limited": [], "not limited": []}
+    for r in range(rounds):
+        for name in (("limited", "not limited") if r % 2 == 0 else ("not limited", "limited")):
+            blas_threads._BLAS = libraries if name == "limited" else []
+            times[name].append(time_per_call(learn, n_steps, warmup=20, repeats=1))
+    blas_threads._BLAS = libraries
+    print(f"\n4. one learning step at batch {batch} with the BLAS's own thread count {counts} "
+          f"(OPENBLAS_NUM_THREADS {os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}): limited to one thread "
+          f"as MLPQ.learn runs, and not limited; {rounds} rounds of {n_steps} steps, best / median, ms")
+    for name, got in times.items():
+        walls, cpus = [w for w, _ in got], [c for _, c in got]
+        print(f"   {name:12s} wall {min(walls) * 1e3:7.2f} / {statistics.median(walls) * 1e3:7.2f}   "
+              f"CPU {min(cpus) * 1e3:7.2f} / {statistics.median(cpus) * 1e3:7.2f}")
+    slow, fast = times["not limited"], times["limited"]
+    print(f"   not limited / limited, wall: {min(w for w, _ in slow) / min(w for w, _ in fast):.1f}x best, "
+          f"{statistics.median(w for w, _ in slow) / statistics.median(w for w, _ in fast):.1f}x median")
+
+
 # ---- 2. training with the World in the loop -------------------------------------------------
 def training_ratio(iterations, n_cars):
     """(wall, CPU) seconds of train() for ``iterations``, and of as many bare learning steps."""
@@ -300,7 +333,13 @@ def main():
     parser.add_argument("--batch", type=int, default=BATCH, help="part 3: minibatch size")
     parser.add_argument("--blas-threads-free", action="store_true",
                         help="part 3: leave OPENBLAS_NUM_THREADS unset in the children")
+    parser.add_argument("--blas", action="store_true",
+                        help="part 4 only: the learning step at --batch with and without the one-thread limit")
     args = parser.parse_args()
+    if args.blas:
+        print(f"machine: {machine()}")
+        blas_limit_effect(args.batch, 50 if args.quick else 300, 6)
+        return
     if args.before:
         print(f"machine: {machine()}")
         side_by_side(args.before, os.path.dirname(HERE), args.rounds, args.batch, 300 if args.quick else 2000,

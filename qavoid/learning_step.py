@@ -76,8 +76,8 @@ class LearningStep:
             dz = self.dq if l == len(w) - 1 else da[l][:, :-1]
             hidden = (w[l].T, da[l - 1], mask[l - 1], a[l][:B]) if l > 0 else None
             self.backward_pass.append((np.dot if dz is self.dq else np.matmul, a[l][:B].T, dz, dw[l], hidden))
-        self.obs_rows, self.next_obs_rows = a[0][:B, :n_in], a[0][B:, :n_in]
-        self.gather = dtype == agent.replay.obs.dtype  # np.take can write straight into the inputs
+        self.gathered = np.empty((2 * B, n_in), agent.replay.obs.dtype)   # s then s', as the replay stores them
+        self.inputs = a[0][:, :n_in]                   # the network's inputs, beside their ones
         self.q_flat, self.q_next = self.q.ravel(), self.q[B:]
         self.q_target_flat, self.dq_flat = self.q_target.ravel(), self.dq.ravel()
         self.row_start = np.arange(B) * n_out          # flat index of (row, 0) in q and dq
@@ -100,13 +100,12 @@ class LearningStep:
         replay = agent.replay
         idx = replay.rng.integers(0, replay.size, size=B)     # the draw ReplayBuffer.sample makes
         # ndarray.take, not np.take: the same call without np.take's Python wrapper (1 us each);
-        # mode "wrap" writes into a strided view unbuffered (the indices are in range anyway)
-        if self.gather:
-            replay.obs.take(idx, 0, self.obs_rows, "wrap")
-            replay.next_obs.take(idx, 0, self.next_obs_rows, "wrap")
-        else:
-            self.obs_rows[...] = replay.obs[idx]
-            self.next_obs_rows[...] = replay.next_obs[idx]
+        # mode "wrap" writes into ``out`` unbuffered (the indices are in range anyway). Gathering
+        # into contiguous rows and copying them next to the ones once is faster than gathering
+        # into the strided columns.
+        replay.obs.take(idx, 0, self.gathered[:B], "wrap")
+        replay.next_obs.take(idx, 0, self.gathered[B:], "wrap")
+        np.copyto(self.inputs, self.gathered)            # (casts to float64 for a float64 network)
         replay.action.take(idx, None, self.action, "wrap")
         replay.reward.take(idx, None, self.reward, "wrap")
         replay.terminated.take(idx, None, self.terminated, "wrap")
