@@ -77,8 +77,9 @@ class LearningStep:
             hidden = (w[l].T, da[l - 1], mask[l - 1], a[l][:B]) if l > 0 else None
             self.backward_pass.append((np.dot if dz is self.dq else np.matmul, a[l][:B].T, dz, dw[l], hidden))
         self.gathered = np.empty((2 * B, n_in), agent.replay.obs.dtype)   # s then s', as the replay stores them
+        self.gathered_obs, self.gathered_next_obs = self.gathered[:B], self.gathered[B:]
         self.inputs = a[0][:, :n_in]                   # the network's inputs, beside their ones
-        self.q_flat, self.q_next = self.q.ravel(), self.q[B:]
+        self.q_flat, self.q_next, self.q_next_flat = self.q.ravel(), self.q[B:], self.q[B:].ravel()
         self.q_target_flat, self.dq_flat = self.q_target.ravel(), self.dq.ravel()
         self.row_start = np.arange(B) * n_out          # flat index of (row, 0) in q and dq
         self.taken = np.empty(B, np.int64)             # flat index of (row, action)
@@ -103,52 +104,53 @@ class LearningStep:
         # mode "wrap" writes into ``out`` unbuffered (the indices are in range anyway). Gathering
         # into contiguous rows and copying them next to the ones once is faster than gathering
         # into the strided columns.
-        replay.obs.take(idx, 0, self.gathered[:B], "wrap")
-        replay.next_obs.take(idx, 0, self.gathered[B:], "wrap")
+        replay.obs.take(idx, 0, self.gathered_obs, "wrap")
+        replay.next_obs.take(idx, 0, self.gathered_next_obs, "wrap")
         np.copyto(self.inputs, self.gathered)            # (casts to float64 for a float64 network)
-        replay.action.take(idx, None, self.action, "wrap")
-        replay.reward.take(idx, None, self.reward, "wrap")
-        replay.terminated.take(idx, None, self.terminated, "wrap")
+        action, reward, terminated = self.action, self.reward, self.terminated
+        replay.action.take(idx, None, action, "wrap")
+        replay.reward.take(idx, None, reward, "wrap")
+        replay.terminated.take(idx, None, terminated, "wrap")
 
         # forward: the online network on s and s' at once (s alone if only the target
         # network looks at s'), the target network on s'
-        shared = agent.target is agent.online
-        self._forward(self.online_pass[2 * B if c.double_dqn or shared else B])
+        shared, double_dqn = agent.target is agent.online, c.double_dqn
+        self._forward(self.online_pass[2 * B if double_dqn or shared else B])
         if shared:
-            q_target, q_target_flat = self.q_next, self.q_flat[B * self.q.shape[1]:]
+            q_target, q_target_flat = self.q_next, self.q_next_flat
         else:
             self._forward(self.target_pass)
             q_target, q_target_flat = self.q_target, self.q_target_flat
 
         # td_target = reward_scale * r + gamma * (1 - terminated) * Q_target(s', a*)
-        next_value, y = self.next_value, self.td_target
-        if c.double_dqn:   # a* by the online network, valued by the target network
+        next_value, y, scalar = self.next_value, self.td_target, self.scalar
+        if double_dqn:   # a* by the online network, valued by the target network
             np.add(self.q_next.argmax(axis=1), self.row_start, out=self.next_taken)
             q_target_flat.take(self.next_taken, None, next_value, "wrap")
         else:
             q_target.max(axis=1, out=next_value)
-        np.subtract(1.0, self.terminated, out=y)
-        y *= self.scalar(c.gamma)                          # in the network's dtype, as td_target
+        np.subtract(1.0, terminated, out=y)
+        y *= scalar(c.gamma)                               # in the network's dtype, as td_target
         y *= next_value
-        np.multiply(self.reward, self.scalar(c.reward_scale), out=self.scaled_reward)
+        np.multiply(reward, scalar(c.reward_scale), out=self.scaled_reward)
         y += self.scaled_reward
 
         # the loss on the taken actions, and dLoss/dq (zero for the other actions)
-        np.add(self.action, self.row_start, out=self.taken)
-        q_taken, e = self.q_taken, self.error
-        self.q_flat.take(self.taken, None, q_taken, "wrap")   # Q(s, a)
+        taken, q_taken, e = self.taken, self.q_taken, self.error
+        np.add(action, self.row_start, out=taken)
+        self.q_flat.take(taken, None, q_taken, "wrap")   # Q(s, a)
         np.subtract(q_taken, y, out=e)
         loss = self._loss(q_taken, y, e)
         self.dq.fill(0.0)
-        self.dq_flat[self.taken] = self.grad
+        self.dq_flat[taken] = self.grad
 
         self._backward()
-        if c.grad_clip:
-            flat = self.grads[0]
-            total_norm = float(np.dot(flat, flat)) ** 0.5   # as clip_grad_norm computes it
-            if total_norm > c.grad_clip:
-                flat *= c.grad_clip / total_norm
-        agent.optimiser._step(self.grads)
+        grads, clip = self.grads, c.grad_clip
+        if clip:
+            total_norm = float(np.dot(grads[0], grads[0])) ** 0.5   # as clip_grad_norm computes it
+            if total_norm > clip:
+                grads[0] *= clip / total_norm
+        agent.optimiser._step(grads)
         return loss
 
     def _forward(self, layers):
