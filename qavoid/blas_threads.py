@@ -2,9 +2,9 @@
 
 numpy hands ``@`` to a BLAS (OpenBLAS in numpy's wheels), which splits a product over all
 cores once it passes a few hundred thousand multiply-adds. A learning step's products are
-just past that (batch 100: ``(200, 8) @ (8, 256)``; batch 400: four times more), and at that
-size starting and joining the threads costs far more than the arithmetic: on a 2-core
-machine a batch-400 learning step took 7-25x longer with two threads than with one. So
+about that size (batch 400: ``(800, 8) @ (8, 256)``), and there starting and joining the
+threads costs far more than the arithmetic: on a 2-core machine a batch-400 learning step
+took 3-9x longer with two threads than with one (docs/benchmarks.md). So
 :func:`one_blas_thread` runs a function with the BLAS limited to one thread and puts back
 whatever the caller had (their ``OPENBLAS_NUM_THREADS`` or their own limit) when it returns,
 also on an error. Nested calls cost one query: the limit is already 1.
