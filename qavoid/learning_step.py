@@ -68,7 +68,7 @@ class LearningStep:
         self.dq = np.zeros((B, n_out), dtype)
         da = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]     # dA of each hidden layer
         mask = [np.empty((B, n + 1), bool) for n in sizes[1:-1]]    # g'(Z) of each hidden layer
-        # every view the step uses, made once: (input, [W; b], output, output with its ones)
+        # every view the step uses, made once (see _forward_pass; backward: product, [A, 1].T, dZ, [dW; db], hidden)
         self.online_pass = {rows: _forward_pass([x[:rows] for x in a], w, self.q[:rows]) for rows in (B, 2 * B)}
         self.target_pass = _forward_pass(a_target, w_target, self.q_target)
         self.backward_pass = []
