@@ -124,9 +124,9 @@ class Momentum(Optimizer):
         if self.nesterov:
             np.multiply(v, self.beta, out=tmp)
             tmp += g                             # g + beta v
+            tmp *= self.lr
         else:
-            np.copyto(tmp, v)
-        tmp *= self.lr
+            np.multiply(v, self.lr, out=tmp)     # lr v
         p -= tmp
 
 
