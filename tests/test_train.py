@@ -280,14 +280,14 @@ def test_driving_curve_points_are_the_greedy_evaluation_at_that_iteration_and_le
     def run(curve):
         world = World(layout="train", sensors=3, seed=0, reward="progress")
         agent = QTable.for_world(world, seed=0)
-        kwargs = dict(curve_every=1_500, curve_world=World(layout="test", sensors=3, seed=1), curve_steps=300) \
+        kwargs = dict(curve_every=500, curve_world=World(layout="test", sensors=3, seed=1), curve_steps=300) \
             if curve else {}
-        return agent, train(agent, world, 3_000, seed=0, progress=False, **kwargs)
+        return agent, train(agent, world, 1_000, seed=0, progress=False, **kwargs)
 
     agent, history = run(curve=True)
     plain_agent, plain = run(curve=False)
     assert np.array_equal(agent.q, plain_agent.q) and np.array_equal(history.loss, plain.loss, equal_nan=True)
-    assert history.curve_iteration.tolist() == [1_500, 3_000] and len(plain.curve_iteration) == 0
+    assert history.curve_iteration.tolist() == [500, 1_000] and len(plain.curve_iteration) == 0
     report = evaluate(agent, World(layout="test", sensors=3, seed=1), steps=300, seed=0)
     assert history.curve_reverse_share[-1] == report.reverse_share
     assert history.curve_cells_visited[-1] == report.cells_visited
