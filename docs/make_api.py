@@ -34,6 +34,11 @@ API_MD = HERE / "api.md"
 # docstring's first line, so the page stays complete when a module is added.
 SECTIONS = [
     ("qavoid.world", "The World"),
+    ("qavoid.actions", "Actions and crash codes"),
+    ("qavoid.rewards", "Rewards"),
+    ("qavoid.options", "World options and sensors"),
+    ("qavoid.kinematics", "The car's motion"),
+    ("qavoid.towns", "Towns and pools of towns"),
     ("qavoid.geometry", "Ray casting and collision tests: the maths, all-pairs"),
     ("qavoid.scene", "The grid-indexed Scene: fast repeated ray casts and box collisions"),
     ("qavoid.grid", "The Scene's grid index"),
@@ -51,7 +56,14 @@ SECTIONS = [
     ("qavoid.replay", "Experience replay"),
     ("qavoid.mlpq", "Q-learning with an MLP (Algorithm 2)"),
     ("qavoid.training", "Training"),
+    ("qavoid.history", "What training records: History and the loop's state"),
+    ("qavoid.checkpoints", "Training checkpoints"),
+    ("qavoid.learning_step", "The fast learning step"),
+    ("qavoid.blas_threads", "One BLAS thread for small products"),
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
+    ("qavoid.suite", "Suites of towns: the held-out suite"),
+    ("qavoid.generalization", "The generalization study"),
+    ("qavoid.generalization_report", "The generalization study's report"),
     ("qavoid.policies", "Baseline policies"),
     ("qavoid.reproduce", "Reproducing the experiment grid"),
     ("qavoid.cluster", "The experiment grid on a Dask cluster"),
@@ -71,11 +83,11 @@ SECTIONS = [
 # Modules of the engine behind World and BatchWorld: not an API of their own, left off the page.
 # A class built on one of their classes (World, BatchWorld on the Engine) shows, of what it
 # inherits from there, only the methods named in INHERITED_API.
-INTERNAL_MODULES = {"qavoid.engine"}
+INTERNAL_MODULES = {"qavoid.engine", "qavoid.views"}
 INHERITED_API = ("front_distance_m", "state_dict", "load_state_dict", "close")
 
 # The names a reader looks for first: the package's exports, then these, in this order.
-EXTRA_PUBLIC = [("qavoid.evaluation", "evaluate_suite"), ("qavoid.evaluation", "SuiteReport")]
+EXTRA_PUBLIC = [("qavoid.suite", "evaluate_suite"), ("qavoid.suite", "SuiteReport")]
 
 HEADER = """\
 # API reference
@@ -135,9 +147,14 @@ def public_names(module):
     return [name for _, name in sorted(own)]
 
 
+# the engine's mixins that live in a documented module (its plain state in qavoid.worldstate)
+INTERNAL_CLASSES = {"qavoid.worldstate.EngineState"}
+
+
 def _internal(cls):
-    """Whether ``cls`` is defined in one of the INTERNAL_MODULES."""
-    return getattr(cls, "__module__", None) in INTERNAL_MODULES
+    """Whether ``cls`` is defined in one of the INTERNAL_MODULES, or is one of INTERNAL_CLASSES."""
+    module = getattr(cls, "__module__", None)
+    return module in INTERNAL_MODULES or f"{module}.{getattr(cls, '__qualname__', '')}" in INTERNAL_CLASSES
 
 
 def _own_and_private_bases(cls):

@@ -141,8 +141,8 @@ def test_the_page_opens_with_every_public_name_linked_to_its_entry():
         # GitHub's anchor of "### `qavoid.world.World`": the text lower-cased, dots dropped
         assert anchor == f"{module}.{name}".lower().replace(".", ""), (name, anchor)
     where = {name: module for name, _, module in rows}
-    assert (where["World"], where["evaluate_suite"]) == ("qavoid.world", "qavoid.evaluation")
-    assert evaluate_suite.__module__ == "qavoid.evaluation" and SuiteReport.__module__ == "qavoid.evaluation"
+    assert (where["World"], where["evaluate_suite"]) == ("qavoid.world", "qavoid.suite")
+    assert evaluate_suite.__module__ == "qavoid.suite" and SuiteReport.__module__ == "qavoid.suite"
 
 
 def test_the_engine_behind_world_is_not_documented_as_public():

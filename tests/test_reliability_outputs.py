@@ -200,7 +200,11 @@ def test_render_refuses_a_gif_path_that_is_not_a_gif_before_rendering(tmp_path):
 CTRL_C = textwrap.dedent("""
     import pathlib, sys
     import pygame
-    from qavoid import cli
+    from qavoid import cli, play, render
+    # the windows refuse SDL's dummy driver (a person would see nothing); this test drives the
+    # recording with no person watching, so it lets the window open on the dummy driver
+    render.require_display = lambda screen=False: None
+    play.init_display = lambda pg, screen=False: pg.display.init()
     marker = pathlib.Path(sys.argv[1])
     get = pygame.event.get
     def watched_get(*args, **kwargs):   # the drive loop is waiting for keys: say so, once
