@@ -62,7 +62,7 @@ def test_every_section_module_is_covered_with_its_own_functions_and_classes():
     assert required <= {m for m, _ in make_api.SECTIONS}
     headings = _headings((DOCS / "api.md").read_text())
     for name in ("qavoid.mlp.mse", "qavoid.mlp.l1", "qavoid.mlp.huber", "qavoid.optim.SGD",
-                 "qavoid.optim.Momentum", "qavoid.optim.Adam", "qavoid.qtable.Discretiser"):
+                 "qavoid.optim.Momentum", "qavoid.optim.Adam", "qavoid.discretiser.Discretiser"):
         assert name in headings, f"{name} missing from docs/api.md"
 
 
