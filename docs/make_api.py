@@ -59,6 +59,7 @@ SECTIONS = [
     ("qavoid.report", "The reproduction report"),
     ("qavoid.figures", "The reproduction's figures"),
     ("qavoid.render", "Rendering"),
+    ("qavoid.display", "Finding a screen for a window"),
     ("qavoid.play", "Driving it yourself and watching an agent: the windows"),
     ("qavoid.io", "Saved models (.npz)"),
     ("qavoid.atomic", "Writing files safely: atomic files and folders, a lock"),
