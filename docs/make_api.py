@@ -56,6 +56,7 @@ SECTIONS = [
     ("qavoid.policies", "Baseline policies"),
     ("qavoid.reproduce", "Reproducing the experiment grid"),
     ("qavoid.cluster", "The experiment grid on a Dask cluster"),
+    ("qavoid.results", "The grid's results: summaries and checks against the paper"),
     ("qavoid.report", "The reproduction report"),
     ("qavoid.figures", "The reproduction's figures"),
     ("qavoid.render", "Rendering"),
