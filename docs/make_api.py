@@ -55,6 +55,8 @@ SECTIONS = [
     ("qavoid.evaluation", "Evaluation (section 3.3)"),
     ("qavoid.policies", "Baseline policies"),
     ("qavoid.reproduce", "Reproducing the experiment grid"),
+    ("qavoid.experiment", "The experiment grid's settings and runs"),
+    ("qavoid.run_cache", "The grid's cache of finished runs"),
     ("qavoid.cluster", "The experiment grid on a Dask cluster"),
     ("qavoid.results", "The grid's results: summaries and checks against the paper"),
     ("qavoid.report", "The reproduction report"),
