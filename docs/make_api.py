@@ -70,6 +70,7 @@ SECTIONS = [
     ("qavoid.checks", "Argument checks"),
     ("qavoid.gym", "Gymnasium registration"),
     ("qavoid.cli", "The command line"),
+    ("qavoid.cli_parser", "The command line's arguments"),
     ("qavoid.pi", "Raspberry Pi"),
     ("qavoid.pi.sim", "Simulated Raspberry Pi hardware"),
 ]
