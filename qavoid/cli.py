@@ -45,6 +45,7 @@ class _RandomPolicy:
 # ---- commands -------------------------------------------------------------------------------
 
 def cmd_train(args):
+    """``qavoid train``: train an agent on a World, save it, print a greedy check of its driving."""
     from qavoid.reproduce import RunSpec, make_agent
     from qavoid.training import train
     from qavoid.world import World
@@ -103,6 +104,7 @@ def _why_not_driving(reward, net_km_per_1000, reverse_share):
 
 
 def cmd_evaluate(args):
+    """``qavoid eval MODEL``: score a saved model's greedy policy as section 3.3 does (or a ``--suite``)."""
     from qavoid.evaluation import evaluate
     from qavoid.models import load_agent
     from qavoid.world import World
@@ -132,6 +134,7 @@ def _evaluate_suite(agent, sensors, args):
 
 
 def cmd_render(args):
+    """``qavoid render``: drive a saved model or a random policy into a GIF, PNG frames or a window."""
     from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M, agent_frames, drive_with_hud
     from qavoid.io import atomic_path
     from qavoid.models import check_fits, load_agent
@@ -202,6 +205,7 @@ def _window_world(args, command, sensors):
 
 
 def cmd_play(args):
+    """``qavoid play``: drive the car yourself in a window, with the arrow keys."""
     from qavoid.play import play
 
     world = _window_world(args, "play", args.sensors)
@@ -210,6 +214,7 @@ def cmd_play(args):
 
 
 def cmd_watch(args):
+    """``qavoid watch MODEL``: a window with the model driving and its Q-values beside the town."""
     from qavoid.models import check_fits, load_agent
     from qavoid.play import watch
 
@@ -247,6 +252,7 @@ def _print_checks(config, targets, drive):
 
 
 def cmd_reproduce(args):
+    """``qavoid reproduce``: the paper's grid, or a traffic or generalization study, and its report."""
     from qavoid.reproduce import ReproduceConfig, log_stderr, reproduce
 
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ReproduceConfig)
@@ -324,6 +330,7 @@ def docs_folder():
 
 
 def cmd_docs(args):
+    """``qavoid docs``: print the folder of the tutorial's chapters and their titles."""
     folder = docs_folder()
     if folder is None:
         raise RuntimeError("the tutorial's chapters are not installed here: they come with the wheel "

@@ -97,6 +97,7 @@ def check_display(screen=True):
 
 
 def import_pygame():
+    """pygame, imported on first use (an ``ImportError`` saying how to install it when it is missing)."""
     try:
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
         import pygame

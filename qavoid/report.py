@@ -53,6 +53,7 @@ def drive_study_lines(results, rows, config, checks):
 # ---- report.md ------------------------------------------------------------------------------
 
 def plus_minus(row, name, fmt):
+    """A summary row's score ``name`` as text, ``mean ± std`` in format ``fmt`` (the mean alone for one seed)."""
     mean, std = row[f"{name}_mean"], row[f"{name}_std"]
     return f"{mean:{fmt}} ± {std:{fmt}}" if row["n"] > 1 else f"{mean:{fmt}}"
 

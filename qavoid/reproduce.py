@@ -120,6 +120,8 @@ def run_one(spec, runs_dir):
     return result
 
 def run_reporting_errors(args):
+    """A worker's task: :func:`run_one` of ``args = (spec, runs_dir)``, as ``(result, None)``, or
+    ``(None, message)`` naming the run and the exception when it raised."""
     spec, runs_dir = args
     try:
         return run_one(spec, runs_dir), None
