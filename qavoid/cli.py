@@ -136,7 +136,7 @@ def _evaluate_suite(agent, sensors, args):
 def cmd_render(args):
     """``qavoid render``: drive a saved model or a random policy into a GIF, PNG frames or a window."""
     from qavoid.figures import GIF_PX_PER_M, GIF_VIEW_M, agent_frames, drive_with_hud
-    from qavoid.io import atomic_path
+    from qavoid.atomic import atomic_path
     from qavoid.models import check_fits, load_agent
     from qavoid.render import Hud, save_gif, save_png
     from qavoid.world import Action, World

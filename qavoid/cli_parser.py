@@ -8,7 +8,7 @@ each command does.
 A bad option is refused in one line, ``qavoid COMMAND: error: ...``, with exit status 2
 (:data:`EXIT_USAGE`). The ``train`` options of the MLP come from the fields of
 :class:`~qavoid.mlpq.MLPQConfig`, the ``reproduce`` options from those of
-:class:`~qavoid.reproduce.ReproduceConfig`.
+:class:`~qavoid.experiment.ReproduceConfig`.
 """
 import argparse
 import dataclasses
@@ -129,7 +129,7 @@ def check_output_file(path, option="--out"):
 def check_window(what):
     """Refuse, before any work, a window where none can be seen: no X11 or Wayland, a display that
     does not answer (SDL would fall back to drawing off-screen), or SDL_VIDEODRIVER=dummy."""
-    from qavoid.render import check_display
+    from qavoid.display import check_display
 
     try:
         check_display(screen=True)
@@ -139,7 +139,7 @@ def check_window(what):
 
 def world_options(args):
     """The ``--world-option NAME=VALUE`` settings as World keywords (none given: {})."""
-    from qavoid.reproduce import parse_world_options
+    from qavoid.experiment import parse_world_options
 
     return dict(parse_world_options(getattr(args, "world_options", None) or ()))
 
@@ -280,7 +280,7 @@ def _add_watch(sub, layouts):
 
 
 def _add_reproduce(sub, layouts):
-    from qavoid.reproduce import ReproduceConfig
+    from qavoid.experiment import ReproduceConfig
 
     p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",
                        description="Train and evaluate Table 1's grid in worker processes (cached), and write "

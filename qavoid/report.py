@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from qavoid.io import write_text
+from qavoid.atomic import write_text
 from qavoid.results import (AGENT_NAMES, AGENT_SHORT, BASELINE_NAMES, PAPER_EVAL_STEPS,  # noqa: F401
                             PAPER_TABLE2, SCORES, baseline_rows, best_result, drive_checks, summarise,
                             table2_rows, targets, whole_crashes)

@@ -283,13 +283,13 @@ OUTPUT_LOCK = ".qavoid-output.lock"
 
 
 def output_lock(out_dir):
-    """An exclusive lock on ``out_dir`` for writing the outputs (:func:`qavoid.io.exclusive`).
+    """An exclusive lock on ``out_dir`` for writing the outputs (:func:`qavoid.atomic.exclusive`).
 
     Every file is written atomically anyway; the lock makes the set consistent: with several
     runs into one ``--out``, report.md, the figures, the GIF and ``frames/`` all come from the
     same run (the last to finish), never a mix.
     """
-    from qavoid.io import exclusive
+    from qavoid.atomic import exclusive
 
     return exclusive(os.path.join(out_dir, OUTPUT_LOCK))
 

@@ -11,8 +11,8 @@ import os
 
 
 def write_json(path, data):
-    """Write ``data`` as JSON atomically (:func:`qavoid.io.atomic_write`): a half-written result never looks cached."""
-    from qavoid.io import atomic_write
+    """Write ``data`` as JSON atomically (:func:`qavoid.atomic.atomic_write`): a half-written result never looks cached."""
+    from qavoid.atomic import atomic_write
 
     text = json.dumps(data, indent=1, sort_keys=True)
     atomic_write(path, lambda f: f.write(text.encode()))
