@@ -16,269 +16,22 @@ A run's ``key`` is a hash of everything that decides its outcome: its grid setti
 agent's full hyperparameters (defaults included) and the World's options. A run whose
 ``runs/<key>.json`` exists is not trained again, so an interrupted grid resumes where it
 stopped, and changing an agent default retrains only what it affects.
+
+The grid's settings and each run's key are :mod:`qavoid.experiment`'s, the checks of a cached
+run :mod:`qavoid.run_cache`'s (their names are importable from here too); the summaries and
+report :mod:`qavoid.results`' and :mod:`qavoid.report`'s.
 """
-import dataclasses
-import hashlib
-import json
 import math
 import os
 import sys
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from qavoid.report import PAPER_TABLE2, best_result, drive_checks, summarise, targets, write_report
-
-CACHE_VERSION = 1  # bump when the meaning of a cached result changes
-#: World options that only change how frames are drawn, never a number a run computes: left
-#: out of a run's key, so that adding one (view_m, the follow camera) does not retrain the grid
-_DRAWING_ONLY = ("view_m",)
-
-
-
-@dataclass(frozen=True)
-class ReproduceConfig:
-    """Settings of the experiment grid (the CLI's ``reproduce`` options are these fields)."""
-
-    iterations: int = field(default=100_000, metadata={"help": "training iterations (car transitions) per run; Table 1: 100,000"})
-    seeds: int = field(default=3, metadata={"help": "seeds per grid cell (0..seeds-1); results give mean and spread"})
-    sensors: tuple = field(default=(3, 5, 7), metadata={"help": "sensor counts (Table 1: 3, 5, 7)"})
-    hidden: tuple = field(default=(256,), metadata={"help": "MLP hidden layer widths (Table 1: [256])"})
-    batch_sizes: tuple = field(default=(40, 100, 400), metadata={"help": "MLP minibatch sizes (Table 1: 40, 100, 400)"})
-    buffer_sizes: tuple = field(default=(10_000, 50_000), metadata={"help": "replay buffer sizes (Table 1: 10,000, 50,000)"})
-    eval_steps: int = field(default=17_492, metadata={"help": "test steps per evaluation (Table 2: 17,492)"})
-    eval_seed: int = field(default=1, metadata={"help": "seed of the test World"})
-    train_layout: str = field(default="train", metadata={"help": "layout trained on (the paper's Fig. 3)"})
-    test_layout: str = field(default="test", metadata={"help": "layout evaluated on (the paper's Fig. 5)"})
-    table2_batch_size: int = field(default=100, metadata={"help": "MLP batch size of the Table 2 rows (paper: 100)"})
-    table2_buffer_size: int = field(default=50_000, metadata={"help": "MLP buffer of the Table 2 rows (paper: not stated)"})
-    gif_steps: int = field(default=300, metadata={"help": "steps of the best agent recorded in the GIF"})
-    world_options: tuple = field(default=(), metadata={
-        "help": "World options NAME=VALUE for training and test Worlds, e.g. reward_reverse=0 (default: none)"})
-    reward: str = field(default="paper", metadata={
-        "help": "reward of the Table 1 grid: 'paper' (+5 a crash-free step) or 'progress' (chapter 07)"})
-    drive_study: bool = field(default=True, metadata={
-        "help": "also train Table 2's cells under reward 'progress' and score the baseline policies"})
-    curve_points: int = field(default=20, metadata={
-        "help": "greedy driving checks during each of Table 2's training runs (the learning curves; 0: none)"})
-
-    def __post_init__(self):
-        from qavoid import checks
-        from qavoid.layouts import LAYOUT_NAMES
-        from qavoid.world import REWARDS
-        from qavoid.options import check_options as check_world_options
-
-        def put(name, value):
-            object.__setattr__(self, name, value)  # the dataclass is frozen
-
-        for name in ("iterations", "seeds", "eval_steps", "gif_steps", "table2_batch_size", "table2_buffer_size"):
-            put(name, checks.integer(name, getattr(self, name), 1))
-        put("eval_seed", checks.integer("eval_seed", self.eval_seed, 0))
-        for name in ("sensors", "hidden", "batch_sizes", "buffer_sizes"):
-            put(name, checks.int_sequence(name, getattr(self, name), 1, allow_empty=False))
-        for name in ("train_layout", "test_layout"):
-            if getattr(self, name) not in LAYOUT_NAMES:
-                raise ValueError(f"{name} must be one of {LAYOUT_NAMES}, got {getattr(self, name)!r}")
-        if self.reward not in REWARDS:
-            raise ValueError(f"reward must be one of {REWARDS}, got {self.reward!r}")
-        if not isinstance(self.drive_study, (bool, np.bool_)):
-            raise ValueError(f"drive_study must be True or False, got {self.drive_study!r}")
-        put("drive_study", bool(self.drive_study))
-        put("curve_points", checks.integer("curve_points", self.curve_points, 0, self.iterations))
-        put("world_options", parse_world_options(self.world_options))
-        if any(name == "reward" for name, _ in self.world_options):
-            raise ValueError("set the reward with ReproduceConfig.reward (--reward), not as a world option")
-        # every World the runs build, checked now rather than in each worker after hours of training
-        study = ("progress",) if self.drive_study and self.reward != "progress" else ()
-        for reward in (self.reward,) + study:
-            try:
-                check_world_options(dict(self.world_options, reward=reward))
-            except ValueError as exc:
-                study = " in the drive study (drive_study=False leaves it out)" if reward != self.reward else ""
-                raise ValueError(f"world_options {dict(self.world_options)} with reward {reward!r}{study}: "
-                                 f"{exc}") from None
-        bad = [s for s in self.sensors if s not in (3, 5, 7)]
-        if bad:
-            raise ValueError(f"sensors must be chosen from 3, 5, 7, got {self.sensors!r}")
-        if self.table2_batch_size not in self.batch_sizes or self.table2_buffer_size not in self.buffer_sizes:
-            raise ValueError(f"table2_batch_size {self.table2_batch_size} and table2_buffer_size "
-                             f"{self.table2_buffer_size} must be in batch_sizes {self.batch_sizes} and "
-                             f"buffer_sizes {self.buffer_sizes}")
-
-    @classmethod
-    def quick(cls, **overrides):
-        """A small grid that finishes in well under a minute on two cores (a smoke test, not results)."""
-        settings = dict(iterations=3_000, seeds=1, batch_sizes=(100,), buffer_sizes=(50_000,),
-                        eval_steps=2_000, gif_steps=60, curve_points=3)
-        settings.update(overrides)
-        return cls(**settings)
-
-    def runs(self):
-        """Every :class:`RunSpec`: the grid, then the drive study (if on), then the baselines.
-
-        The grid (Table 1) is QTable per sensors x seed and MLPQ per sensors x batch x buffer x
-        seed, under ``reward``. The drive study is Table 2's cells (QTable, and MLPQ at the
-        Table 2 batch and buffer) per sensors x seed under ``reward="progress"`` (none when the
-        grid already uses it), and one evaluation of each baseline policy per sensors. Only
-        Table 2's cells record driving curves (``curve_points`` greedy checks).
-        """
-        specs = []
-        for sensors in self.sensors:
-            for seed in range(self.seeds):
-                common = self._common(sensors, seed, self.reward)
-                specs.append(RunSpec(agent="qtable", **common))
-                for batch in self.batch_sizes:
-                    for buffer in self.buffer_sizes:
-                        # greedy driving checks only in Table 2's cells, the runs the driving
-                        # curves and the report read: they cost the same at any run length
-                        table2 = (batch, buffer) == (self.table2_batch_size, self.table2_buffer_size)
-                        specs.append(RunSpec(agent="mlpq", hidden=self.hidden, batch_size=batch,
-                                             buffer_size=buffer, **dict(common, curve_every=(
-                                                 common["curve_every"] if table2 else None))))
-        if not self.drive_study:
-            return specs
-        if self.reward != "progress":
-            for sensors in self.sensors:
-                for seed in range(self.seeds):
-                    common = self._common(sensors, seed, "progress")
-                    specs.append(RunSpec(agent="qtable", **common))
-                    specs.append(RunSpec(agent="mlpq", hidden=self.hidden, batch_size=self.table2_batch_size,
-                                         buffer_size=self.table2_buffer_size, **common))
-        from qavoid.policies import BASELINES
-
-        for name in BASELINES:  # deterministic policies: one evaluation per sensor count
-            for sensors in self.sensors:
-                specs.append(RunSpec(agent=name, **dict(self._common(sensors, 0, "paper"), iterations=0,
-                                                        curve_every=None)))
-        return specs
-
-    def _common(self, sensors, seed, reward):
-        options = self.world_options + ((("reward", reward),) if reward != "paper" else ())
-        every = self.iterations // self.curve_points if self.curve_points else None
-        return dict(sensors=sensors, seed=seed, iterations=self.iterations, train_layout=self.train_layout,
-                    test_layout=self.test_layout, eval_steps=self.eval_steps, eval_seed=self.eval_seed,
-                    world_options=tuple(sorted(options)), curve_every=every)
-
-    def to_dict(self):
-        """The fields as a JSON-able dict."""
-        d = dataclasses.asdict(self)
-        d["world_options"] = dict(self.world_options)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One training run and its evaluation. MLP fields are ``None`` for the Q-table."""
-
-    agent: str
-    sensors: int
-    seed: int
-    iterations: int
-    train_layout: str = "train"
-    test_layout: str = "test"
-    eval_steps: int = 17_492
-    eval_seed: int = 1
-    hidden: tuple = None
-    batch_size: int = None
-    buffer_size: int = None
-    world_options: tuple = ()  # ((name, value), ...) for World(**options)
-    curve_every: int = None    # greedy driving check every this many iterations (None: none)
-
-    @property
-    def reward(self):
-        """The World's reward of this run: ``"paper"`` or ``"progress"``."""
-        return dict(self.world_options).get("reward", "paper")
-
-    @property
-    def is_baseline(self):
-        """True for a hand-written policy (:mod:`qavoid.policies`): evaluated, not trained."""
-        return self.agent not in ("qtable", "mlpq")
-
-    def label(self):
-        """Short text naming the run, e.g. ``mlpq s7 b100 buf50000 seed0`` (``progress`` added for
-        that reward, and any other World option, e.g. ``qtable s7 seed0 progress traffic=5``)."""
-        if self.is_baseline:
-            text = f"{self.agent} s{self.sensors}"
-        elif self.agent == "mlpq":
-            text = f"mlpq   s{self.sensors} b{self.batch_size} buf{self.buffer_size} seed{self.seed}"
-        else:
-            text = f"qtable s{self.sensors} seed{self.seed}"
-        words = [] if self.reward == "paper" else [self.reward]
-        return " ".join([text] + words + [f"{k}={v}" for k, v in self.world_options if k != "reward"])
-
-    def agent_settings(self):
-        """The agent's full hyperparameters, the agent's own defaults filled in (JSON-able)."""
-        if self.is_baseline:
-            return {"policy": self.agent}
-        if self.agent == "mlpq":
-            from qavoid.mlpq import WORLD_REWARD_SCALE, MLPQConfig
-
-            return MLPQConfig(hidden=self.hidden, batch_size=self.batch_size, buffer_size=self.buffer_size,
-                              reward_scale=WORLD_REWARD_SCALE, seed=self.seed).to_dict()
-        from qavoid.qtable import QTableConfig
-        from qavoid.world import Action
-
-        return {**QTableConfig(seed=self.seed).to_dict(), "n_actions": len(Action)}
-
-    def settings(self):
-        """Everything that decides the run's outcome, as a JSON-able dict (what :meth:`key` hashes)."""
-        from qavoid.world import DEFAULT_OPTIONS
-
-        spec = dataclasses.asdict(self)
-        spec["hidden"] = None if self.hidden is None else list(self.hidden)
-        # omitted when empty, so that runs with the World's defaults keep the keys they had
-        # before this field existed
-        spec["world_options"] = dict(self.world_options)
-        if not self.world_options:
-            del spec["world_options"]
-        if self.curve_every is None:
-            del spec["curve_every"]
-        return {"cache_version": CACHE_VERSION, "run": spec, "agent": self.agent_settings(),
-                "world": {k: v for k, v in DEFAULT_OPTIONS.items() if k not in _DRAWING_ONLY}}
-
-    def key(self):
-        """16 hex digits of the SHA-256 of :meth:`settings`: the run's cache file name."""
-        text = json.dumps(self.settings(), sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-    def cost(self):
-        """Rough relative run time, to start the slowest runs first (learning steps dominate)."""
-        if self.is_baseline:
-            return self.eval_steps * 0.5
-        per_step = 1.0 if self.agent == "qtable" else 2.0 + self.batch_size / 60
-        return self.iterations * per_step
-
-
-def parse_world_options(options):
-    """World options as a sorted tuple of ``(name, value)``, from ``"name=value"`` strings or pairs.
-
-    Values are read as numbers where they look like numbers. Unknown names raise ValueError
-    (the World's own list of options is the reference).
-    """
-    from qavoid.world import DEFAULT_OPTIONS
-
-    if isinstance(options, dict):
-        options = tuple(options.items())
-    pairs = []
-    for item in options:
-        if isinstance(item, str):
-            name, sep, text = item.partition("=")
-            if not sep or not name:
-                raise ValueError(f"world option must look like NAME=VALUE, got {item!r}")
-            try:
-                value = int(text)
-            except ValueError:
-                try:
-                    value = float(text)
-                except ValueError:
-                    value = text
-        else:
-            name, value = item
-        if name not in DEFAULT_OPTIONS:
-            raise ValueError(f"unknown World option {name!r}; valid options are {sorted(DEFAULT_OPTIONS)}")
-        pairs.append((name, value))
-    return tuple(sorted(pairs))
+from qavoid.experiment import CACHE_VERSION, ReproduceConfig, RunSpec, parse_world_options  # noqa: F401
+from qavoid.report import write_report
+from qavoid.results import PAPER_TABLE2, best_result, drive_checks, summarise, targets
+from qavoid.run_cache import check_record, load_cached, write_json  # noqa: F401
 
 
 # ---- one run --------------------------------------------------------------------------------
@@ -366,134 +119,9 @@ def run_one(spec, runs_dir):
     write_json(os.path.join(runs_dir, f"{key}.json"), result)
     return result
 
-
-def write_json(path, data):
-    """Write ``data`` as JSON atomically (:func:`qavoid.io.atomic_write`): a half-written result never looks cached."""
-    from qavoid.io import atomic_write
-
-    text = json.dumps(data, indent=1, sort_keys=True)
-    atomic_write(path, lambda f: f.write(text.encode()))
-
-
-#: what every cached result holds (a record without them was cut short or written by hand)
-_RESULT_KEYS = ("key", "label", "spec", "settings", "report", "loss_bin", "loss_curve", "model", "train_s", "eval_s")
-#: the evaluation counts a Report is built from; every other number of a record's report follows from them
-_REPORT_COUNTS = ("steps", "tp", "fp", "fn", "distance_km", "reverse_steps", "truncations", "cells_visited",
-                  "vehicle_crashes", "pedestrian_crashes")
-
-
-def check_record(result, spec):
-    """Refuse (``ValueError`` naming the field) a cached result that is not what :func:`run_one` wrote for ``spec``.
-
-    Valid JSON is not enough: the record must be a dict with every field, of run ``spec``
-    (its key and settings), with a report whose counts make a valid
-    :class:`~qavoid.evaluation.Report` of ``spec.eval_steps`` steps and whose scores are the
-    ones those counts give (a hand-edited ``crashes: -5`` or ``f1: NaN`` is refused), a loss
-    curve of finite numbers or nulls, and times that are finite and >= 0.
-    """
-    from qavoid.evaluation import Report
-
-    if not isinstance(result, dict):
-        raise ValueError(f"the record is a JSON {type(result).__name__}, not an object")
-    missing = [k for k in _RESULT_KEYS if k not in result]
-    if missing:
-        raise ValueError(f"the record has no {missing}")
-    key = spec.key()
-    if result["key"] != key:
-        raise ValueError(f"the record is of run {result['key']!r}, not {key!r}")
-    if _plain_json(result["settings"]) != _plain_json(spec.settings()) or \
-            _plain_json(result["spec"]) != _plain_json(spec.settings()["run"]):
-        raise ValueError("its 'settings' or 'spec' are not this run's (another run's record under this key)")
-    expected_model = None if spec.is_baseline else f"{key}.npz"
-    if result["model"] != expected_model:
-        raise ValueError(f"its 'model' is {result['model']!r}, expected {expected_model!r}")
-    report = result["report"]
-    if not isinstance(report, dict):
-        raise ValueError(f"its 'report' is a JSON {type(report).__name__}, not an object")
-    absent = [k for k in _REPORT_COUNTS if k not in report]
-    if absent:
-        raise ValueError(f"its 'report' has no {absent}")
-    try:
-        rebuilt = Report(**{k: report[k] for k in _REPORT_COUNTS}).to_dict()
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"its 'report' is not a valid evaluation: {exc}") from None
-    if rebuilt["steps"] != spec.eval_steps:
-        raise ValueError(f"its 'report' counts {rebuilt['steps']} steps, the run evaluates {spec.eval_steps}")
-    for name, value in rebuilt.items():
-        given = report.get(name, value)
-        if not _same_number(given, value):
-            raise ValueError(f"its report[{name!r}] is {given!r}, but its counts give {value!r}")
-    bin_size = result["loss_bin"]
-    if type(bin_size) is not int or bin_size < 1:
-        raise ValueError(f"its 'loss_bin' must be an integer >= 1, got {bin_size!r}")
-    curve = result["loss_curve"]
-    if not isinstance(curve, list) or not all(v is None or (type(v) in (int, float) and math.isfinite(v))
-                                              for v in curve):
-        raise ValueError("its 'loss_curve' must be a list of finite numbers and nulls")
-    for name in ("train_s", "eval_s"):
-        value = result[name]
-        if type(value) not in (int, float) or not math.isfinite(value) or value < 0:
-            raise ValueError(f"its {name!r} must be a finite number >= 0, got {value!r}")
-
-
-def _check_model(path, spec):
-    """Refuse a cached model file that does not load or is not the model ``spec`` trains."""
-    from qavoid.models import load_agent, model_sensors
-
-    agent = load_agent(path, kind=spec.agent)
-    settings = agent.config.to_dict()
-    if spec.agent == "qtable":
-        settings["n_actions"] = agent.n_actions
-    if _plain_json(settings) != _plain_json(spec.agent_settings()):
-        differ = sorted(k for k in set(settings) | set(spec.agent_settings())
-                        if _plain_json(settings.get(k)) != _plain_json(spec.agent_settings().get(k)))
-        raise ValueError(f"its model {os.path.basename(path)!r} has other settings ({differ}): another run's model")
-    history = int(dict(spec.world_options).get("obs_history", 1))
-    if model_sensors(agent, history) != spec.sensors:
-        raise ValueError(f"its model {os.path.basename(path)!r} reads {model_sensors(agent, history)} sensors, "
-                         f"the run has {spec.sensors}: another run's model")
-
-
-def _plain_json(value):
-    """``value`` as JSON gives it back (tuples become lists), for comparing settings."""
-    return json.loads(json.dumps(value, sort_keys=True, default=str))
-
-
-def _same_number(a, b):
-    """Equal numbers (None as None), floats up to rounding; NaN equals nothing."""
-    if a is None or b is None:
-        return a is b
-    if type(a) not in (int, float) or type(b) not in (int, float):
-        return False
-    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
-
-
-def _load_cached(runs_dir, spec, log=print):
-    """The cached result of run ``spec``, or None (train it) if its record or model is missing or unusable.
-
-    An unusable entry (a corrupt model, a record cut short, a record that is valid JSON but
-    has missing or impossible fields, or another run's model: :func:`check_record`) is
-    treated as missing, with a warning naming the file and the field, so one broken file costs
-    one retrained run, not the grid, and never goes into the report.
-    """
-    key = spec.key()
-    record, model = os.path.join(runs_dir, f"{key}.json"), os.path.join(runs_dir, f"{key}.npz")
-    if not os.path.exists(record):
-        return None
-    try:
-        with open(record) as f:
-            result = json.load(f)
-        check_record(result, spec)
-        if result["model"] is not None:  # None: a baseline policy, evaluated and not trained
-            _check_model(model, spec)
-    except (OSError, ValueError) as exc:  # json's JSONDecodeError is a ValueError
-        log(f"[reproduce] warning: cached run {key} is unreadable ({record}: {str(exc).splitlines()[0]}); "
-            f"training it again")
-        return None
-    return result
-
-
 def run_reporting_errors(args):
+    """A worker's task: :func:`run_one` of ``args = (spec, runs_dir)``, as ``(result, None)``, or
+    ``(None, message)`` naming the run and the exception when it raised."""
     spec, runs_dir = args
     try:
         return run_one(spec, runs_dir), None
@@ -534,7 +162,7 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
     results, pending = {}, []
     for spec in specs:
         key = spec.key()
-        cached = _load_cached(runs_dir, spec, log)
+        cached = load_cached(runs_dir, spec, log)
         if cached is not None:
             results[key] = cached
         else:
@@ -655,13 +283,13 @@ OUTPUT_LOCK = ".qavoid-output.lock"
 
 
 def output_lock(out_dir):
-    """An exclusive lock on ``out_dir`` for writing the outputs (:func:`qavoid.io.exclusive`).
+    """An exclusive lock on ``out_dir`` for writing the outputs (:func:`qavoid.atomic.exclusive`).
 
     Every file is written atomically anyway; the lock makes the set consistent: with several
     runs into one ``--out``, report.md, the figures, the GIF and ``frames/`` all come from the
     same run (the last to finish), never a mix.
     """
-    from qavoid.io import exclusive
+    from qavoid.atomic import exclusive
 
     return exclusive(os.path.join(out_dir, OUTPUT_LOCK))
 
