@@ -4,12 +4,12 @@
     python benchmarks/bench_drive_study.py --iterations 100000 --seeds 3   # the full grid, twice
 
 Both runs use the same reduced grid, in this process's machine, one after the other, each into
-its own fresh directory: first the paper's grid as the first round ran it (``drive_study=False,
+its own fresh directory: first the paper's grid alone (``drive_study=False,
 curve_points=0``: no progress-reward cells, no baselines, no greedy checks during training), then
 the default (the drive study: Table 2's cells under ``reward="progress"``, the three baselines,
 and ``curve_points`` greedy checks in Table 2's training runs). It prints the wall time and the CPU
 time summed over the runs (the latter is what a shared machine cannot inflate much), and the
-ratio of each. The issue's budget: the study adds at most 35%.
+ratio of each. The budget: the study adds at most 35%.
 """
 import argparse
 import json

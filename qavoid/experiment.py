@@ -209,8 +209,7 @@ class RunSpec:
 
         spec = dataclasses.asdict(self)
         spec["hidden"] = None if self.hidden is None else list(self.hidden)
-        # omitted when empty, so that runs with the World's defaults keep the keys they had
-        # before this field existed
+        # omitted when empty: a run with the World's defaults (the paper's grid) has no such key
         spec["world_options"] = dict(self.world_options)
         if not self.world_options:
             del spec["world_options"]

@@ -1,8 +1,7 @@
 """Argument errors of the command line are caught before any training starts, and exit non-zero.
 
-Issue 11, finding 5: before, `train --out /tmp` failed only after training, `--out
-/nonexistent/dir/m.npz` created the directories, `reproduce --eval-seed -1` failed after
-training every run and `render --window` without a display exited 0.
+`train --out /tmp` (a folder), `--out /nonexistent/dir/m.npz` (a missing folder), `reproduce
+--eval-seed -1` and `render --window` without a display are refused before any work, with one line.
 """
 import json
 import os

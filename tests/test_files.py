@@ -1,6 +1,6 @@
 """Saved files under faults: interrupted and killed saves, permissions, oversized archives, plain state.
 
-Issue 11, finding 5 (files) and finding 4 (resuming into another set-up), one test each.
+Files written and read back, and resuming into another set-up: one test each.
 """
 import os
 import stat

@@ -294,10 +294,10 @@ def test_driving_curve_points_are_the_greedy_evaluation_at_that_iteration_and_le
     assert history.curve_net_km_per_1000[-1] == 1000 * report.net_forward_km / 300
 
 
-def test_a_seeded_run_on_the_world_gives_the_history_it_gave_before_the_one_engine():
-    # Recorded by commit 68f4917, where train() wrapped a World in _OneCar and World had its
-    # own scalar step: crashes per window and every episode's length. Stepping the World as
-    # a batch of one must give the same run.
+def test_a_seeded_run_on_the_world_gives_the_history_of_the_regression_fixture():
+    # A regression fixture: crashes per window and every episode's length of this seeded run
+    # (regenerate by printing history.crashes and history.episode_length below). Training
+    # must not change what the World does.
     from qavoid import World
     lengths = [11, 8, 52, 6, 28, 48, 38, 18, 22, 9, 15, 37, 12, 33, 21, 47, 56, 29, 32, 19, 4, 39,
                48, 23, 38, 23, 16, 17, 27, 19, 61, 11, 28, 11, 11, 26, 12, 10, 16, 6, 17, 13, 67,

@@ -428,10 +428,10 @@ def test_reset_refuses_a_start_pose_whose_body_touches_a_kerb():
         hand_world().reset(options={"pose": (2.8, 70.0, 0.0)})   # front corners past x = 3.5
 
 
-def test_default_speed_and_dt_drive_as_before_the_one_engine():
-    # Recorded by commit 68f4917's World (before World became a batch of one and steps were
-    # cut into pieces) for these seeds and actions: the step indices at which the car crashed,
-    # the rewards' sum and the last pose. The one engine must change none of it.
+def test_default_speed_and_dt_drive_as_the_regression_fixture_says():
+    # A regression fixture for these seeds and actions: the step indices at which the car
+    # crashed, the rewards' sum and the last pose (regenerate by printing seen, total and
+    # info["pose"] at the end of this loop). A change to the engine that moves any of them is seen.
     obstacle = [44, 207, 439, 745, 752]
     border = [17, 36, 102, 123, 183, 239, 251, 269, 292, 309, 325, 329, 350, 360, 369, 406, 417,
               478, 504, 529, 570, 579, 628, 641, 664, 670, 680, 732, 778, 794, 804, 847, 881, 905,

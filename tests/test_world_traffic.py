@@ -32,7 +32,8 @@ def _same(a, b):
     return type(a) is type(b) and a == b
 
 
-# Recorded by the code before traffic (main at bf50c8c) with _record below: the steps and kinds
+# A regression fixture of the static World, made with _record below (run it and paste its output
+# to regenerate): the steps and kinds
 # (o obstacle, b border) of the crashes, the return, a pose every 250 steps (rounded to 1e-6),
 # and a progress-reward BatchWorld's return, collision counts and car 0's last pose.
 _BEFORE_TRAFFIC = {
@@ -64,8 +65,8 @@ _BEFORE_TRAFFIC = {
         final=(93.341726, 109.110998, 0.063172)),
 }
 
-# Recorded by the code that ran the traffic study (main at 401828c) with _record below, in
-# traffic: the World with traffic=10, pedestrians=10, obs_history=2 (kinds: v vehicle, p
+# A regression fixture of the World in traffic, made with _record below as the traffic study's
+# runs drove it (docs/results/traffic_report.md): the World with traffic=10, pedestrians=10, obs_history=2 (kinds: v vehicle, p
 # pedestrian too), the BatchWorld of 8 cars with traffic=20, pedestrians=20, and the sums of
 # car 0's movers' x, y, heading at the end. Faster code must keep these (the study's numbers).
 _AS_STUDIED = {
