@@ -82,8 +82,8 @@ def write_report(results, stats, config, out_dir):
         lines.append(f"| {name} | {b['crashes_per_km']:.3f} | {b['median_net_km']:.2f} | {b['median_crashes']:g} "
                      f"| {b['worst_crashes']} |")
     cpu = sum(r["train_cpu_s"] + r["eval_cpu_s"] for r in results)
-    lines += ["", f"{len(results)} runs, {cpu:,.0f} CPU s ({stats['trained']} trained in this call, "
-                  f"{stats['wall_s']:,.0f} s of wall time on {stats['jobs']} workers)."]
+    lines += ["", f"{len(results)} runs, {cpu:,.0f} CPU s in all (training and scoring; "
+                  f"`generalization_results.json` holds every number)."]
     paths = {"report": os.path.join(out_dir, "generalization_report.md"),
              "recipe": os.path.join(out_dir, "recipe_report.md"),
              "json": os.path.join(out_dir, "generalization_results.json"),
@@ -122,6 +122,37 @@ def write_report(results, stats, config, out_dir):
     atomic_write(paths["json"], lambda f: f.write(data.encode()))
     plot(rows, paths["plot"])
     return paths
+
+
+def headline_table(results, baselines):
+    """The README's short table: the recipe's seeds and the hand-written policies on the held-out
+    suite (Markdown lines)."""
+    lines = ["| policy | test town: crashes, net km | held-out median town: crashes, net km | held-out worst town: crashes |",
+             "|---|---|---|---:|"]
+    config_rows = [r for r in results if r["run"]["agent"] == "mlpq" and r["run"]["towns"] == 16]
+    for r in sorted(config_rows, key=lambda r: r["run"]["seed"]):
+        h = r["heldout"]
+        t = h["towns"][0]
+        lines.append(f"| recipe, seed {r['run']['seed']} | {t['crashes']}, {t['net_forward_km']:.2f} | "
+                     f"{h['median_crashes']:g}, {h['median_net_km']:.2f} | {h['worst_crashes']} |")
+    for name, b in baselines.items():
+        t = b["towns"][0]
+        lines.append(f"| {name} (hand-written) | {t['crashes']}, {t['net_forward_km']:.2f} | "
+                     f"{b['median_crashes']:g}, {b['median_net_km']:.2f} | {b['worst_crashes']} |")
+    return lines
+
+
+def rewrite_from_json(json_path, out_dir):
+    """Write the reports and the plot again from a ``generalization_results.json``: what a test
+    does to show that the committed reports are what their numbers make."""
+    from qavoid.generalization import GeneralizationConfig
+
+    with open(json_path) as f:
+        data = json.load(f)
+    config = GeneralizationConfig(**{k: tuple(map(tuple, v)) if k == "agents" else
+                                     tuple(v) if isinstance(v, list) else v for k, v in data["config"].items()})
+    os.makedirs(out_dir, exist_ok=True)
+    return write_report(data["runs"], {"baselines": data.get("baselines", {})}, config, out_dir)
 
 
 def plot(rows, path):
