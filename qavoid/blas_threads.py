@@ -7,7 +7,7 @@ threads costs far more than the arithmetic: on a 2-core machine a batch-400 lear
 took 3-9x longer with two threads than with one (docs/benchmarks.md). So
 :func:`one_blas_thread` runs a function with the BLAS limited to one thread and puts back
 whatever the caller had (their ``OPENBLAS_NUM_THREADS`` or their own limit) when it returns,
-also on an error. Nested calls cost one query: the limit is already 1.
+also on an error. Nested calls cost nothing: only the outermost talks to the BLAS.
 
 The limit is set through ``threadpoolctl`` (a dependency of qavoid, imported at the first
 call), not through ctypes calls of our own: it finds whichever BLAS numpy was built with
@@ -17,7 +17,9 @@ process-wide pool. Without ``threadpoolctl`` everything still runs, with the BLA
 thread count (``OPENBLAS_NUM_THREADS=1`` then does the same by hand).
 """
 
+import contextlib
 import functools
+import threading
 
 _BLAS = None  # threadpoolctl's controllers of the loaded BLAS libraries, found at the first call
 
@@ -35,19 +37,37 @@ def blas_libraries():
     return _BLAS
 
 
-def one_blas_thread(function):
-    """Decorator: run ``function`` with every BLAS limited to one thread, then restore the caller's counts."""
-    @functools.wraps(function)
-    def limited(*args, **kwargs):
-        saved = []
+_inside = threading.local()   # how deep this thread is in limited calls: only the outermost sets the limit
+
+
+@contextlib.contextmanager
+def one_thread():
+    """Context manager: every BLAS limited to one thread inside, the caller's counts restored after.
+
+    Nested uses cost nothing: only the outermost one talks to the BLAS (``train`` holds the
+    limit over its whole loop, so the agent's own limited calls inside it are free).
+    """
+    depth = getattr(_inside, "depth", 0)
+    saved = []
+    if depth == 0:
         for lib in blas_libraries():
             n = lib.get_num_threads()
             if n is not None and n != 1:
                 lib.set_num_threads(1)
                 saved.append((lib, n))
-        try:
+    _inside.depth = depth + 1
+    try:
+        yield
+    finally:
+        _inside.depth = depth
+        for lib, n in saved:
+            lib.set_num_threads(n)
+
+
+def one_blas_thread(function):
+    """Decorator: run ``function`` with every BLAS limited to one thread (see :func:`one_thread`)."""
+    @functools.wraps(function)
+    def limited(*args, **kwargs):
+        with one_thread():
             return function(*args, **kwargs)
-        finally:
-            for lib, n in saved:
-                lib.set_num_threads(n)
     return limited

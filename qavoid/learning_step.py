@@ -167,9 +167,9 @@ class LearningStep:
         """
         order, swap = agent.mirror_tables
         m = agent.rng.random(self.batch_size) < 0.5
-        for gathered in (self.gathered_obs, self.gathered_next_obs):
-            gathered[m] = gathered[m][:, order]
-        self.action[m] = swap[self.action[m]]
+        g = self.gathered                                  # s and s' stacked: (2 B, obs_dim)
+        np.copyto(g, g.take(order, 1), where=np.concatenate([m, m])[:, None])
+        np.copyto(self.action, swap.take(self.action), where=m)
 
     def _forward(self, layers):
         """One forward pass: each layer's output into the next one's input, the Q-values into the last output."""

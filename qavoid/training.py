@@ -28,6 +28,7 @@ from qavoid.checkpoints import restore_checkpoint, write_checkpoint
 from qavoid.history import CurvePoint, Episode, History, LoopState, history_of  # noqa: F401 (History: re-exported)
 from qavoid.io import check_writable
 from qavoid.actions import COLLISION_NAMES, Action
+from qavoid.blas_threads import one_thread
 
 __all__ = ["train", "History", "duration_text"]
 
@@ -84,46 +85,47 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     else:
         loop = _new_loop(reset_batch, iterations, log_every, n_cars, seed)
     start_it = loop.it
+    # the small products of acting and learning run on one BLAS thread (qavoid.blas_threads)
+    with one_thread():
+        while loop.it < iterations:
+            it = loop.it
+            # 1. act: epsilon-greedy, one action per car
+            actions = agent.act_batch(loop.obs, explore=True)
 
-    while loop.it < iterations:
-        it = loop.it
-        # 1. act: epsilon-greedy, one action per car
-        actions = agent.act_batch(loop.obs, explore=True)
+            # 2. step every car; cars that ended are reset inside the step (same-step autoreset)
+            next_obs, rewards, terminated, truncated, info = step_batch(actions)
+            # the true next observation of every car, also of those just reset: learn from it,
+            # never from the new start in next_obs (that transition crosses a reset)
+            final_obs = info["final_obs"]
 
-        # 2. step every car; cars that ended are reset inside the step (same-step autoreset)
-        next_obs, rewards, terminated, truncated, info = step_batch(actions)
-        # the true next observation of every car, also of those just reset: learn from it,
-        # never from the new start in next_obs (that transition crosses a reset)
-        final_obs = info["final_obs"]
+            # 3. learn from each car's transition. Bootstrap unless the car *terminated*:
+            # a crash has no future, a time-limit truncation does, so pass `terminated`, not
+            # `terminated | truncated`
+            if learn_batch is not None:
+                loop.loss[it:it + n_cars] = learn_batch(loop.obs, actions, rewards, final_obs, terminated)
+            else:
+                for i in range(n_cars):
+                    value = agent.observe(loop.obs[i], int(actions[i]), float(rewards[i]), final_obs[i],
+                                          bool(terminated[i]))
+                    loop.loss[it + i] = np.nan if value is None else value
 
-        # 3. learn from each car's transition. Bootstrap unless the car *terminated*:
-        # a crash has no future, a time-limit truncation does, so pass `terminated`, not
-        # `terminated | truncated`
-        if learn_batch is not None:
-            loop.loss[it:it + n_cars] = learn_batch(loop.obs, actions, rewards, final_obs, terminated)
-        else:
-            for i in range(n_cars):
-                value = agent.observe(loop.obs[i], int(actions[i]), float(rewards[i]), final_obs[i],
-                                      bool(terminated[i]))
-                loop.loss[it + i] = np.nan if value is None else value
+            # 4. bookkeeping: episode returns and lengths, crashes per window by kind
+            _count(loop, rewards, terminated, truncated, info["collision"], log_every)
+            if printer:
+                printer.actions(actions)
 
-        # 4. bookkeeping: episode returns and lengths, crashes per window by kind
-        _count(loop, rewards, terminated, truncated, info["collision"], log_every)
-        if printer:
-            printer.actions(actions)
+            # 5. the easy-to-miss line: carry on from the new observation (reset starts included)
+            loop.obs = next_obs
+            loop.it += n_cars
 
-        # 5. the easy-to-miss line: carry on from the new observation (reset starts included)
-        loop.obs = next_obs
-        loop.it += n_cars
-
-        # 6. logging, greedy checks and checkpoints
-        _record_epsilon(loop, agent, n_cars, log_every)
-        if printer:
-            printer.maybe_print(loop, start_it, agent)
-        if curve_every and loop.it % curve_every == 0:
-            loop.curve.append(_greedy_check(agent, curve_world, curve_steps, loop.it))
-        if checkpoint_every and loop.it % checkpoint_every == 0 and loop.it < iterations:
-            write_checkpoint(checkpoint_path, loop, agent, world, log_every)
+            # 6. logging, greedy checks and checkpoints
+            _record_epsilon(loop, agent, n_cars, log_every)
+            if printer:
+                printer.maybe_print(loop, start_it, agent)
+            if curve_every and loop.it % curve_every == 0:
+                loop.curve.append(_greedy_check(agent, curve_world, curve_steps, loop.it))
+            if checkpoint_every and loop.it % checkpoint_every == 0 and loop.it < iterations:
+                write_checkpoint(checkpoint_path, loop, agent, world, log_every)
 
     if checkpoint_path:  # the end, before the last partial window is filled in: a run to extend
         write_checkpoint(checkpoint_path, loop, agent, world, log_every)
