@@ -56,6 +56,7 @@ SECTIONS = [
     ("qavoid.optim", "Optimisers"),
     ("qavoid.replay", "Experience replay"),
     ("qavoid.mlpq", "Q-learning with an MLP (Algorithm 2)"),
+    ("qavoid.mlpq_config", "MLPQ's hyperparameters and the driver recipe"),
     ("qavoid.training", "Training"),
     ("qavoid.history", "What training records: History and the loop's state"),
     ("qavoid.checkpoints", "Training checkpoints"),

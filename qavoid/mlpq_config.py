@@ -60,12 +60,11 @@ class MLPQConfig:
         0.005, "Polyak rate: target <- (1 - tau) target + tau online, after every learning step.")
     double_dqn: bool = _field(
         True, "Double DQN target: argmax by the online network, value by the target network.")
-    lr_end: float = _field(
-        None, "Step size reached after lr_decay_steps transitions, falling linearly from lr (None: lr throughout).")
+    lr_end: float = _field(None, "Step size reached, linearly, after lr_decay_steps transitions (None: lr throughout).")
     lr_decay_steps: int = _field(100_000, "Transitions over which the step size falls from lr to lr_end.")
-    mirror: int = _field(
-        0, "Sensors per reading of a left-right symmetric sensor fan: each minibatch transition is mirrored with "
-           "probability 1/2 (readings reversed, LEFT and RIGHT swapped); 0: never. MLPQ.for_world sets it.")
+    # each minibatch transition is mirrored with probability 1/2: its readings reversed within each
+    # stacked reading, LEFT and RIGHT swapped (MLPQ.for_world sets it for a symmetric sensor fan)
+    mirror: int = _field(0, "Sensors per reading to mirror half of each minibatch left-right (0: none).")
     grad_clip: float = _field(10.0, "Maximum global L2 norm of the gradient (0 or None: no clipping).")
     reward_scale: float = _field(
         GENERIC_REWARD_SCALE, "Rewards are multiplied by this before learning; MLPQ.for_world sets 0.01 (World's -500/+5).")
