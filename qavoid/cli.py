@@ -60,7 +60,9 @@ def cmd_train(args):
         raise ValueError(f"options {sorted('--' + n.replace('_', '-') for n in overrides)} set MLPQ "
                          f"hyperparameters and need --agent mlpq, got --agent {args.agent}")
     agent = make_agent(spec, world, **overrides)
-    check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward, **world_options(args))
+    # the greedy checks drive the test town: options of the random layout (a pool) stay with training
+    on_test = {k: v for k, v in world_options(args).items() if k not in ("towns", "layout_seed")}
+    check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward, **on_test)
     every = max(args.iterations // 20, 1)
     started = time.perf_counter()
     history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False,

@@ -29,6 +29,7 @@ between crashes and the share of steps spent reversing.
 """
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -225,12 +226,11 @@ def evaluate(agent, world, steps=17_492, seed=None):
     finally:
         if saved is not None:
             rng.bit_generator.state = saved
-    tp, fp, fn, vehicle, pedestrian, reverse_steps, truncations, cells = counts
     # every action moves the car at the World's fixed speed, forwards or backwards
     distance_km = steps * abs(float(world.speed)) * float(world.dt) / 1000.0
-    return Report(steps=steps, tp=tp, fp=fp, fn=fn, distance_km=distance_km,
-                  reverse_steps=reverse_steps, truncations=truncations, cells_visited=cells,
-                  vehicle_crashes=vehicle, pedestrian_crashes=pedestrian)
+    return Report(steps=steps, tp=counts.tp, fp=counts.fp, fn=counts.fn, distance_km=distance_km,
+                  reverse_steps=counts.reverse_steps, truncations=counts.truncations,
+                  cells_visited=counts.cells, vehicle_crashes=counts.vehicle, pedestrian_crashes=counts.pedestrian)
 
 
 def count_cells(xy):
@@ -255,9 +255,22 @@ def drive(agent, world, obs, steps):
             obs, _ = world.reset()
 
 
+class Counts(NamedTuple):
+    """What a drive counted: steps by outcome (TP, FP obstacle, FN border, into cars and
+    pedestrians), steps reversing, episodes truncated, and the 10 m cells entered."""
+
+    tp: int
+    fp: int
+    fn: int
+    vehicle: int
+    pedestrian: int
+    reverse_steps: int
+    truncations: int
+    cells: int
+
+
 def _drive(agent, world, steps, seed):
-    """One car: (tp, fp, fn, vehicle, pedestrian, reverse_steps, truncations, cells) over ``steps``
-    greedy steps."""
+    """One car: the :class:`Counts` of ``steps`` greedy steps."""
     counted = np.zeros(len(COLLISION_NAMES), dtype=np.int64)  # steps per collision code
     reverse_steps = truncations = 0
     xy = np.empty((steps, 2))
@@ -267,7 +280,7 @@ def _drive(agent, world, steps, seed):
         xy[t] = info["pose"][:2]
         counted[CODE_OF_COLLISION[info["collision"]]] += 1
         truncations += truncated and not terminated
-    return _counts(counted) + (int(reverse_steps), int(truncations), count_cells(xy))
+    return Counts(*_counts(counted), int(reverse_steps), int(truncations), count_cells(xy))
 
 
 def _counts(counted):
@@ -278,7 +291,7 @@ def _counts(counted):
 
 
 def _drive_batch(agent, world, steps, seed):
-    """Many cars (a BatchWorld, which resets crashed cars itself): the same counts."""
+    """Many cars (a BatchWorld, which resets crashed cars itself): the same :class:`Counts`."""
     n = world.n_cars
     counted = np.zeros(len(COLLISION_NAMES), dtype=np.int64)  # steps per collision code
     reverse_steps = truncations = 0
@@ -294,7 +307,7 @@ def _drive_batch(agent, world, steps, seed):
         truncations += int(np.count_nonzero(truncated[:take] & ~terminated[:take]))
         xy.append(info["poses"][:take, :2])
         done += take
-    return _counts(counted) + (reverse_steps, truncations, count_cells(np.concatenate(xy)))
+    return Counts(*_counts(counted), reverse_steps, truncations, count_cells(np.concatenate(xy)))
 
 
 # the held-out suite and the scoring of a policy on many towns live in qavoid.suite, which imports

@@ -18,7 +18,7 @@ import pytest
 DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
 sys.path.insert(0, str(DOCS))  # the checks are imported as `checks`, as the chapters do
 
-from checks import ch00, ch01, ch02, ch03, ch04, ch05, ch07, ch08  # noqa: E402
+from checks import ch00, ch01, ch02, ch03, ch04, ch05, ch07, ch08, ch09  # noqa: E402
 from qavoid import Action  # noqa: E402
 from qavoid.report import PAPER_TABLE2  # noqa: E402
 
@@ -295,3 +295,30 @@ def test_ch08_crash_counts_with_a_kind_missing_are_caught():
     counts = dict(solution("08-moving-obstacles")["my_counts"])
     counts["pedestrian"] = 0 if counts["pedestrian"] else 1
     not_yet(ch08.check_crash_kinds(counts), "'pedestrian'")
+
+
+# -- chapter 9: towns to choose settings on, the generalization gap ---------------------------
+
+def test_ch09_validation_seeds_solution_is_right_and_held_out_or_pool_towns_are_caught():
+    assert ch09.check_validation_seeds(lambda n: list(range(500, 500 + n)))
+    held = ch09.check_validation_seeds(lambda n: list(range(1000, 1000 + n)))
+    assert not held and "held-out suite" in held.why
+    pool = ch09.check_validation_seeds(lambda n: list(range(n)))
+    assert not pool and "training pool" in pool.why
+    repeated = ch09.check_validation_seeds(lambda n: [500] * n)
+    assert not repeated and "distinct" in repeated.why
+    outside = ch09.check_validation_seeds(lambda n: list(range(5000, 5000 + n)))
+    assert not outside and "0-999" in outside.why
+
+
+def test_ch09_gap_solution_is_right_and_the_typical_mistakes_are_named():
+    def right(train, held, km):
+        return sum(held) / (km * len(held)) - sum(train) / (km * len(train))
+
+    assert ch09.check_generalization_gap(right)
+    flipped = ch09.check_generalization_gap(lambda t, h, km: -right(t, h, km))
+    assert not flipped and "sign" in flipped.why
+    per_town = ch09.check_generalization_gap(lambda t, h, km: np.mean(h) - np.mean(t))
+    assert not per_town and "crashes per town, not per km" in per_town.why
+    one_town_km = ch09.check_generalization_gap(lambda t, h, km: sum(h) / km - sum(t) / km)
+    assert not one_town_km and "km of all its towns" in one_town_km.why

@@ -160,3 +160,20 @@ def test_the_lane_keeper_drives_a_pool_with_few_crashes():
     world = World(layout="random", towns=8, sensors=7, seed=1)
     report = evaluate(LaneKeeper.for_world(world), world, steps=3_000)
     assert report.crashes <= 1 and report.net_forward_km > 2.5
+
+
+def test_the_cli_trains_on_a_pool_given_as_a_world_option(tmp_path):
+    import subprocess
+    import sys
+
+    model = tmp_path / "q.npz"
+    done = subprocess.run([sys.executable, "-m", "qavoid", "train", "--agent", "qtable", "--sensors", "5",
+                           "--layout", "random", "--world-option", "towns=3", "--iterations", "300",
+                           "--no-progress", "--out", str(model)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert model.exists() and "layout random" in done.stdout
+    bad = subprocess.run([sys.executable, "-m", "qavoid", "train", "--layout", "train", "--world-option", "towns=3",
+                          "--iterations", "300", "--out", str(tmp_path / "x.npz")], capture_output=True, text=True,
+                         timeout=300)
+    assert bad.returncode != 0 and "option towns applies to layout='random' only" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
