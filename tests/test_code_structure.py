@@ -15,8 +15,8 @@ PACKAGE = ROOT / "qavoid"
 MAX_LINES = 420
 
 # Files with private names of other modules or more than MAX_LINES lines still to be fixed:
-# the strict tests below leave them out, the xfail ones include them. Remove a file from here
-# once it is fixed (and the xfail marks once this is empty).
+# the first tests below leave them out, the second ones include them. Remove a file from here
+# once it is fixed.
 PENDING_PRIVATE = set()
 PENDING_LONG = set()
 
@@ -153,7 +153,6 @@ def test_no_module_uses_a_private_name_of_another_outside_the_files_still_pendin
     assert not offenders, "private names used outside their module:\n" + "\n".join(offenders)
 
 
-@pytest.mark.xfail(strict=False, reason="files in PENDING_PRIVATE still use other modules' private names")
 def test_no_module_uses_a_private_name_of_another():
     offenders = private_offenders(package_files())
     assert not offenders, "private names used outside their module:\n" + "\n".join(offenders)
@@ -164,7 +163,6 @@ def test_no_module_outside_the_files_still_pending_passes_420_lines():
     assert not over, f"modules over {MAX_LINES} lines:\n" + "\n".join(over)
 
 
-@pytest.mark.xfail(strict=False, reason="files in PENDING_LONG are still over 420 lines")
 def test_no_module_of_qavoid_passes_420_lines():
     over = long_modules(core_files())
     assert not over, f"modules over {MAX_LINES} lines:\n" + "\n".join(over)
