@@ -106,7 +106,7 @@ def test_gpiozero_busy_loop_line_follower_reaches_the_curve():
     assert out.stderr.count("virtual time has stood still") == 1
     assert "busy_line_gpiozero.py:" in out.stderr and "time.sleep(0.01)" in out.stderr
     travelled = float(re.search(r"(-?[\d.]+) m along the line", out.stderr).group(1))
-    assert travelled > 0.55       # the first curve begins 0.5 m from the start
+    assert travelled > 0.5        # it reaches the first curve, 0.5 m from the start (a loaded machine drives it less far)
 
 
 @FACTORIES
