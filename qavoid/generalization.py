@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from qavoid import checks
+from qavoid.run_cache import write_json
 
 #: a pool larger than this is scored on an even sample of this many of its towns
 TRAIN_SAMPLE = 8
@@ -157,15 +158,8 @@ def _work(args):
         result = run_one(run)
     except Exception as exc:  # report and go on: one broken run must not lose the study
         return None, f"{run.label()}: {type(exc).__name__}: {exc}"
-    _write_json(os.path.join(runs_dir, f"{run.key()}.json"), result)
+    write_json(os.path.join(runs_dir, f"{run.key()}.json"), result)
     return result, None
-
-
-def _write_json(path, data):
-    from qavoid.io import atomic_write
-
-    text = json.dumps(data, indent=1, sort_keys=True)
-    atomic_write(path, lambda f: f.write(text.encode()))
 
 
 def _cached(runs_dir, run, log):
@@ -227,18 +221,12 @@ def run_study(config, out_dir, jobs=None, log=print):
         for i, run in enumerate(pending, 1):
             finished(i, *_work((run, runs_dir)))
     elif pending:
-        saved = {v: os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-        os.environ.update({v: "1" for v in saved})   # small products: one BLAS thread per worker
-        try:
+        from qavoid.reproduce import single_threaded_workers
+
+        with single_threaded_workers():   # small products: one BLAS thread per worker
             with multiprocessing.get_context("spawn").Pool(min(jobs, len(pending))) as pool:
                 for i, (result, error) in enumerate(pool.imap_unordered(_work, [(r, runs_dir) for r in pending]), 1):
                     finished(i, result, error)
-        finally:
-            for v, value in saved.items():
-                if value is None:
-                    os.environ.pop(v, None)
-                else:
-                    os.environ[v] = value
     ordered = [results[r.key()] for r in runs if r.key() in results]
     return ordered, {"total": len(runs), "trained": len(pending) - len(failed), "failed": failed,
                      "wall_s": time.perf_counter() - t0, "jobs": jobs}
@@ -265,7 +253,7 @@ def baselines(config, out_dir, log=print):
                                       seed=config.eval_seed, progress=False, reward="progress").to_dict()
         log(f"[generalization] baseline {name}: median {scored[name]['median_crashes']:g} crashes, "
             f"worst {scored[name]['worst_crashes']}, median net {scored[name]['median_net_km']:.2f} km")
-    _write_json(path, scored)
+    write_json(path, scored)
     return scored
 
 

@@ -22,6 +22,7 @@ run :mod:`qavoid.run_cache`'s (their names are importable from here too); the su
 report :mod:`qavoid.results`' and :mod:`qavoid.report`'s.
 """
 import math
+import contextlib
 import os
 import sys
 import time
@@ -134,6 +135,22 @@ def run_reporting_errors(args):
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
+@contextlib.contextmanager
+def single_threaded_workers():
+    """The BLAS thread variables set to 1 while worker processes start (their numpy reads them at
+    import), the caller's values put back after."""
+    saved = {v: os.environ.get(v) for v in _THREAD_VARS}
+    os.environ.update({v: "1" for v in _THREAD_VARS})
+    try:
+        yield
+    finally:
+        for v, value in saved.items():
+            if value is None:
+                os.environ.pop(v, None)
+            else:
+                os.environ[v] = value
+
+
 # ---- the grid ----------------------------------------------------------------------------
 
 def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
@@ -205,20 +222,12 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
     elif pending:
         import multiprocessing
 
-        saved = {v: os.environ.get(v) for v in _THREAD_VARS}
-        os.environ.update({v: "1" for v in _THREAD_VARS})  # read by workers' numpy at import
-        try:
+        with single_threaded_workers():
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(min(jobs, len(pending))) as pool:
                 tasks = [(spec, runs_dir) for spec in pending]
                 for i, (result, error) in enumerate(pool.imap_unordered(run_reporting_errors, tasks), 1):
                     finished(i, result, error)
-        finally:
-            for v, value in saved.items():
-                if value is None:
-                    os.environ.pop(v, None)
-                else:
-                    os.environ[v] = value
     ordered = [results[s.key()] for s in specs if s.key() in results]
     stats = {"total": len(specs), "cached": n_cached, "trained": len(pending) - len(failed),
              "failed": failed, "wall_s": time.perf_counter() - t0, "jobs": jobs,
