@@ -68,6 +68,8 @@ def one_blas_thread(function):
     """Decorator: run ``function`` with every BLAS limited to one thread (see :func:`one_thread`)."""
     @functools.wraps(function)
     def limited(*args, **kwargs):
+        if getattr(_inside, "depth", 0):          # already limited (inside train's loop): a plain call
+            return function(*args, **kwargs)
         with one_thread():
             return function(*args, **kwargs)
     return limited

@@ -263,14 +263,16 @@ class Engine(worldstate.EngineState, EngineViews):
             info["movers"] = self._movers.poses()
         return obs, info
 
-    def step_batch(self, actions):
+    def step_batch(self, actions, check=True):
         """Step every car by its action ((N,) ints), restarting the ended ones (BatchWorld.step).
 
         What training drives a World or a BatchWorld with: the same engine step as World.step.
+        ``check=False`` takes ``actions`` as an (N,) int64 array of valid actions without
+        checking it (what an agent's ``act_batch`` returns; ``train`` passes them so).
         """
         if self._poses is None:
             raise RuntimeError("call reset() before step()")
-        return self.advance(action_arcs_of(self, actions), autoreset=True)
+        return self.advance(action_arcs_of(self, actions, check), autoreset=True)
 
     def advance(self, arcs, autoreset):
         """Step every car along its arc; the one step of World and BatchWorld.
@@ -291,7 +293,7 @@ class Engine(worldstate.EngineState, EngineViews):
         terminated = code != NO_CRASH
         truncated = ~terminated & (steps >= self.max_steps)
         done = terminated | truncated
-        idx = np.flatnonzero(done) if autoreset else ()
+        idx = np.flatnonzero(done) if autoreset and done.any() else ()
         if self._movers is None:
             distances, movers, restart = self._sense(origins, h), None, None
         else:
@@ -365,9 +367,9 @@ class Engine(worldstate.EngineState, EngineViews):
 
 
 
-def action_arcs_of(engine, actions):
-    """The step tables of :meth:`Engine.advance` for (N,) actions (checked)."""
-    a = check_actions(actions, engine._n)
+def action_arcs_of(engine, actions, check=True):
+    """The step tables of :meth:`Engine.advance` for (N,) actions (checked unless ``check`` is False)."""
+    a = check_actions(actions, engine._n) if check else actions
     chord, half_turn, turn, pieces, reward = engine._action_arcs
     return chord[a], half_turn[a], turn[a], pieces[a], reward[a]
 

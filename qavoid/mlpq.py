@@ -131,14 +131,24 @@ class MLPQ:
         return int(np.argmax(self.online(obs)))
 
     @one_blas_thread  # small products: one BLAS thread is faster (qavoid.blas_threads)
-    def act_batch(self, obs, explore=True):
-        """Epsilon-greedy actions for a batch: obs ``(N, obs_dim)`` -> int64 ``(N,)``."""
-        obs = checks.observation("obs", obs, self.obs_dim, batch=True)
-        actions = np.argmax(self.online(obs), axis=1)
-        if explore:
-            explore_mask = self.rng.random(len(actions)) < self.epsilon
-            actions[explore_mask] = self.rng.integers(self.n_actions, size=int(explore_mask.sum()))
-        return actions.astype(np.int64)
+    def act_batch(self, obs, explore=True, check=True):
+        """Epsilon-greedy actions for a batch: obs ``(N, obs_dim)`` -> int64 ``(N,)``.
+
+        ``check=False`` skips the check of ``obs``: for observations a World made (``train``
+        passes its World's so).
+        """
+        if check:
+            obs = checks.observation("obs", obs, self.obs_dim, batch=True)
+        if not explore:
+            return np.argmax(self.online(obs), axis=1).astype(np.int64)
+        explore_mask = self.rng.random(len(obs)) < self.epsilon
+        n_random = int(np.count_nonzero(explore_mask))
+        if n_random == len(obs):      # every car explores: no need for the network's values
+            return self.rng.integers(self.n_actions, size=n_random)
+        actions = np.argmax(self.online(obs), axis=1).astype(np.int64)
+        if n_random:
+            actions[explore_mask] = self.rng.integers(self.n_actions, size=n_random)
+        return actions
 
     # ---- learning -----------------------------------------------------------------------
     def observe(self, obs, action, reward, next_obs, terminated):
@@ -157,17 +167,20 @@ class MLPQ:
         return None
 
     @one_blas_thread  # small products: one BLAS thread is faster (qavoid.blas_threads)
-    def observe_batch(self, obs, actions, rewards, next_obs, terminated):
+    def observe_batch(self, obs, actions, rewards, next_obs, terminated, check=True):
         """Store N transitions (one per car) and take the learning steps they make due.
 
         Arrays as :meth:`~qavoid.replay.ReplayBuffer.add_batch`. Returns ``(N,)`` float64:
         the loss of the learning step due at each transition, NaN where none was due.
         All N are stored before the first of these steps (one ``add_batch`` instead of N
         ``add`` calls), so its minibatch may already hold the other cars' transitions.
+        ``check=False`` skips the checks of the arrays: for transitions a World made and
+        actions of this agent's ``act_batch`` (``train`` passes them so).
         """
-        actions = checks.actions("actions", actions, self.n_actions)
+        if check:
+            actions = checks.actions("actions", actions, self.n_actions)
         n = len(actions)
-        self.replay.add_batch(obs, actions, rewards, next_obs, terminated)
+        self.replay.add_batch(obs, actions, rewards, next_obs, terminated, check=check)
         losses = np.full(n, np.nan)
         for i, step in enumerate(range(self.steps + 1, self.steps + n + 1)):
             if self._learning_due(step):

@@ -115,12 +115,39 @@ class ReplayBuffer:
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def add_batch(self, obs, action, reward, next_obs, terminated):
+    def add_batch(self, obs, action, reward, next_obs, terminated, check=True):
         """Store B transitions at once; the same result as B calls to ``add`` in order.
 
         obs, next_obs : (B, obs_dim); action : (B,) ints; reward, terminated : (B,).
         If B exceeds ``capacity`` only the newest ``capacity`` transitions are kept.
+        ``check=False`` stores the arrays without checking them: for arrays of the right
+        shapes and finite values by construction (a World's, as ``train`` passes them).
         """
+        if check:
+            obs, action, reward, next_obs, terminated = self._checked_batch(obs, action, reward, next_obs,
+                                                                            terminated)
+        B = len(obs)
+        if B == 1:                               # one car's transition: plain indexing
+            i = self.ptr
+            self.obs[i], self.action[i], self.reward[i] = obs[0], action[0], reward[0]
+            self.next_obs[i], self.terminated[i] = next_obs[0], terminated[0]
+            self.ptr = (i + 1) % self.capacity
+            self.size = min(self.size + 1, self.capacity)
+            return
+        if B == 0:
+            return
+        start = max(0, B - self.capacity)        # older ones would be overwritten anyway
+        idx = (self.ptr + np.arange(start, B)) % self.capacity
+        self.obs[idx] = obs[start:]
+        self.action[idx] = action[start:]
+        self.reward[idx] = reward[start:]
+        self.next_obs[idx] = next_obs[start:]
+        self.terminated[idx] = terminated[start:]
+        self.ptr = (self.ptr + B) % self.capacity
+        self.size = min(self.size + B, self.capacity)
+
+    def _checked_batch(self, obs, action, reward, next_obs, terminated):
+        """add_batch's arrays, checked (shapes, dtypes, finite values, actions in range)."""
         obs = checks.observation("obs", obs, self.obs_dim, batch=True, dtype=np.float32)
         next_obs = checks.observation("next_obs", next_obs, self.obs_dim, batch=True, dtype=np.float32)
         action, reward = np.asarray(action), checks.stored_numbers("reward", reward, np.float32)
@@ -136,17 +163,7 @@ class ReplayBuffer:
             raise TypeError(f"action must hold integers, got dtype {action.dtype}")
         checks.integers("action", action, low=0, high=None if self.n_actions is None else self.n_actions - 1)
         terminated = checks.flags("terminated", terminated)
-        if B == 0:
-            return
-        start = max(0, B - self.capacity)        # older ones would be overwritten anyway
-        idx = (self.ptr + np.arange(start, B)) % self.capacity
-        self.obs[idx] = obs[start:]
-        self.action[idx] = action[start:]
-        self.reward[idx] = reward[start:]
-        self.next_obs[idx] = next_obs[start:]
-        self.terminated[idx] = terminated[start:]
-        self.ptr = (self.ptr + B) % self.capacity
-        self.size = min(self.size + B, self.capacity)
+        return obs, action, reward, next_obs, terminated
 
     def sample(self, batch_size):
         """Draw ``batch_size`` stored transitions uniformly, with replacement.

@@ -18,6 +18,8 @@ Example::
     history = train(agent, world, iterations=100_000, seed=0)
     print(history.episode_return[-10:].mean(), history.crashes.sum())
 """
+import functools
+import inspect
 import sys
 import time
 
@@ -29,6 +31,7 @@ from qavoid.history import CurvePoint, Episode, History, LoopState, history_of  
 from qavoid.io import check_writable
 from qavoid.actions import COLLISION_NAMES, Action
 from qavoid.blas_threads import one_thread
+from qavoid.engine import Engine
 
 __all__ = ["train", "History", "duration_text"]
 
@@ -75,11 +78,10 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
     if progress is None:
         progress = iterations >= 20_000
     printer = _Progress(iterations) if progress else None
-    learn_batch = getattr(agent, "observe_batch", None)
     # a BatchWorld (or any env with n_cars) is stepped as it is; a World as a batch of one car
     batched = hasattr(world, "n_cars")
     reset_batch = world.reset if batched else world.reset_batch
-    step_batch = world.step if batched else world.step_batch
+    act_batch, step_batch, learn_batch = _loop_calls(agent, world, batched)
     if resume is not None:
         loop = restore_checkpoint(resume, agent, world, iterations, log_every)
     else:
@@ -90,7 +92,7 @@ def train(agent, world, iterations, *, seed=None, log_every=1000, progress=None,
         while loop.it < iterations:
             it = loop.it
             # 1. act: epsilon-greedy, one action per car
-            actions = agent.act_batch(loop.obs, explore=True)
+            actions = act_batch(loop.obs, explore=True)
 
             # 2. step every car; cars that ended are reset inside the step (same-step autoreset)
             next_obs, rewards, terminated, truncated, info = step_batch(actions)
@@ -161,6 +163,25 @@ def _check_train_arguments(world, iterations, log_every, checkpoint_every, check
             raise ValueError(f"curve_every needs curve_world, a one-car World to drive the checks on, "
                              f"got {curve_world!r}")
     return n_cars
+
+
+def _loop_calls(agent, world, batched):
+    """The loop's act, step and learn calls: ``agent.act_batch``, the World's step and
+    ``agent.observe_batch`` (None for an agent without it).
+
+    When the World is qavoid's and the agent's methods take ``check`` (MLPQ's do), they are
+    called with ``check=False``: the observations are the World's own and the actions the
+    agent's, right by construction, so checking them again at every step is only cost.
+    """
+    calls = (agent.act_batch, world.step if batched else world.step_batch, getattr(agent, "observe_batch", None))
+    if not isinstance(world, Engine) or calls[2] is None or "check" not in _parameters(calls[0]) \
+            or "check" not in _parameters(calls[2]):
+        return calls
+    return tuple(functools.partial(f, check=False) if "check" in _parameters(f) else f for f in calls)
+
+
+def _parameters(function):
+    return inspect.signature(function).parameters
 
 
 def _new_loop(reset_batch, iterations, log_every, n_cars, seed):

@@ -70,6 +70,23 @@ def test_add_batch_is_equivalent_to_repeated_add(capacity, chunks, single_first)
             np.testing.assert_array_equal(getattr(one, name), getattr(many, name))
 
 
+@settings(max_examples=30, deadline=None)
+@given(capacity=st.integers(1, 12), chunks=st.lists(st.integers(0, 4), min_size=1, max_size=12))
+def test_add_batch_without_checks_stores_what_repeated_add_stores(capacity, chunks):
+    one, unchecked = ReplayBuffer(capacity, 3), ReplayBuffer(capacity, 3)
+    n = 0
+    for B in chunks:
+        for i in range(n, n + B):
+            one.add(*transition(i))
+        obs, action, reward, next_obs, terminated = transitions(n, n + B)
+        unchecked.add_batch(np.asarray(obs, np.float32), np.asarray(action, np.int64), np.asarray(reward),
+                            np.asarray(next_obs, np.float32), np.asarray(terminated, bool), check=False)
+        n += B
+        assert (len(one), one.ptr) == (len(unchecked), unchecked.ptr)
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(one, name), getattr(unchecked, name))
+
+
 def test_add_batch_larger_than_capacity_keeps_the_newest():
     buf = ReplayBuffer(4, 3)
     buf.add(*transition(100))

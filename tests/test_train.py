@@ -307,3 +307,26 @@ def test_a_seeded_run_on_the_world_gives_the_history_of_the_regression_fixture()
     history = train(QTable.for_world(world, bins=(2.0, 5.0, 10.0), seed=0), world, 2000, seed=0, log_every=500, progress=False)
     assert history.crashes.tolist() == [18, 22, 18, 20]
     assert history.episode_length.tolist() == lengths
+
+
+def test_train_equals_the_loop_written_out_with_the_checked_calls():
+    """train calls the World and the agent without re-checking their own arrays: the same numbers."""
+    from qavoid.world import World
+    made = []
+    for _ in range(2):
+        world = World(layout="train", sensors=5, seed=0, max_steps=120)
+        made.append((MLPQ.for_world(world, hidden=(16,), buffer_size=500, learning_starts=50,
+                                    epsilon_decay_steps=400, seed=4), world))
+    (agent, world), (by_hand, world2) = made
+    history = train(agent, world, 700, seed=2, log_every=100, progress=False)
+    obs, _ = world2.reset_batch(seed=2)
+    losses = []
+    for _ in range(700):
+        actions = by_hand.act_batch(obs, explore=True)
+        next_obs, rewards, terminated, truncated, info = world2.step_batch(actions)
+        losses.extend(by_hand.observe_batch(obs, actions, rewards, info["final_obs"], terminated))
+        obs = next_obs
+    np.testing.assert_array_equal(history.loss, np.array(losses))
+    for a, b in zip(agent.online.params, by_hand.online.params):
+        np.testing.assert_array_equal(a, b)
+    assert agent.rng.bit_generator.state == by_hand.rng.bit_generator.state
