@@ -67,14 +67,19 @@ class LearningStep:
         self.q_target = np.empty((B, n_out), dtype)
         self.dq = np.zeros((B, n_out), dtype)
         da = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]     # dA of each hidden layer
-        mask = [np.empty((B, n + 1), bool) for n in sizes[1:-1]]    # g'(Z) of each hidden layer
+        # g'(Z) of each hidden layer as 0.0 / 1.0 in the network's dtype: multiplying by a
+        # float array is one SIMD pass, by a bool array a cast per element (several times slower)
+        mask = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]
+        # [W; b].T of every layer but the first, contiguous: dA = dZ @ [W; b].T from a
+        # contiguous copy (made at each step) is faster than from the transposed view
+        self.w_t = [(np.empty((w_l.shape[1], w_l.shape[0]), dtype), w_l.T) for w_l in w[1:]]
         # every view the step uses, made once (see _forward_pass; backward: product, [A, 1].T, dZ, [dW; db], hidden)
         self.online_pass = {rows: _forward_pass([x[:rows] for x in a], w, self.q[:rows]) for rows in (B, 2 * B)}
         self.target_pass = _forward_pass(a_target, w_target, self.q_target)
         self.backward_pass = []
         for l in range(len(w) - 1, -1, -1):
             dz = self.dq if l == len(w) - 1 else da[l][:, :-1]
-            hidden = (w[l].T, da[l - 1], mask[l - 1], a[l][:B]) if l > 0 else None
+            hidden = (self.w_t[l - 1][0], da[l - 1], mask[l - 1], a[l][:B]) if l > 0 else None
             self.backward_pass.append((np.dot if dz is self.dq else np.matmul, a[l][:B].T, dz, dw[l], hidden))
         self.gathered = np.empty((2 * B, n_in), agent.replay.obs.dtype)   # s then s', as the replay stores them
         self.gathered_obs, self.gathered_next_obs = self.gathered[:B], self.gathered[B:]
@@ -182,12 +187,14 @@ class LearningStep:
     def _backward(self):
         """dLoss/d[W; b] of every layer into the flat gradient, from dLoss/dq of the s rows in ``self.dq``."""
         zero = self.zero
+        for w_t, w_view in self.w_t:                        # before the update changes [W; b]
+            np.copyto(w_t, w_view)
         for product, a_t, dz, dw, hidden in self.backward_pass:
             product(a_t, dz, out=dw)                        # [dW; db] = [A, 1].T @ dZ
             if hidden is not None:
                 w_t, da, mask, a = hidden
                 np.matmul(dz, w_t, out=da)                  # dA = dZ @ [W; b].T (last column unused)
-                np.greater(a, zero, out=mask)               # relu'(Z) = (Z > 0) = (A > 0)
+                np.greater(a, zero, out=mask)               # relu'(Z) = (Z > 0) = (A > 0), as 1.0 / 0.0
                 da *= mask                                  # dZ of the layer below: da[:, :-1]
 
     def _loss(self, q_taken, y, e):
