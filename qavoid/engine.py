@@ -24,7 +24,7 @@ from qavoid.kinematics import arc, arc_constants, front, pieces_of
 from qavoid.layouts import BORDER, LAYOUT_NAMES, OBSTACLE
 from qavoid.options import check_options, check_sensors
 from qavoid.rewards import REWARD_CRASH, step_reward
-from qavoid.towns import Towns
+from qavoid.towns import shared_towns
 from qavoid.views import EngineViews
 
 # crash code by shape kind; the last entry is also index -1, "nothing hit" (one lookup)
@@ -59,7 +59,7 @@ class Engine(worldstate.EngineState, EngineViews):
         for name in ("dt", "speed", "turn_rate", "max_range", "max_steps", "car_length",
                      "car_width", "noise_std", "reward_reverse", "reward"):
             setattr(self, name, opts[name])
-        self.towns = Towns(layout, opts["layout_seed"], opts["towns"], self.max_range,
+        self.towns = shared_towns(layout, opts["layout_seed"], opts["towns"], self.max_range,
                            self.car_length, self.car_width)
         self.n_towns = self.towns.n
         self.layout = self.towns.layouts[0]
@@ -82,10 +82,8 @@ class Engine(worldstate.EngineState, EngineViews):
         self._movers = None
         self._rng = np.random.default_rng(seed)
         # the noise-free readings at every start pose: a reset looks them up instead of casting
-        st = self.towns.starts
-        self._start_front = np.stack(front(st[:, 0], st[:, 1], st[:, 2], self.car_length), axis=1)
-        self._start_distances = self._per_sensor(self.scene.cast_fan(
-            self.towns.shift(self._start_front, self.towns.start_town), st[:, 2], self._ray_offsets))
+        self._start_front, fan = self.towns.start_fan(self._ray_offsets)
+        self._start_distances = self._per_sensor(fan)
         if opts["traffic"] or opts["pedestrians"]:
             from qavoid.traffic import Movers
 

@@ -8,6 +8,7 @@ the towns stand so far apart (``2 (max_range + cell)`` metres and more) that no 
 reaches from one into another, so the merged Scene answers each car exactly as its own town's
 would, and a batch of cars in many towns costs one query. numpy only.
 """
+import functools
 import math
 
 import numpy as np
@@ -18,6 +19,30 @@ from qavoid.geometry import point_in_polygon
 from qavoid.scene import Scene
 
 START_POOL = 4096  # valid start poses drawn once per town; a reset picks one at random
+
+
+def shared_towns(layout, layout_seed, towns, max_range, car_length, car_width):
+    """The :class:`Towns` of these settings. One town's is built once per process and shared,
+    read-only, by every World on it (up to 32 towns are kept); a pool is built for its World.
+
+    Building a town (its Scene's grid index and its start pool) costs 0.1-0.2 s, ten thousand
+    steps' worth; a process that makes many Worlds of one town (an experiment's training,
+    test and check Worlds, a test suite) makes it once. What a World changes is its own (cars,
+    generator, renderers), never its town's: the shared arrays are read-only.
+    """
+    if towns != 1:
+        return Towns(layout, layout_seed, towns, max_range, car_length, car_width)
+    seed = layout_seed if layout == "random" else None      # the fixed layouts have no seed
+    return _one_town(layout, seed, float(max_range), float(car_length), float(car_width))
+
+
+@functools.lru_cache(maxsize=32)
+def _one_town(layout, layout_seed, max_range, car_length, car_width):
+    town = Towns(layout, layout_seed, 1, max_range, car_length, car_width)
+    for value in vars(town).values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return town
 
 
 class Towns:
@@ -32,6 +57,7 @@ class Towns:
 
     def __init__(self, layout, layout_seed, towns, max_range, car_length, car_width):
         self.car_length, self.car_width = car_length, car_width
+        self._fans = {}   # start_fan's results by the rays' offsets
         if layout == "random":
             self.seeds = [layout_seed + k for k in range(towns)]
             self.layouts = [make_layout("random", s) for s in self.seeds]
@@ -58,6 +84,21 @@ class Towns:
         self.first = np.cumsum(self.count) - self.count
         self.starts = np.concatenate(pools)
         self.start_town = np.repeat(np.arange(self.n), self.count)
+
+    def start_fan(self, offsets):
+        """The sensors' origins (M, 2) at every start pose and the noise-free distances (M, R)
+        along rays ``offsets`` (R,) relative to the heading: computed once per fan (a reset
+        looks a start's readings up instead of casting). Read-only arrays."""
+        key = np.asarray(offsets, dtype=np.float64).tobytes()
+        fans = self._fans
+        if key not in fans:
+            st = self.starts
+            origins = np.stack(front(st[:, 0], st[:, 1], st[:, 2], self.car_length), axis=1)
+            distances = self.scene.cast_fan(self.shift(origins, self.start_town), st[:, 2], offsets)
+            for a in (origins, distances):
+                a.setflags(write=False)
+            fans[key] = origins, distances
+        return fans[key]
 
     def shift(self, xy, town):
         """Points ``xy`` (k, 2) of towns ``town`` (k,) in the merged Scene's coordinates."""

@@ -177,3 +177,28 @@ def test_the_cli_trains_on_a_pool_given_as_a_world_option(tmp_path):
                          timeout=300)
     assert bad.returncode != 0 and "option towns applies to layout='random' only" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+def test_worlds_on_one_town_share_it_read_only_and_drive_as_on_a_town_of_their_own():
+    from qavoid.towns import Towns
+
+    a, b = World(layout="test", sensors=5, seed=3), World(layout="test", sensors=7, seed=4)
+    assert a.towns is b.towns                                  # built once in this process
+    assert World(layout="test", sensors=5, seed=3, car_length=4.0).towns is not a.towns
+    fresh = Towns("test", None, 1, a.max_range, a.car_length, a.car_width)
+    np.testing.assert_array_equal(a.towns.starts, fresh.starts)
+    with pytest.raises(ValueError, match="read-only"):
+        a.towns.starts[0, 0] = 0.0
+    # a World made after others have driven the town drives as the first one did
+    runs = []
+    for _ in range(2):
+        w = World(layout="test", sensors=5, seed=3)
+        w.reset(seed=3)
+        seen = []
+        for k in np.random.default_rng(0).integers(4, size=300):
+            obs, _, terminated, truncated, _ = w.step(int(k))
+            seen.append(obs)
+            if terminated or truncated:
+                w.reset()
+        runs.append(seen)
+    np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
