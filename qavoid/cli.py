@@ -232,29 +232,9 @@ def cmd_watch(args):
     return 0
 
 
-def _print_runs(stats, out):
-    """The line counting a grid's runs: trained, skipped because cached in ``out/runs``, failed."""
-    print(f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(out, 'runs')}), "
-          f"{stats['trained']} trained, {len(stats['failed'])} failed")
-
-
-def _print_checks(config, targets, drive):
-    """reproduce's summary: what was compared, a PASS or FAIL line per check, and how to read them."""
-    from qavoid.report import what_checks_mean
-
-    seeds = f"mean over {config.seeds} seed{'s' if config.seeds > 1 else ''}"
-    for title, checks in ((f"Checks against the paper's Table 2 ({seeds}):", targets),
-                          ("Does the learned car drive? (the drive study, progress reward)", drive)):
-        if checks:
-            print(title)
-            for text, ok in checks:
-                print(f"  {'PASS' if ok else 'FAIL'}  {text}")
-    if targets or drive:
-        print(what_checks_mean(config))
-
-
 def cmd_reproduce(args):
     """``qavoid reproduce``: the paper's grid, or a traffic or generalization study, and its report."""
+    from qavoid.report import summary_lines
     from qavoid.reproduce import ReproduceConfig, log_stderr, reproduce
 
     overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(ReproduceConfig)
@@ -266,9 +246,7 @@ def cmd_reproduce(args):
     config = ReproduceConfig.quick(**overrides) if args.quick else ReproduceConfig(**overrides)
     result = reproduce(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
-    _print_runs(stats, args.out)
-    _print_checks(config, result["targets"], result["drive_checks"])
-    print(f"report: {result['paths']['report']}")
+    print("\n".join(summary_lines(config, stats, args.out, result["targets"], result["drive_checks"])))
     return EXIT_ERROR if stats["failed"] else 0
 
 
@@ -280,6 +258,7 @@ _STUDY_FROM_GRID = {"iterations": "iterations", "seeds": "seeds", "eval_steps": 
 
 
 def _traffic_study(args, overrides):
+    from qavoid.report import runs_line
     from qavoid.reproduce import log_stderr
     from qavoid.traffic_study import TrafficStudyConfig, traffic_study
 
@@ -293,7 +272,7 @@ def _traffic_study(args, overrides):
     config = TrafficStudyConfig.quick(**study) if args.quick else TrafficStudyConfig(**study)
     result = traffic_study(config, args.out, jobs=args.jobs, log=log_stderr, scheduler=args.scheduler)
     stats = result["stats"]
-    _print_runs(stats, args.out)
+    print(runs_line(stats, args.out))
     print(f"report: {result['paths']['report']}")
     return EXIT_ERROR if stats["failed"] else 0
 

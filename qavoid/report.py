@@ -3,7 +3,8 @@
 :mod:`qavoid.reproduce` trains the grid and :mod:`qavoid.results` summarises its results and
 checks them against the paper (its names are importable from here too); this module writes
 the numbered deviations from the paper (:func:`deviations`), the drive study's section
-(:func:`drive_study_lines`) and the Markdown report (:func:`write_report`).
+(:func:`drive_study_lines`), the Markdown report (:func:`write_report`) and the summary
+``qavoid reproduce`` prints at the end (:func:`summary_lines`).
 """
 import json
 import os
@@ -140,6 +141,35 @@ def what_checks_mean(config):
     return (f"These checks describe results, not the code (the exit status ignores them). With a handful "
             f"of crashes per {config.eval_steps:,} steps, a FAIL on the sensor ordering is usually seed noise: "
             "compare the ± columns in report.md.")
+
+
+def runs_line(stats, out_dir):
+    """The line counting a grid's runs (``stats`` of :func:`qavoid.reproduce.run_grid`): skipped
+    because cached in ``out_dir/runs``, trained, failed."""
+    return (f"{stats['total']} runs: {stats['cached']} skipped (cached in {os.path.join(out_dir, 'runs')}), "
+            f"{stats['trained']} trained, {len(stats['failed'])} failed")
+
+
+def checks_lines(config, targets, drive):
+    """The checks as ``qavoid reproduce`` prints them: a title over each list, a PASS or FAIL line
+    per check, and how to read them (:func:`what_checks_mean`)."""
+    seeds = f"mean over {config.seeds} seed{'s' if config.seeds > 1 else ''}"
+    lines = []
+    for title, checks in ((f"Checks against the paper's Table 2 ({seeds}):", targets),
+                          ("Does the learned car drive? (the drive study, progress reward)", drive)):
+        if checks:
+            lines.append(title)
+            lines += [f"  {'PASS' if ok else 'FAIL'}  {text}" for text, ok in checks]
+    if targets or drive:
+        lines.append(what_checks_mean(config))
+    return lines
+
+
+def summary_lines(config, stats, out_dir, targets, drive):
+    """What ``qavoid reproduce`` prints at the end (stdout): the runs counted (:func:`runs_line`),
+    the checks (:func:`checks_lines`) and the report's path."""
+    return [runs_line(stats, out_dir), *checks_lines(config, targets, drive),
+            f"report: {os.path.join(out_dir, 'report.md')}"]
 
 
 def write_report(path, config, rows, results, best, stats, checks, frame_files, drive=()):

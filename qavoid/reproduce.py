@@ -31,7 +31,7 @@ import numpy as np
 
 from qavoid.experiment import CACHE_VERSION, ReproduceConfig, RunSpec, parse_world_options  # noqa: F401
 from qavoid.report import write_report
-from qavoid.results import PAPER_TABLE2, best_result, drive_checks, summarise, targets
+from qavoid.results import PAPER_TABLE2, best_result, grid_checks
 from qavoid.run_cache import check_record, load_cached, write_json  # noqa: F401
 
 
@@ -204,11 +204,7 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
         results[result["key"]] = result
         done_cost += cost_of.get(result["label"], 0.0)
         eta = elapsed * (total_cost - done_cost) / max(done_cost, 1e-9)
-        r = result["report"]
-        log(f"[reproduce] {i:>3}/{len(pending)} {result['label']:<41} crashes {r['crashes']:>5}  "
-            f"net {r['net_forward_km']:6.2f} km  reversing {100 * r['reverse_share']:3.0f}%  "
-            f"cells {r['cells_visited']:>3}  F1 {r['f1']:.4f}  train {result['train_s']:6.1f} s  "
-            f"| elapsed {elapsed:6.0f} s, eta {eta:5.0f} s")
+        log(progress_line(i, len(pending), result, elapsed, eta))
 
     if pending and scheduler is not None:
         from qavoid.cluster import run_on_cluster
@@ -233,6 +229,17 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
              "failed": failed, "wall_s": time.perf_counter() - t0, "jobs": jobs,
              "scheduler": scheduler}
     return ordered, stats
+
+
+def progress_line(i, n, result, elapsed, eta):
+    """The line :func:`run_grid` logs when the ``i``-th of ``n`` runs to train finishes: the run's
+    test ``Report`` in brief (crashes, net km, reversing, cells, F1), its training time, and the
+    grid's ``elapsed`` seconds and estimate ``eta`` of the seconds left."""
+    r = result["report"]
+    return (f"[reproduce] {i:>3}/{n} {result['label']:<41} crashes {r['crashes']:>5}  "
+            f"net {r['net_forward_km']:6.2f} km  reversing {100 * r['reverse_share']:3.0f}%  "
+            f"cells {r['cells_visited']:>3}  F1 {r['f1']:.4f}  train {result['train_s']:6.1f} s  "
+            f"| elapsed {elapsed:6.0f} s, eta {eta:5.0f} s")
 
 
 # ---- the whole job --------------------------------------------------------------------------
@@ -262,7 +269,7 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, sched
     config = ReproduceConfig() if config is None else config
     t0 = time.perf_counter()
     results, stats = run_finished(config, out_dir, jobs=jobs, log=log, scheduler=scheduler)
-    rows = summarise(results, config)
+    rows, checks, drive = grid_checks(results, config)
     best = best_result(results)
     paths = {"report": os.path.join(out_dir, "report.md"), "fig4": os.path.join(out_dir, "fig4.png"),
              "gif": os.path.join(out_dir, "best_agent.gif"), "frames": os.path.join(out_dir, "frames"),
@@ -271,8 +278,6 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, sched
         figures.fig4(results, config, paths["fig4"])
         frame_files = figures.best_agent_animation(best, config, out_dir, paths["gif"], paths["frames"])
         stats["total_s"] = time.perf_counter() - t0
-        checks = targets(rows, config)
-        drive = drive_checks(results, rows, config)
         paths["drive_curves"] = os.path.join(out_dir, "drive_curves.png")
         figures.drive_curves(results, config, paths["drive_curves"])
         write_report(paths["report"], config, rows, results, best, stats, checks, frame_files, drive)

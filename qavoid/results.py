@@ -3,7 +3,8 @@
 :mod:`qavoid.reproduce` trains the grid; this module turns its results (one dict per run)
 into summaries over seeds (:func:`summarise`), the Table 2 cells (:func:`table2_rows`), the
 checks of our Table 2 against the paper's claims (:func:`targets`), the checks that the
-learned car drives (:func:`drive_checks`) and the best run to animate (:func:`best_result`).
+learned car drives (:func:`drive_checks`), both from a grid's results (:func:`grid_checks`),
+and the best run to animate (:func:`best_result`).
 :mod:`qavoid.report` writes them into report.md.
 """
 import math
@@ -193,3 +194,13 @@ def drive_checks(results, rows, config):
             checks.append((f"QTable, {row['sensors']} sensors, progress reward: {got:.2f} km net forward (mean), "
                            f"at least the reflex policy's {ref:.2f} wanted", got >= ref))
     return checks
+
+
+def grid_checks(results, config):
+    """A grid's summary rows and both lists of checks: ``(rows, targets, drive_checks)``.
+
+    What :func:`qavoid.reproduce.reproduce` writes into report.md and ``qavoid reproduce``
+    prints (:func:`qavoid.report.summary_lines`), from the runs' results alone.
+    """
+    rows = summarise(results, config)
+    return rows, targets(rows, config), drive_checks(results, rows, config)

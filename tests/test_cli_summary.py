@@ -13,7 +13,6 @@ import pytest
 
 from qavoid import figures, report
 from qavoid import reproduce as rp
-from qavoid.cli import _print_checks
 
 
 def _result(agent, sensors, crashes, seed=0, reward="paper", loss_curve=None):
@@ -62,10 +61,9 @@ def test_fewer_mlp_crashes_than_the_table_passes_and_more_fails():
     assert list(more.values()) == [False] and "more" in next(iter(more))
 
 
-def test_the_summary_says_what_a_fail_means_for_small_and_full_settings(capsys):
+def test_the_summary_says_what_a_fail_means_for_small_and_full_settings():
     quick = rp.ReproduceConfig.quick()
-    _print_checks(quick, [("a check", False)], [("a drive check", True)])
-    out = capsys.readouterr().out.splitlines()
+    out = report.checks_lines(quick, [("a check", False)], [("a drive check", True)])
     assert out[0].startswith("Checks against the paper's Table 2") and out[1] == "  FAIL  a check"
     assert out[2].startswith("Does the learned car drive?") and out[3] == "  PASS  a drive check"
     assert "a FAIL here is expected and says nothing about the code" in out[4] and "without --quick" in out[4]
