@@ -46,6 +46,17 @@ def test_ch05_the_papers_mlp_rows_add_up_to_the_range_the_chapter_names():
     assert f"their TP + FP to between {tp_fp[0]:,} and {tp_fp[-1]:,}" in text
 
 
+def test_ch05_the_quick_threshold_is_the_papers_mlp_count_scaled_as_the_chapter_works_it_out():
+    from qavoid.reproduce import ReproduceConfig
+    from qavoid.results import PAPER_EVAL_STEPS, PAPER_TABLE2, whole_crashes
+
+    quick = ReproduceConfig.quick()
+    paper = PAPER_TABLE2[("mlpq", 7)]["fp"] + PAPER_TABLE2[("mlpq", 7)]["fn"]
+    scaled = paper * quick.eval_steps / PAPER_EVAL_STEPS
+    assert (f"{paper} x {quick.eval_steps:,} / {PAPER_EVAL_STEPS:,} = {scaled:.1f} is \"at most "
+            f"{whole_crashes(paper, quick)}\" for `--quick`") in prose("05-reproducing-the-paper.md")
+
+
 def test_ch01_cars_driving_straight_on_crash_as_many_times_as_the_chapter_says():
     cars = BatchWorld(layout="train", sensors=7, n_cars=32, seed=0)
     cars.reset()
