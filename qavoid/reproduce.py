@@ -24,6 +24,7 @@ report :mod:`qavoid.results`' and :mod:`qavoid.report`'s.
 import math
 import contextlib
 import os
+import re
 import sys
 import time
 
@@ -229,6 +230,10 @@ def run_grid(config, out_dir, jobs=None, log=print, scheduler=None):
              "failed": failed, "wall_s": time.perf_counter() - t0, "jobs": jobs,
              "scheduler": scheduler}
     return ordered, stats
+
+
+#: a line of :func:`progress_line`, its groups: i, n, the label (padded to 41), elapsed and eta (whole seconds)
+PROGRESS_LINE = re.compile(r"^\[reproduce\]\s+(\d+)/(\d+) (.{41}) crashes .*\| elapsed\s+(\d+) s, eta\s+(\d+) s$")
 
 
 def progress_line(i, n, result, elapsed, eta):

@@ -240,6 +240,24 @@ def test_reproduce_quick_writes_every_artefact(quick_run):
     assert f"{n_runs} runs: 0 skipped" in result.stdout
 
 
+def test_reproduce_prints_the_summary_and_progress_lines_its_recorded_runs_make(quick_run):
+    # what docs/make_quick_output.py relies on to write chapter 5's copy from recorded runs
+    from qavoid.report import summary_lines
+    from qavoid.results import grid_checks
+
+    out, result = quick_run
+    data = json.loads((out / "results.json").read_text())
+    config = rp.ReproduceConfig.quick(**TINY)
+    _, targets, drive = grid_checks(data["runs"], config)
+    assert result.stdout.splitlines() == summary_lines(config, data["stats"], str(out), targets, drive)
+    by_label = {run["label"]: run for run in data["runs"]}
+    lines = [m for m in map(rp.PROGRESS_LINE.match, result.stderr.splitlines()) if m]
+    assert len(lines) == len(data["runs"])
+    for m in lines:
+        i, n, label, elapsed, eta = m.groups()
+        assert m.group(0) == rp.progress_line(int(i), int(n), by_label[label.rstrip()], int(elapsed), int(eta))
+
+
 def test_reproduce_second_run_skips_cached_runs_and_says_so(quick_run):
     out, _ = quick_run
     n_runs = len(rp.ReproduceConfig.quick(**TINY).runs())
