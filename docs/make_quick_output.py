@@ -1,9 +1,10 @@
 """Write what chapter 5 shows of `qavoid reproduce --quick`'s output, from a real run of it.
 
-    python docs/make_quick_output.py           # run the quick grid (under a minute on two cores),
-                                               # rewrite docs/results/quick_runs.json and the chapter
-    python docs/make_quick_output.py --check   # exit 1 if the chapter is not what the JSON makes
-    python docs/make_quick_output.py --from-json   # rewrite the chapter from the JSON, no run
+    python docs/make_quick_output.py              # run the quick grid (under a minute on two cores),
+                                                  # rewrite docs/results/quick_runs.json and the chapter
+    python docs/make_quick_output.py --check      # exit 1 if the chapter is not what the JSON makes
+    python docs/make_quick_output.py --from-json  # rewrite the chapter from the JSON, no run (enough
+                                                  # when only how the summary is printed changed)
 
 The run is ``python -m qavoid reproduce --quick`` in an empty temporary folder, so that every
 run trains and the paths it prints are the default ``--out``'s. Of its records (``runs/``) the
@@ -13,7 +14,8 @@ progress lines the run's place in the order the runs finished and the grid's tim
 the chapter's marker comments (``<!-- quick-summary: begin ... -->`` ... ``<!-- quick-summary:
 end -->``, likewise ``quick-progress``) it writes what the library's own functions make of those
 records (:func:`qavoid.report.summary_lines`, :func:`qavoid.reproduce.progress_line`), after
-checking that this is, line for line, what the command printed.
+checking that this is, line for line, what the command printed; and it writes the chapter's
+notebook again (docs/make_notebooks.py).
 
 tests/test_quick_output.py checks the chapter against the JSON (as ``--check`` does), and the JSON
 against the code: every run's key (any change of a setting or a default changes it) and two of
@@ -38,14 +40,14 @@ CHAPTER = HERE / "05-reproducing-the-paper.md"
 JSON = HERE / "results" / "quick_runs.json"
 COMMAND = "python docs/make_quick_output.py"
 SECTION = re.compile(r"(<!-- (quick-[a-z]+): begin[^\n]*-->\n)(.*?)(<!-- \2: end -->)", re.S)
-PROGRESS = re.compile(r"^\[reproduce\]\s+(\d+)/(\d+) (.{41}) crashes .*\| elapsed\s+(\d+) s, eta\s+(\d+) s$")
 
 
 class Stale(ValueError):
     """The recorded runs are not what the code runs now, or the chapter not what they make."""
 
     def __init__(self, what):
-        super().__init__(f"{what}; run `{COMMAND}` and commit {JSON.relative_to(ROOT)} and {CHAPTER.name}")
+        super().__init__(f"{what}; run `{COMMAND}` and commit {JSON.relative_to(ROOT)}, {CHAPTER.name} "
+                         f"and its notebook")
 
 
 def quick_config():
@@ -175,10 +177,12 @@ def record(folder):
         with open(os.path.join(folder, default_out(), "runs", f"{spec.key()}.json")) as f:
             result = json.load(f)
         runs[spec.label()] = {"key": spec.key(), "counts": report_counts(result["report"]),
-                              "train_s": result["train_s"]}
+                              "train_s": round(result["train_s"], 1)}  # as the progress line prints it
+    from qavoid.reproduce import PROGRESS_LINE
+
     finished = {}
     for line in done.stderr.splitlines():
-        match = PROGRESS.match(line)
+        match = PROGRESS_LINE.match(line)
         if match:
             i, n, label, elapsed, eta = match.groups()
             finished[label.rstrip()] = ({"finished": int(i), "of": int(n), "elapsed_s": int(elapsed),
@@ -191,6 +195,18 @@ def record(folder):
     return data, printed
 
 
+def write_chapter(made):
+    """Write the chapter with the sections ``made``, and its notebook (docs/make_notebooks.py) with it."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_notebooks", HERE / "make_notebooks.py")
+    notebooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(notebooks)
+    text = rewrite(CHAPTER.read_text(), made)
+    CHAPTER.write_text(text)
+    CHAPTER.with_suffix(".ipynb").write_text(notebooks.render(text))
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true",
@@ -200,8 +216,8 @@ def main(argv=None):
                              "how the summary is printed changed, not what the runs give)")
     args = parser.parse_args(argv)
     if args.from_json:
-        CHAPTER.write_text(rewrite(CHAPTER.read_text(), sections(json.loads(JSON.read_text()))))
-        print(f"wrote the marked sections of {CHAPTER.relative_to(ROOT)} from {JSON.relative_to(ROOT)}")
+        write_chapter(sections(json.loads(JSON.read_text())))
+        print(f"wrote the marked sections of {CHAPTER.relative_to(ROOT)} and its notebook from {JSON.relative_to(ROOT)}")
         return 0
     if args.check:
         try:
@@ -225,8 +241,8 @@ def main(argv=None):
     if made["quick-progress"].split("```")[1].removeprefix("text\n").splitlines() != printed["progress"]:
         raise RuntimeError(f"the progress lines made from the records are not the printed ones: {printed['progress']}")
     write_json(str(JSON), data)
-    CHAPTER.write_text(rewrite(CHAPTER.read_text(), made))
-    print(f"wrote {JSON.relative_to(ROOT)} and the marked sections of {CHAPTER.relative_to(ROOT)}")
+    write_chapter(made)
+    print(f"wrote {JSON.relative_to(ROOT)}, the marked sections of {CHAPTER.relative_to(ROOT)} and its notebook")
     return 0
 
 

@@ -35,7 +35,7 @@ def test_the_chapter_shows_what_the_summary_code_makes_of_the_recorded_runs(make
     assert make.rewrite(text, make.sections(data)) == text, (
         f"{make.CHAPTER.name}'s output of `qavoid reproduce --quick` is not what the code prints from the "
         f"recorded runs; run `{make.COMMAND}` (or, when only the printing changed, `{make.COMMAND} --from-json`) "
-        "and commit")
+        "and commit what it writes")
 
 
 def test_a_hand_edited_line_or_a_changed_summary_is_told_apart(make, data):
@@ -70,4 +70,4 @@ def test_two_recorded_runs_trained_again_give_the_recorded_counts(make, data, tm
         assert got == recorded, (
             f"run {spec.label()!r} of the quick grid, trained again, gives {got}, not the recorded {recorded}: "
             f"the code learns or scores differently now; run `{make.COMMAND}` and commit "
-            f"{make.JSON.relative_to(DOCS.parent)} and {make.CHAPTER.name}")
+            f"{make.JSON.relative_to(DOCS.parent)}, {make.CHAPTER.name} and its notebook")
