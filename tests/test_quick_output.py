@@ -40,11 +40,11 @@ def test_the_chapter_shows_what_the_summary_code_makes_of_the_recorded_runs(make
 
 def test_a_hand_edited_line_or_a_changed_summary_is_told_apart(make, data):
     text = make.CHAPTER.read_text()
-    edited = text.replace("  FAIL  ... ", "  PASS  ... ", 1)
+    edited = text.replace("Checks against the paper's Table 2", "Checks against Table 2", 1)
     assert edited != text and make.rewrite(edited, make.sections(data)) == text
     other = json.loads(json.dumps(data))
     run = other["runs"][make.examples(make.quick_config())[1].label()]["counts"]
-    run["tp"], run["fp"] = run["tp"] + run["fp"], 0  # the drive study's MLP without its crash
+    run["cells_visited"] += 1  # the drive study's MLP one cell further
     assert make.rewrite(text, make.sections(other)) != text
 
 
