@@ -12,6 +12,8 @@ and ``np.load(path, allow_pickle=False)`` reads it back; ``load_state_dict`` acc
 - generator: ``rng.bit_generator`` (its class name, e.g. "PCG64") and one ``rng.PATH``
   per leaf of numpy's ``bit_generator.state`` (a nested dict): integers as decimal
   strings, since PCG64's are 128-bit and no numpy integer holds them; arrays as arrays.
+  The form every state_dict of the library uses (:mod:`qavoid.generator_state`); a state
+  may hold any of numpy's bit generators, and the World continues with the one it holds.
 - cars: ``started`` (bool: reset has been called), ``poses`` (N, 3) float64 x, y, heading
   (metres, radians, in the car's own town's coordinates), ``town`` (N,) int64 (the car's
   town, an index into the World's pool of option ``towns``), ``steps`` (N,) int64,
@@ -22,9 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-# the generators numpy ships; a state naming another is refused rather than looked up
-_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "Philox", "SFC64", "MT19937")
-
+from qavoid import generator_state
 
 def plain(value):
     """A value as stored: a 0-d array (as read back from .npz) unwrapped to a number/str."""
@@ -35,54 +35,6 @@ def plain(value):
     if isinstance(value, np.generic):
         return value.item()
     return value
-
-
-def generator_state(rng):
-    """The flat ``rng.*`` entries of a ``numpy.random.Generator``'s state."""
-    flat = {}
-
-    def walk(prefix, value):
-        if isinstance(value, dict):
-            for key, item in value.items():
-                walk(f"{prefix}.{key}", item)
-        elif isinstance(value, np.ndarray):
-            flat[prefix] = value.copy()
-        elif isinstance(value, str):
-            flat[prefix] = value
-        else:                                     # an int, possibly 128-bit
-            flat[prefix] = str(int(value))
-
-    walk("rng", rng.bit_generator.state)
-    return flat
-
-
-def generator_from_state(state):
-    """The ``numpy.random.Generator`` that :func:`generator_state` described (exactly)."""
-    name = plain(state.get("rng.bit_generator"))
-    if name not in _BIT_GENERATORS:
-        raise ValueError(f"state['rng.bit_generator'] must be one of {_BIT_GENERATORS}, "
-                         f"got {name!r}")
-    bit_generator = getattr(np.random, name)()
-
-    def fill(prefix, template):
-        # the fresh generator's own state gives the structure and the type of every leaf
-        if isinstance(template, dict):
-            return {key: fill(f"{prefix}.{key}", item) for key, item in template.items()}
-        if prefix not in state:
-            raise ValueError(f"state has no entry {prefix!r} for its {name} generator")
-        value = state[prefix]
-        if isinstance(template, np.ndarray):
-            return np.asarray(value, dtype=template.dtype)
-        if isinstance(template, str):
-            return str(plain(value))
-        try:
-            return int(str(plain(value)))
-        except ValueError:
-            raise ValueError(f"state[{prefix!r}] must be an integer (as a decimal string), "
-                             f"got {value!r}") from None
-
-    bit_generator.state = fill("rng", bit_generator.state)
-    return np.random.Generator(bit_generator)
 
 
 def describe(state):
@@ -195,7 +147,7 @@ class EngineState:
         :meth:`qavoid.traffic.Movers.state_dict`). The arrays are copies.
         """
         state = self._config_state()
-        state.update(generator_state(self._rng))
+        state.update(generator_state.flatten(self._rng))
         started = self._poses is not None
         state.update({
             "started": started,
@@ -225,10 +177,12 @@ class EngineState:
         state = {k: state[k] for k in state.keys()}
         check_config(self._config_state(), state, type(self).__name__)
         own = self.state_dict()
-        unknown = sorted(set(state) - set(own))
+        # the generator's entries are those of the class the state names, which may be another than this World's
+        known = {k for k in own if not k.startswith("rng.")} | set(generator_state.entry_keys(state))
+        unknown = sorted(set(state) - known)
         if unknown:
             raise ValueError(f"state has entries this {type(self).__name__} does not know: {unknown}")
-        rng = generator_from_state(state)
+        rng = generator_state.restore(state)
         cars = cars_from_state(state, self._n, self.n_sensors, self.n_towns,
                                           self.max_range, self.max_steps)
         if cars.started:

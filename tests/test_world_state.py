@@ -95,3 +95,18 @@ def test_load_refuses_badly_shaped_cars_and_unknown_generators():
         World().load_state_dict(dict(state, **{"rng.bit_generator": "os.system"}))
     with pytest.raises(TypeError, match="state must be a dict"):
         World().load_state_dict([1, 2])
+
+
+def test_load_refuses_numpys_nested_generator_dict_under_rng_saying_what_is_expected():
+    world = World(seed=0)
+    world.reset()
+    state = {k: v for k, v in world.state_dict().items() if not k.startswith("rng.")}
+    state["rng"] = np.random.default_rng(1).bit_generator.state
+    before = world.state_dict()
+    with pytest.raises(ValueError, match=r"state\['rng'\] is refused: a state holds its generator as flat entries, "
+                                         r"'rng.bit_generator' \(the class name\)"):
+        world.load_state_dict(state)
+    after = world.state_dict()
+    assert sorted(before) == sorted(after)
+    for key in before:
+        np.testing.assert_array_equal(np.asarray(before[key]), np.asarray(after[key]), err_msg=key)
