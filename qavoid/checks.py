@@ -11,8 +11,11 @@ about a microsecond.
 """
 import math
 import operator
+from collections.abc import Mapping
 
 import numpy as np
+
+from qavoid import generator_state
 
 
 def integer(name, value, low=None, high=None):
@@ -167,20 +170,28 @@ def int_sequence(name, value, low=1, allow_empty=True):
     return out
 
 
-def state_keys(what, state, keys, optional=(), exact=False):
-    """``state`` after checking it is a dict holding ``keys`` (for ``load_state_dict``).
+def state_keys(what, state, keys, optional=(), exact=False, generators=()):
+    """``state`` as a dict, after checking it holds ``keys`` (for ``load_state_dict``).
 
-    With ``exact=True`` it may hold nothing but ``keys`` and ``optional``: an unknown key is
-    refused, naming it (a typo or another object's state is never ignored). Every
-    ``load_state_dict`` of the library follows that policy.
+    ``state`` is a dict or another mapping, such as ``np.load(path, allow_pickle=False)`` of a
+    state saved with ``np.savez(path, **state)`` (read once into the dict returned).
+    ``generators``: the prefixes (``"rng"``) under which the state holds a generator as flat
+    entries (:mod:`qavoid.generator_state`); the entries of the class each names are known keys
+    (:func:`qavoid.generator_state.restore`, which the caller runs, checks that they are all
+    there and what they hold). With ``exact=True`` it may hold nothing but these keys and
+    ``optional``: an unknown key is refused, naming it (a typo or another object's state is
+    never ignored). Every ``load_state_dict`` of the library follows that policy.
     """
-    if not isinstance(state, dict):
+    if not isinstance(state, Mapping):
         raise TypeError(f"{what} must be a dict (from state_dict()), got {type(state).__name__}")
+    if not isinstance(state, dict):
+        state = {k: state[k] for k in state}
+    entries = [k for prefix in generators for k in generator_state.entry_keys(state, prefix)]
     missing = [k for k in keys if k not in state]
     if missing:
         raise ValueError(f"{what} is missing {missing}; it holds {sorted(map(str, state))}")
     if exact:
-        known = set(keys) | set(optional)
+        known = set(keys) | set(optional) | set(entries)
         unknown = sorted(str(k) for k in state if k not in known)
         if unknown:
             raise ValueError(f"{what} holds unknown key(s) {unknown}; it holds exactly {sorted(known)}")
@@ -246,26 +257,6 @@ def stored_numbers(name, value, dtype, shape=None, low=None):
     if low is not None and x.size and x.min() < low:
         raise ValueError(f"{name} must be >= {low}, got {x.min().item()!r} at flat index {int(np.argmin(x))}")
     return x
-
-
-def generator_state(name, value, bit_generator):
-    """A ``bit_generator.state`` dict that ``bit_generator`` can take, checked on a fresh copy of it.
-
-    ``bit_generator`` is left untouched: the state is tried on a new bit generator of the same
-    class, so a load can check it before assigning anything. numpy's own errors ("state must
-    be for a PCG64 PRNG", a missing key) become a ``ValueError`` naming ``name``.
-    """
-    kind = type(bit_generator).__name__
-    want = (f"{name} must be the state of a {kind} generator, a dict such as "
-            f"Generator.bit_generator.state")
-    if not isinstance(value, dict):
-        raise ValueError(f"{want}, got {type(value).__name__} {value!r:.80}")
-    try:
-        probe = type(bit_generator)()
-        probe.state = value
-    except (TypeError, ValueError, KeyError, OverflowError) as exc:
-        raise ValueError(f"{want}; numpy refused it: {type(exc).__name__}: {exc}") from None
-    return value
 
 
 # ---- message helpers -------------------------------------------------------------------

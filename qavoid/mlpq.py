@@ -19,10 +19,11 @@ the World's -500 / +5 need :data:`WORLD_REWARD_SCALE` = 0.01 (to -5 / +0.05), wh
 :meth:`MLPQ.for_world` sets.
 """
 import dataclasses
+from collections.abc import Mapping
 
 import numpy as np
 
-from qavoid import checks
+from qavoid import checks, generator_state
 from qavoid.blas_threads import one_blas_thread
 from qavoid.io import load_npz, save_npz, split_state
 from qavoid.learning_step import LearningStep
@@ -51,7 +52,7 @@ class MLPQ:
     """
 
     kind = "mlpq"
-    format_version = 2  # 2: config and state_dict() in separate entries
+    format_version = 3  # 2: config and state_dict() in separate entries; 3: the generators as flat rng.* entries
 
     def __init__(self, obs_dim, n_actions, hidden=None, batch_size=None, buffer_size=None, *, config=None,
                  **fields):
@@ -240,8 +241,11 @@ class MLPQ:
         ``"online.<i>"`` / ``"target.<i>"``: the networks' W and b arrays (no target entries
         with ``target_update="none"``); ``"optim.<key>"``: the optimiser's
         :meth:`~qavoid.optim.Optimizer.state_dict`; ``"replay.<key>"`` the replay buffer's
-        (with ``include_replay``); ``"steps"``, ``"updates"``: ints; ``"rng"``: the exploration
-        generator's state.
+        (with ``include_replay``, its sampler's generator as ``"replay.rng.*"``); ``"steps"``,
+        ``"updates"``: ints; ``"rng.*"``: the exploration generator's state as flat entries
+        (strings; see :mod:`qavoid.generator_state`). Every value is an array, a number or a
+        string: ``np.savez(path, **state)`` saves it, ``np.load(path, allow_pickle=False)``
+        reads it back.
         """
         state = {f"online.{i}": p.copy() for i, p in enumerate(self.online.params)}
         if self.target is not self.online:
@@ -249,25 +253,30 @@ class MLPQ:
         state.update({f"optim.{k}": v for k, v in self.optimiser.state_dict().items()})
         if include_replay:
             state.update({f"replay.{k}": v for k, v in self.replay.state_dict().items()})
-        state.update(steps=self.steps, updates=self.updates, rng=self.rng.bit_generator.state)
+        state.update(steps=self.steps, updates=self.updates, **generator_state.flatten(self.rng))
         return state
 
     def check_state(self, state):
         """The checked values of a :meth:`state_dict` for this agent; raises before anything changes.
 
         Every key is known (``online.<i>``, ``target.<i>`` unless ``target_update="none"``,
-        ``optim.*``, optionally all of ``replay.*``, ``steps``, ``updates``, ``rng``; anything
-        else is refused, naming it); weights have this agent's shapes and are finite in the
-        network's dtype (a NaN network acts as action 0 everywhere and would still score well
-        on the paper's F1; 1e300 is ``inf`` in float32); the optimiser's and the buffer's parts
-        pass their own ``check_state`` (replayed actions in ``0..n_actions-1``).
+        ``optim.*``, optionally all of ``replay.*``, ``steps``, ``updates``, the generator's
+        ``rng.*``; anything else is refused, naming it); weights have this agent's shapes and
+        are finite in the network's dtype (a NaN network acts as action 0 everywhere and would
+        still score well on the paper's F1; 1e300 is ``inf`` in float32); the optimiser's and
+        the buffer's parts pass their own ``check_state`` (replayed actions in
+        ``0..n_actions-1``); the generator is one of numpy's
+        (:func:`qavoid.generator_state.restore`). ``state`` may be what ``np.load`` read back
+        of it (0-d arrays).
         """
         nets = [("online", self.online)] + ([("target", self.target)] if self.target is not self.online else [])
         weight_keys = [f"{prefix}.{i}" for prefix, net in nets for i in range(len(net.params))]
         optim_keys = [f"optim.{k}" for k in self.optimiser.state_keys()]
         replay_keys = [f"replay.{k}" for k in REPLAY_STATE_KEYS]
-        checks.state_keys("MLPQ state", state, ["steps", "updates", "rng"] + weight_keys + optim_keys,
-                          optional=replay_keys, exact=True)
+        if isinstance(state, Mapping) and ("replay.rng" in state or "replay.rng.bit_generator" in state):
+            replay_keys += generator_state.entry_keys(state, "replay.rng")
+        state = checks.state_keys("MLPQ state", state, ["steps", "updates"] + weight_keys + optim_keys,
+                                  optional=replay_keys, exact=True, generators=("rng",))
         values = {"weights": {}}
         for prefix, net in nets:
             for i, p in enumerate(net.params):
@@ -279,8 +288,10 @@ class MLPQ:
             values[key] = checks.integer(f"state[{key!r}]", value[()] if isinstance(value, np.ndarray) else value, 0)
         values["optim"] = self.optimiser.check_state(_sub(state, "optim."))
         replay = _sub(state, "replay.")
+        if replay:
+            generator_state.restore(state, "replay.rng")  # its errors name the key as this state has it
         values["replay"] = self.replay.check_state(replay, n_actions=self.n_actions) if replay else None
-        values["rng"] = checks.generator_state("state['rng']", state["rng"], self.rng.bit_generator)
+        values["rng"] = generator_state.restore(state)
         return values
 
     def load_state_dict(self, state):
@@ -298,7 +309,7 @@ class MLPQ:
         for prefix, net in nets:
             net.load_params([values["weights"][f"{prefix}.{i}"] for i in range(len(net.params))])
         self.steps, self.updates = values["steps"], values["updates"]
-        self.rng.bit_generator.state = values["rng"]
+        self.rng = values["rng"]
 
     def config_dict(self):
         """What it takes to build this agent again (JSON-able): sizes and the config."""

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from qavoid import checks
+from qavoid import checks, generator_state
 from qavoid.actions import Action
 from qavoid.discretiser import DEFAULT_EDGES_M, MAX_STATES, Discretiser
 from qavoid.io import load_npz, save_npz, split_state
@@ -89,7 +89,7 @@ class QTable:
     """
 
     kind = "qtable"
-    format_version = 2  # 2: config and state_dict() in separate entries
+    format_version = 3  # 2: config and state_dict() in separate entries; 3: the generator as flat rng.* entries
 
     def __init__(self, n_states, n_actions=4, discretiser=None, *, config=None, **fields):
         # every hyperparameter is a QTableConfig field: by keyword, or a whole config=
@@ -233,21 +233,24 @@ class QTable:
     def state_dict(self):
         """Everything that changes while learning, as a plain dict (copies).
 
-        ``{"q": (n_states, n_actions) float64, "visits": (n_states,) int64, "steps": int,
-        "rng": the exploration generator's bit-generator state (a dict of numbers and strings)}``.
+        ``{"q": (n_states, n_actions) float64, "visits": (n_states,) int64, "steps": int}`` and
+        the exploration generator's state as flat ``"rng.*"`` entries (``"rng.bit_generator"``,
+        ``"rng.state.state"``, ...: strings; see :mod:`qavoid.generator_state`), so that
+        ``np.savez(path, **state)`` saves it and ``np.load(path, allow_pickle=False)`` reads it back.
         """
         return {"q": self.q.copy(), "visits": self.visits.copy(), "steps": self.steps,
-                "rng": self.rng.bit_generator.state}
+                **generator_state.flatten(self.rng)}
 
     def check_state(self, state):
         """The checked values of a :meth:`state_dict` for this agent; raises before anything changes.
 
         Refuses unknown keys, a ``q`` that is not finite float64 of this table's shape, ``visits``
         that are not integers >= 0 of shape ``(n_states,)``, a ``steps`` that is not their sum
-        (each update counts one visit and one step) and a generator state the agent's
-        generator cannot take, naming the key.
+        (each update counts one visit and one step) and a generator state that is not one of
+        numpy's (:func:`qavoid.generator_state.restore`), naming the key. ``state`` may be what
+        ``np.load`` read back of it (0-d arrays).
         """
-        checks.state_keys("QTable state", state, ("q", "visits", "steps", "rng"), exact=True)
+        state = checks.state_keys("QTable state", state, ("q", "visits", "steps"), exact=True, generators=("rng",))
         q = checks.stored_numbers("state['q']", state["q"], self.q.dtype, self.q.shape)
         steps = state["steps"]
         steps = checks.integer("state['steps']", steps[()] if isinstance(steps, np.ndarray) else steps, 0, MAX_STATES)
@@ -257,7 +260,7 @@ class QTable:
         if steps != total:
             raise ValueError(f"state['steps'] must equal the sum of state['visits'] (every update visits one "
                              f"state), got steps={steps} and visits summing to {total}")
-        rng = checks.generator_state("state['rng']", state["rng"], self.rng.bit_generator)
+        rng = generator_state.restore(state)
         return {"q": q, "visits": visits, "steps": steps, "rng": rng}
 
     def load_state_dict(self, state):
@@ -268,7 +271,7 @@ class QTable:
         """
         values = self.check_state(state)
         self.q[...], self.visits[...], self.steps = values["q"], values["visits"], values["steps"]
-        self.rng.bit_generator.state = values["rng"]
+        self.rng = values["rng"]
 
     def config_dict(self):
         """What it takes to build this agent again (JSON-able): table size, config, discretiser."""

@@ -20,11 +20,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from qavoid import checks
+from qavoid import checks, generator_state
 
 _FIELDS = ("obs", "action", "reward", "next_obs", "terminated")
-#: The keys of ReplayBuffer.state_dict(): the five arrays, the ring's position and the sampler's state.
-STATE_KEYS = _FIELDS + ("ptr", "size", "rng")
+#: The keys of ReplayBuffer.state_dict() beside the sampler's ``rng.*`` entries: the five arrays and
+#: the ring's position.
+STATE_KEYS = _FIELDS + ("ptr", "size")
 
 
 class Batch(NamedTuple):
@@ -167,11 +168,13 @@ class ReplayBuffer:
         """The stored transitions in slot order and the ring's position, as a plain dict (copies).
 
         ``{"obs": (size, obs_dim) float32, "action", "reward", "next_obs", "terminated": (size, ...),
-        "ptr": int, "size": int, "rng": the sampling generator's state}``. Only the ``size``
-        filled slots are included: an empty 50,000-slot buffer costs nothing to save.
+        "ptr": int, "size": int}`` and the sampling generator's state as flat ``"rng.*"``
+        entries (strings; see :mod:`qavoid.generator_state`): ``np.savez(path, **state)`` saves
+        it, ``np.load(path, allow_pickle=False)`` reads it back. Only the ``size`` filled slots
+        are included: an empty 50,000-slot buffer costs nothing to save.
         """
         state = {name: getattr(self, name)[:self.size].copy() for name in _FIELDS}
-        state.update(ptr=self.ptr, size=self.size, rng=self.rng.bit_generator.state)
+        state.update(ptr=self.ptr, size=self.size, **generator_state.flatten(self.rng))
         return state
 
     def check_state(self, state, n_actions=None):
@@ -180,16 +183,16 @@ class ReplayBuffer:
         Refuses unknown keys, arrays of the wrong shape or kind, numbers that do not fit the
         float32 storage, actions that are not integers in ``0..n_actions-1`` (``n_actions``, or
         the buffer's own, or any integer >= 0), ``terminated`` other than 0 / 1, a ring position
-        that does not follow from the size, and a generator state the sampler cannot take.
+        that does not follow from the size, and a generator state that is not one of numpy's
+        (:func:`qavoid.generator_state.restore`). ``state`` may be what ``np.load`` read back of it.
         """
-        checks.state_keys("ReplayBuffer state", state, STATE_KEYS, exact=True)
+        state = checks.state_keys("ReplayBuffer state", state, STATE_KEYS, exact=True, generators=("rng",))
         size = checks.integer("state['size']", _scalar(state["size"]), 0, self.capacity)
         ptr = checks.integer("state['ptr']", _scalar(state["ptr"]), 0, self.capacity - 1)
         if size < self.capacity and ptr != size % self.capacity:
             raise ValueError(f"state['ptr'] must be size={size} while the buffer is not full, got {ptr}")
         n_actions = self.n_actions if n_actions is None else n_actions
-        values = {"ptr": ptr, "size": size,
-                  "rng": checks.generator_state("state['rng']", state["rng"], self.rng.bit_generator)}
+        values = {"ptr": ptr, "size": size, "rng": generator_state.restore(state)}
         for name in ("obs", "next_obs", "reward"):
             values[name] = checks.stored_numbers(f"state[{name!r}]", state[name], np.float32,
                                                  (size,) + getattr(self, name).shape[1:])
@@ -211,7 +214,7 @@ class ReplayBuffer:
         size = values["size"]
         for name in _FIELDS:
             getattr(self, name)[:size] = values[name]
-        self.rng.bit_generator.state = values["rng"]
+        self.rng = values["rng"]
         self.ptr, self.size = values["ptr"], size
 
     def _action(self, action):

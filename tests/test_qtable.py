@@ -5,6 +5,7 @@ import types
 import numpy as np
 import pytest
 
+from qavoid import generator_state
 from qavoid.qtable import Discretiser, QTable
 
 # ---- a 5-state deterministic chain, solved independently by value iteration ------------
@@ -203,7 +204,7 @@ def test_save_load_round_trip_keeps_table_discretiser_and_rng(tmp_path):
 def test_load_rejects_a_table_of_the_wrong_shape(tmp_path):
     from qavoid.io import save_npz
     agent = QTable(6, 4)
-    config = {"agent": agent.config_dict(), "state": {"steps": 0, "rng": agent.rng.bit_generator.state}}
+    config = {"agent": agent.config_dict(), "state": {"steps": 0, **generator_state.flatten(agent.rng)}}
     path = tmp_path / "bad.npz"
     save_npz(path, "qtable", QTable.format_version, {"q": np.zeros((5, 4)), "visits": np.zeros(6, int)}, config)
     with pytest.raises(ValueError, match=r"state\['q'\] must be numbers of shape \(6, 4\), got dtype float64 "

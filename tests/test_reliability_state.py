@@ -221,7 +221,17 @@ def add(key, value):
     return apply
 
 
-BAD_RNG = {"bit_generator": "PCG64", "state": {"state": "x", "inc": 1}, "has_uint32": 0, "uinteger": 0}
+NESTED_RNG = {"bit_generator": "PCG64", "state": {"state": 1, "inc": 1}, "has_uint32": 0, "uinteger": 0}
+
+
+def nested_rng(prefix="rng"):
+    """A corruption: numpy's nested dict under ``prefix`` in place of the flat ``prefix.*`` entries."""
+    def apply(state):
+        state = {k: v for k, v in state.items() if not k.startswith(prefix + ".")}
+        state[prefix] = NESTED_RNG
+        return state
+    apply.__name__ = f"{prefix}=nested"
+    return apply
 
 REFUSED = {
     "mlpq": (used_mlpq, [
@@ -240,9 +250,12 @@ REFUSED = {
         edit("replay.ptr", 3), edit("replay.size", 51),
         drop("replay.ptr"),                                                  # replay keys: all or none
         edit("steps", -1), edit("steps", "12"), edit("updates", 1.5),
-        edit("rng", BAD_RNG), edit("rng", None), edit("rng", {"bit_generator": "MT19937"}),
+        edit("rng.state.state", "x"), edit("rng.state.inc", None), edit("rng.bit_generator", "MT19937"),
+        edit("rng.bit_generator", "os.system"), edit("rng.has_uint32", 2), edit("rng.uinteger", 2**40),
+        edit("replay.rng.state.state", "-1"), edit("replay.rng.state.inc", 1.5),
+        nested_rng(), nested_rng("replay.rng"), add("rng.extra", "1"),
         add("online.9", np.zeros(3)), add("epsilon", 0.5), add("replay.extra", 1),
-        drop("online.0"), drop("rng"),
+        drop("online.0"), drop("rng.state.inc"), drop("rng.bit_generator"), drop("replay.rng.uinteger"),
     ]),
     "replay": (used_buffer, [
         edit("action", lambda a: np.where(np.arange(len(a)) == 0, -1, a)),
@@ -253,7 +266,8 @@ REFUSED = {
         edit("next_obs", lambda o: np.full(o.shape, np.nan, o.dtype)),
         edit("reward", lambda r: np.full(r.shape, -1e39)),
         edit("obs", lambda o: o[:-1]), edit("size", 21), edit("ptr", 20), edit("size", True),
-        edit("rng", BAD_RNG), edit("rng", "PCG64"),
+        edit("rng.state.state", "x"), edit("rng.bit_generator", "PCG65"), edit("rng.state.inc", str(2**128)),
+        nested_rng(), drop("rng.has_uint32"),
         add("extra", 1), drop("terminated"),
     ]),
     "qtable": (used_qtable, [
@@ -262,7 +276,8 @@ REFUSED = {
         edit("visits", lambda v: np.where(np.arange(len(v)) == 1, -3, v)),
         edit("visits", lambda v: v.astype(np.float64)),
         edit("steps", lambda s: s + 1), edit("steps", -1), edit("steps", "40"),
-        edit("rng", BAD_RNG), edit("rng", 7),
+        edit("rng.state.state", "12.5"), edit("rng.bit_generator", 7), edit("rng.has_uint32", True),
+        nested_rng(), drop("rng.uinteger"),
         add("epsilon", 0.1), drop("visits"),
     ]),
     "adam": (used_adam, [
@@ -325,8 +340,22 @@ def test_unknown_keys_are_refused_the_same_way_everywhere_naming_them():
 
 def test_a_bad_generator_state_names_the_key_not_numpys_internals():
     agent = used_mlpq()
-    with pytest.raises(ValueError, match=r"state\['rng'\] must be the state of a PCG64 generator"):
-        agent.load_state_dict({**agent.state_dict(), "rng": BAD_RNG})
+    with pytest.raises(ValueError, match=r"state\['rng.state.state'\] must be an integer in 0..2\*\*128 - 1 "
+                                         r"\(as a decimal string\), got str 'x'"):
+        agent.load_state_dict({**agent.state_dict(), "rng.state.state": "x"})
     buf = used_buffer()
-    with pytest.raises(ValueError, match=r"state\['rng'\] must be the state of a PCG64 generator"):
-        buf.load_state_dict({**buf.state_dict(), "rng": {"bit_generator": "MT19937", "state": {}}})
+    with pytest.raises(ValueError, match=r"state\['rng.bit_generator'\] must be one of \('PCG64', 'PCG64DXSM', "
+                                         r"'Philox', 'SFC64', 'MT19937'\), got 'os.system'"):
+        buf.load_state_dict({**buf.state_dict(), "rng.bit_generator": "os.system"})
+
+
+@pytest.mark.parametrize("kind", sorted(set(REFUSED) - {"adam"}))
+def test_numpys_nested_generator_state_under_rng_is_refused_saying_what_is_expected(kind):
+    obj = REFUSED[kind][0]()
+    before = obj.state_dict()
+    state = {k: v for k, v in before.items() if not k.startswith("rng.")}
+    state["rng"] = obj.rng.bit_generator.state
+    with pytest.raises(ValueError, match=r"state\['rng'\] is refused: a state holds its generator as flat "
+                                         r"entries, 'rng.bit_generator' \(the class name\) and one 'rng.PATH'"):
+        obj.load_state_dict(state)
+    assert_same_state(before, obj.state_dict())
