@@ -14,6 +14,9 @@ from qavoid.actions import COLLISION_NAMES
 from qavoid.history import CurvePoint, Episode, LoopState
 from qavoid.io import load_npz, save_npz, split_state
 
+#: the checkpoint file's format version (3: the agent's generators as flat rng.* entries, as the World's)
+FORMAT_VERSION = 3
+
 
 def write_checkpoint(path, loop, agent, env, log_every):
     agent_arrays, agent_meta = split_state(agent.state_dict())
@@ -27,12 +30,12 @@ def write_checkpoint(path, loop, agent, env, log_every):
     config = {"iteration": loop.it, "log_every": log_every,
               "agent": {"kind": agent.kind, **agent.config_dict()}, "agent_state": agent_meta,
               "world": _world_config(env), "world_state": world_meta}
-    save_npz(path, "checkpoint", 2, arrays, config)
+    save_npz(path, "checkpoint", FORMAT_VERSION, arrays, config)
 
 
 def restore_checkpoint(path, agent, env, iterations, log_every):
     """The loop's state of a checkpoint, with ``agent`` and ``env`` restored from it (checked first)."""
-    arrays, config = load_npz(path, "checkpoint", 2)
+    arrays, config = load_npz(path, "checkpoint", FORMAT_VERSION)
     where = f"checkpoint {os.fspath(path)!r}"
     _same(where, "World", config["world"], _world_config(env))
     _same(where, "agent", config["agent"], {"kind": agent.kind, **agent.config_dict()})

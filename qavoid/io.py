@@ -45,9 +45,10 @@ MAX_LOAD_BYTES = 1 << 30
 def split_state(state):
     """Split a flat ``state_dict`` into ``(arrays, meta)``: numpy arrays, and everything else.
 
-    ``arrays`` go into the archive as arrays, ``meta`` (numbers, strings, dicts of them such as
-    a generator's state, whose 128-bit integers fit no array) into its JSON config. Merging
-    the two back, ``{**meta, **arrays}``, gives the state again.
+    ``arrays`` go into the archive as arrays, ``meta`` (numbers and strings, such as a
+    generator's flat ``rng.*`` entries, whose 128-bit integers are decimal strings: see
+    :mod:`qavoid.generator_state`) into its JSON config. Merging the two back,
+    ``{**meta, **arrays}``, gives the state again.
     """
     arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
     meta = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in state.items() if k not in arrays}

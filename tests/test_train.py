@@ -2,6 +2,7 @@
 import numpy as np
 import pytest
 
+from qavoid import generator_state
 from qavoid.mlpq import MLPQ
 from qavoid.qtable import QTable
 from qavoid.training import History, train
@@ -25,12 +26,12 @@ class BatchCorridor:
         self.steps = np.zeros(n_cars, dtype=np.int64)
         self.layout_name, self.options = "corridor", {"max_steps": max_steps}
 
-    def state_dict(self):
-        return {"x": self.x.copy(), "steps": self.steps.copy(), "rng": self.rng.bit_generator.state}
+    def state_dict(self):  # the generator as flat rng.* entries, as every state_dict of the library
+        return {"x": self.x.copy(), "steps": self.steps.copy(), **generator_state.flatten(self.rng)}
 
     def load_state_dict(self, state):
         self.x, self.steps = state["x"].copy(), state["steps"].copy()
-        self.rng.bit_generator.state = state["rng"]
+        self.rng = generator_state.restore(state)
 
     def _obs(self, x):
         return (np.stack([x, 10.0 - x], axis=1) / 10.0).astype(np.float32)
