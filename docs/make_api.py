@@ -78,6 +78,7 @@ SECTIONS = [
     ("qavoid.display", "Finding a screen for a window"),
     ("qavoid.play", "Driving it yourself and watching an agent: the windows"),
     ("qavoid.io", "Saved models (.npz)"),
+    ("qavoid.generator_state", "A random generator's state as flat rng.* entries"),
     ("qavoid.atomic", "Writing files safely: atomic files and folders, a lock"),
     ("qavoid.models", "Loading a saved model"),
     ("qavoid.checks", "Argument checks"),

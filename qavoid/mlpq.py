@@ -299,7 +299,8 @@ class MLPQ:
 
         All or nothing: the whole state is checked (:meth:`check_state`) before anything is
         assigned, so a refused state leaves the agent, its networks, optimiser and buffer as
-        they were.
+        they were. ``rng`` (and ``replay.rng``, with ``"replay.*"`` keys) becomes the state's
+        generator (a new one, of the bit generator class the state names).
         """
         values = self.check_state(state)
         self.optimiser.assign_state(values["optim"])

@@ -267,7 +267,8 @@ class QTable:
         """Restore what :meth:`state_dict` returned into this agent (shapes must match).
 
         All or nothing: the whole state is checked (:meth:`check_state`) before anything is
-        assigned, so a refused state leaves the agent as it was.
+        assigned, so a refused state leaves the agent as it was. ``rng`` becomes the state's
+        generator (a new one, of the bit generator class the state names).
         """
         values = self.check_state(state)
         self.q[...], self.visits[...], self.steps = values["q"], values["visits"], values["steps"]

@@ -205,7 +205,8 @@ class ReplayBuffer:
         """Restore what :meth:`state_dict` returned (this buffer's capacity and obs_dim).
 
         All or nothing: the whole state is checked (:meth:`check_state`) before anything is
-        assigned, so a refused state leaves the buffer as it was.
+        assigned, so a refused state leaves the buffer as it was. ``rng`` becomes the state's
+        generator (a new one, of the bit generator class the state names).
         """
         self.assign_state(self.check_state(state))
 
