@@ -80,7 +80,7 @@ class Optimizer:
         1e40), and ``>= 0`` where the rule keeps a mean of squares (Adam's ``v``, RMSprop's
         ``s``: a negative one would make ``sqrt`` NaN); ``t`` an integer >= 0.
         """
-        checks.state_keys(f"{type(self).__name__} state", state, self.state_keys(), exact=True)
+        state = checks.state_keys(f"{type(self).__name__} state", state, self.state_keys(), exact=True)
         values = {}
         for name, arrays in self.state.items():
             for i, a in enumerate(arrays):
