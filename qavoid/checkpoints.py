@@ -53,8 +53,13 @@ def restore_checkpoint(path, agent, env, iterations, log_every):
     loop.loss[:it] = arrays["loss"]
     n = min(len(arrays["crashes"]), n_windows)
     loop.crashes[:n], loop.epsilon[:n] = arrays["crashes"][:n], arrays["epsilon"][:n]
+    before = agent.state_dict()
     agent.load_state_dict({**config["agent_state"], **_sub(arrays, "agent.")})
-    env.load_state_dict({**config["world_state"], **_sub(arrays, "world.")})
+    try:
+        env.load_state_dict({**config["world_state"], **_sub(arrays, "world.")})
+    except Exception:
+        agent.load_state_dict(before)      # all or nothing: a refused World leaves the agent as it was
+        raise
     loop.episodes = [Episode(float(r), int(n), int(e), bool(c)) for r, n, e, c in arrays["episodes"]]
     loop.curve = [CurvePoint(int(i), c, k, r, int(v)) for i, c, k, r, v in arrays["curve"].tolist()]
     return loop

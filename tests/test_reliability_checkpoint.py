@@ -113,3 +113,23 @@ def test_a_checkpoint_path_that_cannot_be_written_is_refused_before_training(tmp
     assert time.perf_counter() - t0 < 2.0 and agent.steps == 0  # before the first step
     assert "\n" not in str(info.value)
     assert not os.path.exists("missing_dir")
+
+
+def test_a_checkpoint_whose_world_part_is_refused_leaves_the_agent_as_it_was(tmp_path):
+    from qavoid.io import load_npz, save_npz
+
+    path = tmp_path / "ckpt.npz"
+    agent, world = make("mlpq", 1, 0)
+    train(agent, world, 200, seed=0, log_every=100, progress=False, checkpoint_path=path)
+    arrays, config = load_npz(path, "checkpoint")
+    arrays["world.distances"] = np.full_like(arrays["world.distances"], -5.0)   # no sensor reads that
+    save_npz(path, "checkpoint", 3, arrays, config)
+    other, other_world = make("mlpq", 1, 0)
+    train(other, other_world, 60, seed=5, log_every=20, progress=False)   # a state of its own
+    before = other.state_dict()
+    with pytest.raises(ValueError, match="distances"):
+        train(other, other_world, 400, log_every=100, progress=False, resume=path)
+    after = other.state_dict()
+    assert sorted(before) == sorted(after)
+    for key in before:
+        np.testing.assert_array_equal(np.asarray(before[key]), np.asarray(after[key]), err_msg=key)
