@@ -78,6 +78,8 @@ class Engine(worldstate.EngineState, EngineViews):
         v = np.array([self.speed, -self.speed, self.speed, self.speed])
         w = np.array([0.0, 0.0, self.turn_rate, -self.turn_rate])
         self._action_arcs = self._arcs(v, w)
+        # the step tables of each action as arrays of one: one car's step gathers nothing
+        self._one_arcs = [tuple(t[a:a + 1] for t in self._action_arcs) for a in range(len(Action))]
         self._n = int(n_cars)
         self._movers = None
         self._rng = np.random.default_rng(seed)
@@ -158,7 +160,7 @@ class Engine(worldstate.EngineState, EngineViews):
         one piece's arc constants and ``pieces`` (N,) ints how many pieces make the step.
         Returns the (N,) int8 crash codes (see :meth:`_crash_code`).
         """
-        if pieces.max() == 1:                     # one piece each: the whole step at once
+        if (pieces[0] if len(pieces) == 1 else pieces.max()) == 1:   # one piece each: the whole step at once
             x, y, h = arc(poses[:, 0], poses[:, 1], poses[:, 2], chord, half_turn, turn)
             poses[:, 0], poses[:, 1], poses[:, 2] = x, y, h
             return self._crash_code(poses[:, :2], h)
@@ -286,7 +288,8 @@ class Engine(worldstate.EngineState, EngineViews):
         p = self._poses
         code = self._drive(p, chord, half_turn, turn, pieces)
         h = p[:, 2]
-        origins = np.stack(front(p[:, 0], p[:, 1], h, self.car_length), axis=1)
+        origins = np.empty((len(p), 2))
+        origins[:, 0], origins[:, 1] = front(p[:, 0], p[:, 1], h, self.car_length)
         steps = self._steps + 1
         terminated = code != NO_CRASH
         truncated = ~terminated & (steps >= self.max_steps)
@@ -368,6 +371,8 @@ class Engine(worldstate.EngineState, EngineViews):
 def action_arcs_of(engine, actions, check=True):
     """The step tables of :meth:`Engine.advance` for (N,) actions (checked unless ``check`` is False)."""
     a = check_actions(actions, engine._n) if check else actions
+    if len(a) == 1:
+        return engine._one_arcs[a[0]]
     chord, half_turn, turn, pieces, reward = engine._action_arcs
     return chord[a], half_turn[a], turn[a], pieces[a], reward[a]
 

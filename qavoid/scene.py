@@ -293,7 +293,7 @@ class Scene:
             # 0 <= u <= 1 iff w x d and d x e - w x d share a sign (then d x e, their sum,
             # does too): one product instead of two divisions
             ok = np.minimum(num_u * rest, t) >= 0
-            best = np.minimum.reduce(np.where(ok, t, np.inf), axis=0, initial=self.max_range)
+            best = np.minimum.reduce(t, axis=0, where=ok, initial=self.max_range)
             if parallel:
                 self._add_collinear(best, seg, seg_ids, o, a)
         else:
@@ -304,8 +304,7 @@ class Scene:
             disc = b * b - g
             root = np.sqrt(np.maximum(disc, 0.0))
             ok = np.minimum(disc, b + root) >= 0     # real roots, the far one ahead
-            near = np.minimum.reduce(np.where(ok, b - root, np.inf), axis=0,
-                                     initial=self.max_range)
+            near = np.minimum.reduce(b - root, axis=0, where=ok, initial=self.max_range)
             np.minimum(best, near, out=best)
             np.maximum(best, 0.0, out=best)          # a ray starting inside a circle reads 0
         return best

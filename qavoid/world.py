@@ -124,8 +124,6 @@ class World(Engine):
 
     def __init__(self, layout="train", sensors=7, seed=None, render_mode=None, **options):
         super().__init__(layout, sensors, 1, seed, render_mode, options)
-        # the step tables of each action as arrays of one: World.step gathers nothing
-        self._one_arcs = [tuple(t[a:a + 1] for t in self._action_arcs) for a in range(len(Action))]
 
     def reset(self, seed=None, options=None):
         """Start a new episode. Returns ``(obs, info)``.
