@@ -35,26 +35,29 @@ def main():
 
     config = ReproduceConfig()
     scale = config.iterations / args.iterations
-    kinds = [("qtable", None)] + [("mlpq", b) for b in config.batch_sizes]
-    per_run = {}
-    print(f"one run each: {args.sensors} sensors, {args.iterations:,} iterations + {args.eval_steps:,} eval steps"
-          f"{'' if scale == 1 else f' (scaled x{scale:g} to {config.iterations:,} iterations)'}")
-    with tempfile.TemporaryDirectory() as tmp:
-        for agent, batch in kinds:
-            spec = RunSpec(agent=agent, sensors=args.sensors, seed=0, iterations=args.iterations,
-                           eval_steps=args.eval_steps,
-                           hidden=config.hidden if agent == "mlpq" else None, batch_size=batch,
-                           buffer_size=50_000 if agent == "mlpq" else None)
-            result = run_one(spec, tmp)
-            train_s, train_cpu = result["train_s"] * scale, result["train_cpu_s"] * scale
-            per_run[(agent, batch)] = train_cpu + result["eval_cpu_s"]
-            print(f"  {spec.label():<32} train {train_s:7.1f} s wall, {train_cpu:7.1f} s CPU "
-                  f"({train_cpu / config.iterations * 1e6:6.1f} us/iteration)  eval {result['eval_cpu_s']:5.1f} s CPU "
-                  f"({result['eval_cpu_s'] / args.eval_steps * 1e6:5.1f} us/step)  crashes {result['report']['crashes']}")
     runs = config.runs()
-    core_s = sum(per_run[(s.agent, s.batch_size)] for s in runs)
-    print(f"full grid: {len(runs)} runs, {core_s:7.0f} CPU seconds -> about {core_s / args.jobs / 60:5.1f} min "
-          f"on {args.jobs} otherwise idle core(s) (budget: 15 min)")
+    # one timed run per kind of run in the grid: agent, MLP batch size and reward (the buffer
+    # size and the seed change little of the cost); baselines are evaluated only
+    kinds = sorted({(s.agent, s.batch_size, s.reward) for s in runs}, key=str)
+    per_run = {}
+    print(f"one run of each kind: {args.sensors} sensors, {args.iterations:,} iterations + {args.eval_steps:,} eval "
+          f"steps{'' if scale == 1 else f' (training scaled x{scale:g} to {config.iterations:,} iterations)'}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for agent, batch, reward in kinds:
+            baseline = agent not in ("qtable", "mlpq")
+            spec = RunSpec(agent=agent, sensors=args.sensors, seed=0, iterations=0 if baseline else args.iterations,
+                           eval_steps=args.eval_steps, hidden=config.hidden if agent == "mlpq" else None,
+                           batch_size=batch, buffer_size=50_000 if agent == "mlpq" else None,
+                           world_options=(("reward", reward),) if reward != "paper" else ())
+            result = run_one(spec, tmp)
+            train_s, train_cpu = result.get("train_s", 0.0) * scale, result.get("train_cpu_s", 0.0) * scale
+            per_run[(agent, batch, reward)] = train_cpu + result["eval_cpu_s"]
+            per_it = f"({train_cpu / config.iterations * 1e6:6.1f} us/iteration)" if train_cpu else " " * 22
+            print(f"  {spec.label():<40} train {train_s:7.1f} s wall, {train_cpu:7.1f} s CPU {per_it}  "
+                  f"eval {result['eval_cpu_s']:5.1f} s CPU ({result['eval_cpu_s'] / args.eval_steps * 1e6:5.1f} us/step)")
+    core_s = sum(per_run[(s.agent, s.batch_size, s.reward)] for s in runs)
+    print(f"full grid: {len(runs)} runs, {core_s:7.0f} CPU seconds (greedy driving checks not counted) -> about "
+          f"{core_s / args.jobs / 60:5.1f} min on {args.jobs} otherwise idle core(s) (aim: 30 min)")
     print("  (CPU time, not wall clock: on a shared machine the wall clock also counts other programs)")
     if args.grid:
         with tempfile.TemporaryDirectory() as tmp:
