@@ -173,7 +173,12 @@ def _loop_calls(agent, world, batched):
     called with ``check=False``: the observations are the World's own and the actions the
     agent's, right by construction, so checking them again at every step is only cost.
     """
-    calls = (agent.act_batch, world.step if batched else world.step_batch, getattr(agent, "observe_batch", None))
+    from qavoid.world import BatchWorld
+
+    # BatchWorld.step is step_batch under its public name: call the engine's, which takes check
+    plain = batched and type(world).step is BatchWorld.step and "step" not in vars(world)
+    step = world.step if batched and not plain else world.step_batch
+    calls = (agent.act_batch, step, getattr(agent, "observe_batch", None))
     if not isinstance(world, Engine) or calls[2] is None or "check" not in _parameters(calls[0]) \
             or "check" not in _parameters(calls[2]):
         return calls

@@ -310,21 +310,24 @@ def test_a_seeded_run_on_the_world_gives_the_history_of_the_regression_fixture()
     assert history.episode_length.tolist() == lengths
 
 
-def test_train_equals_the_loop_written_out_with_the_checked_calls():
+@pytest.mark.parametrize("n_cars", [None, 3])
+def test_train_equals_the_loop_written_out_with_the_checked_calls(n_cars):
     """train calls the World and the agent without re-checking their own arrays: the same numbers."""
-    from qavoid.world import World
+    from qavoid.world import BatchWorld, World
     made = []
     for _ in range(2):
-        world = World(layout="train", sensors=5, seed=0, max_steps=120)
+        world = (World(layout="train", sensors=5, seed=0, max_steps=120) if n_cars is None else
+                 BatchWorld(layout="train", sensors=5, n_cars=n_cars, seed=0, max_steps=120))
         made.append((MLPQ.for_world(world, hidden=(16,), buffer_size=500, learning_starts=50,
                                     epsilon_decay_steps=400, seed=4), world))
     (agent, world), (by_hand, world2) = made
-    history = train(agent, world, 700, seed=2, log_every=100, progress=False)
+    history = train(agent, world, 702, seed=2, log_every=117, progress=False)
     obs, _ = world2.reset_batch(seed=2)
+    step = world2.step_batch if n_cars is None else world2.step    # what a user's loop calls
     losses = []
-    for _ in range(700):
+    for _ in range(702 // (n_cars or 1)):
         actions = by_hand.act_batch(obs, explore=True)
-        next_obs, rewards, terminated, truncated, info = world2.step_batch(actions)
+        next_obs, rewards, terminated, truncated, info = step(actions)
         losses.extend(by_hand.observe_batch(obs, actions, rewards, info["final_obs"], terminated))
         obs = next_obs
     np.testing.assert_array_equal(history.loss, np.array(losses))
