@@ -8,8 +8,9 @@ Measures, on this machine:
    (written below, the way one would write it first); and PyTorch, only if it is installed
    (it is never a dependency of qavoid). Targets: ours <= straightforward numpy, and at least
    3x faster than PyTorch.
-2. 100,000 training iterations of the 7-sensor MLPQ through ``train`` on a BatchWorld (World
-   steps, acting and bookkeeping included) against 100,000 bare learning steps.
+2. 100,000 training iterations of the 7-sensor MLPQ through ``train`` on a BatchWorld (a World
+   with ``--n-cars 1``; World steps, acting and bookkeeping included) against 100,000 bare
+   learning steps.
    Target: ratio <= 1.5.
 
 3. Side by side (``--before FOLDER``): the learning step of 1 for the ``qavoid`` in FOLDER (e.g. a
@@ -309,8 +310,9 @@ def training_ratio(iterations, n_cars):
     """(wall, CPU) seconds of train() for ``iterations``, and of as many bare learning steps."""
     from qavoid.mlpq import MLPQ
     from qavoid.training import train
-    from qavoid.world import BatchWorld
-    world = BatchWorld(layout="train", sensors=7, n_cars=n_cars, seed=0)
+    from qavoid.world import BatchWorld, World
+    world = (World(layout="train", sensors=7, seed=0) if n_cars == 1 else   # one car: a World
+             BatchWorld(layout="train", sensors=7, n_cars=n_cars, seed=0))
     # learning_starts=0: every iteration is a learning step, as in the bare loop below
     agent = MLPQ.for_world(world, learning_starts=0, seed=0)
     t_train = timed(lambda: train(agent, world, iterations, seed=0, progress=False, log_every=10_000))
