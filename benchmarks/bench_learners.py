@@ -308,15 +308,17 @@ def blas_limit_effect(batch, n_steps, rounds):
 # ---- 2. training with the World in the loop -------------------------------------------------
 def training_ratio(iterations, n_cars):
     """(wall, CPU) seconds of train() for ``iterations``, and of as many bare learning steps."""
-    from qavoid.mlpq import MLPQ
+    from qavoid.mlpq import MLPQ, MLPQConfig
     from qavoid.training import train
     from qavoid.world import BatchWorld, World
     world = (World(layout="train", sensors=7, seed=0) if n_cars == 1 else   # one car: a World
              BatchWorld(layout="train", sensors=7, n_cars=n_cars, seed=0))
-    # learning_starts=0: every iteration is a learning step, as in the bare loop below
-    agent = MLPQ.for_world(world, learning_starts=0, seed=0)
+    # MLPQConfig's defaults, the step of part 1 (not MLPQ.for_world's driver recipe, whose
+    # mirrored minibatches cost more); learning_starts=0: every iteration is a learning step,
+    # as in the bare loop below
+    agent = MLPQ.for_world(world, config=MLPQConfig(), learning_starts=0, seed=0)
     t_train = timed(lambda: train(agent, world, iterations, seed=0, progress=False, log_every=10_000))
-    bare = MLPQ.for_world(world, seed=0)
+    bare = MLPQ.for_world(world, config=MLPQConfig(), seed=0)
     bare.replay.add_batch(*random_buffer(np.random.default_rng(1)))
 
     def learn_steps():
