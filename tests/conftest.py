@@ -1,6 +1,8 @@
-"""Test-wide settings: headless rendering and plotting, no display needed."""
+"""Test-wide settings: headless rendering and plotting, no display needed; no thread outlives its test."""
 import os
 import tempfile
+import threading
+import time
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
@@ -38,3 +40,52 @@ def _pi_sim_state_file(tmp_path, monkeypatch):
     """Every test's simulated Pi keeps its between-runs pin state in its own file (inherited by
     the ``python -m qavoid.pi.sim`` subprocesses), so tests never see each other's pins."""
     monkeypatch.setenv("QAVOID_PI_STATE", str(tmp_path / "pi-sim-state.json"))
+
+
+# Threads that live as long as the process by design, started on first use by a library and
+# reused by every later user: not a test's to end. Dask's offload executor ("Dask-Offload_0",
+# distributed.utils._offload_executor, through which Dask (de)serialises large messages) is one
+# module-level ThreadPoolExecutor of one thread: a closing worker leaves it running on purpose,
+# and it ends at interpreter exit (Dask's own test helpers start it at import so that their
+# thread checks do not count it).
+PROCESS_WIDE_THREADS = ("Dask-Offload_",)
+THREADS_END_WITHIN_S = 2.0  # a thread a test told to stop (joined, closed) ends well within this
+
+
+def threads_left_behind(before, within_s=THREADS_END_WITHIN_S):
+    """The threads running now that were not in ``before``, after waiting up to ``within_s`` for them to end."""
+    deadline = time.monotonic() + within_s
+    while True:
+        left = [t for t in threading.enumerate()
+                if t not in before and t.is_alive() and not t.name.startswith(PROCESS_WIDE_THREADS)]
+        if not left or time.monotonic() >= deadline:
+            return left
+        time.sleep(0.02)
+
+
+_blamed = set()  # threads a failure has named already: named once, by the test that left them
+
+
+def fail_if_threads_left(before, what):
+    left = threads_left_behind(before | _blamed)
+    if left:
+        _blamed.update(left)
+        pytest.fail(f"{what} left {len(left)} thread(s) running: "
+                    + ", ".join(f"{t.name!r} ({'daemon' if t.daemon else 'not daemon'})" for t in left),
+                    pytrace=False)
+
+
+@pytest.fixture(autouse=True)
+def _no_thread_outlives_its_test():
+    """Every thread a test starts has ended when it is over (a module's fixtures' threads are the module's)."""
+    before = set(threading.enumerate())
+    yield
+    fail_if_threads_left(before, "the test")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _no_thread_outlives_its_module():
+    """Every thread a module's fixtures start has ended once they are torn down."""
+    before = set(threading.enumerate())
+    yield
+    fail_if_threads_left(before, "the module's fixtures")

@@ -61,19 +61,39 @@ def local_results(local_run):
     return json.loads((local_run / "results.json").read_text())
 
 
-@pytest.fixture(scope="module")
-def dying_cluster():
+def start_cluster():
     """Someone's scheduler with two single-threaded worker processes, dask's defaults otherwise.
 
     (qavoid sets its worker-saturation to 1.0 for the sweep: then a worker holds only the run
     it executes, so killing it touches that run alone.)
     """
+    # the scheduler serves HTTP even without a dashboard: on a free port, as two of these
+    # clusters may be up at once (8787 would be taken)
     local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                     dashboard_address=None)
-    client = distributed.Client(local)
-    yield local, client
+                                     dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    return local, distributed.Client(local)
+
+
+def close_cluster(local, client):
     client.close()
     local.close()
+
+
+@pytest.fixture(scope="module")
+def shared_cluster():
+    """A scheduler with workers for the tests that kill none: started once for the module."""
+    local, client = start_cluster()
+    yield local, client
+    close_cluster(local, client)
+
+
+@pytest.fixture
+def dying_cluster():
+    """A scheduler of the test's own, whose workers it kills: each killed worker's nanny starts
+    another worker process (with its pipe and watcher threads), so the cluster ends with the test."""
+    local, client = start_cluster()
+    yield local, client
+    close_cluster(local, client)
 
 
 def kill_worker_running(client, key, times, stop):
@@ -224,8 +244,8 @@ def test_a_baseline_run_on_a_worker_sends_back_no_model_and_the_local_numbers(tm
     assert numbers(result) == numbers(local) and os.listdir(tmp_path) == [f"{spec.key()}.json"]
 
 
-def test_ctrl_c_cancels_the_runs_and_the_sweep_resumes_from_the_cache(dying_cluster, local_results, tmp_path):
-    local, client = dying_cluster
+def test_ctrl_c_cancels_the_runs_and_the_sweep_resumes_from_the_cache(shared_cluster, local_results, tmp_path):
+    local, client = shared_cluster
 
     def interrupt_after_the_first_run(line):
         if f"1/{N_RUNS}" in line:
