@@ -65,12 +65,17 @@ def start_cluster():
     """Someone's scheduler with two single-threaded worker processes, dask's defaults otherwise.
 
     (qavoid sets its worker-saturation to 1.0 for the sweep: then a worker holds only the run
-    it executes, so killing it touches that run alone.)
+    it executes, so killing it touches that run alone.) The workers' profiler is off, as
+    chapter 05 advises for qavoid's workers: it samples their stacks every 10 ms, which made
+    the runs take 1.3-1.6x the CPU time, and it is a worker setting, not the scheduler's.
     """
+    import dask
+
     # the scheduler serves HTTP even without a dashboard: on a free port, as two of these
     # clusters may be up at once (8787 would be taken)
-    local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                     dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                         dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
     return local, distributed.Client(local)
 
 
@@ -176,7 +181,9 @@ def test_cli_reports_a_bad_scheduler_in_one_line(capsys, tmp_path):
 
 
 def test_an_unreachable_scheduler_is_an_oserror_naming_the_address(tmp_path, monkeypatch):
-    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2)
+    # the address is probed before any connection of Dask's: a refused port fails when the probe
+    # gives up (its real 8 s bound is waited once, by test_reliability_cluster's CLI test)
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 1.0)
     with socket.socket() as s:  # a port nobody listens on: bound, never listening
         s.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
@@ -344,7 +351,9 @@ def test_the_documented_scheduler_and_worker_commands_run_the_grid(local_results
     # listen on loopback only and serve no dashboards: nothing here is reachable from outside
     servers = [here(scheduler_cmd) + ["--no-dashboard"],
                here(worker_cmd) + ["--host", "127.0.0.1", "--no-dashboard"]]
-    env = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg")
+    # the workers' profiler off, as the chapter advises under these commands
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg",
+               DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False")
     logs = [open(tmp_path / f"server{i}.log", "w") for i in range(2)]
     procs = []
     try:
