@@ -28,7 +28,7 @@ class Server:
         self.sock = socket.socket()
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(("127.0.0.1", port))
-        self.sock.settimeout(0.2)
+        self.sock.settimeout(0.05)  # how often the accept loop looks at stop: how long exit waits
         self.address = f"tcp://127.0.0.1:{self.sock.getsockname()[1]}"
         self.answer, self.stop, self.conns = answer, threading.Event(), []
         self.thread = threading.Thread(target=self._serve, daemon=True)
@@ -84,24 +84,24 @@ def refused_quickly(tmp_path, scheduler, error=OSError):
     return message
 
 
-@pytest.mark.parametrize("answer,says", [(silent, "no Dask scheduler answered within 2 s"),
+@pytest.mark.parametrize("answer,says", [(silent, "no Dask scheduler answered within 1 s"),
                                          (http, "it is not a Dask scheduler"),
                                          (hangs_up, "it is not a Dask scheduler")])
 def test_a_port_that_accepts_but_is_not_dask_fails_in_seconds_naming_what_was_tried(tmp_path, answer, says,
                                                                                    monkeypatch):
-    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 2.0)  # the CLI test below waits the real bound
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 1.0)  # the CLI test below waits the real bound
     with Server(answer) as server:
         message = refused_quickly(tmp_path, server.address)
     assert says in message
 
 
 def test_a_dead_address_fails_within_seconds_naming_it(tmp_path, monkeypatch):
-    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 2.0)
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 1.0)
     with socket.socket() as s:  # bound and never listening: connections are refused
         s.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
         message = refused_quickly(tmp_path, address)
-    assert "no Dask scheduler there (ConnectionRefusedError for 2 s" in message
+    assert "no Dask scheduler there (ConnectionRefusedError for 1 s" in message
 
 
 def greets_like_dask(conn):
@@ -115,12 +115,12 @@ def test_a_scheduler_that_starts_listening_a_moment_after_the_check_is_found():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     late = Server(greets_like_dask, port=port)
-    timer = threading.Timer(1.0, late.__enter__)  # listens 1 s after the check began
+    timer = threading.Timer(0.5, late.__enter__)  # listens 0.5 s after the check began (refused until then)
     timer.start()
     try:
         t0 = time.monotonic()
         cluster.check_scheduler(f"127.0.0.1:{port}")
-        assert 0.9 < time.monotonic() - t0 < LIMIT_S
+        assert 0.4 < time.monotonic() - t0 < LIMIT_S
     finally:
         timer.join()
         late.__exit__()
