@@ -61,19 +61,44 @@ def local_results(local_run):
     return json.loads((local_run / "results.json").read_text())
 
 
-@pytest.fixture(scope="module")
-def dying_cluster():
+def start_cluster():
     """Someone's scheduler with two single-threaded worker processes, dask's defaults otherwise.
 
     (qavoid sets its worker-saturation to 1.0 for the sweep: then a worker holds only the run
-    it executes, so killing it touches that run alone.)
+    it executes, so killing it touches that run alone.) The workers' profiler is off, as
+    chapter 05 advises for qavoid's workers: it samples their stacks every 10 ms, which made
+    the runs take 1.3-1.6x the CPU time, and it is a worker setting, not the scheduler's.
     """
-    local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                     dashboard_address=None)
-    client = distributed.Client(local)
-    yield local, client
+    import dask
+
+    # the scheduler serves HTTP even without a dashboard: on a free port, as two of these
+    # clusters may be up at once (8787 would be taken)
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        local = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                         dashboard_address=None, scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
+    return local, distributed.Client(local)
+
+
+def close_cluster(local, client):
     client.close()
     local.close()
+
+
+@pytest.fixture(scope="module")
+def shared_cluster():
+    """A scheduler with workers for the tests that kill none: started once for the module."""
+    local, client = start_cluster()
+    yield local, client
+    close_cluster(local, client)
+
+
+@pytest.fixture
+def dying_cluster():
+    """A scheduler of the test's own, whose workers it kills: each killed worker's nanny starts
+    another worker process (with its pipe and watcher threads), so the cluster ends with the test."""
+    local, client = start_cluster()
+    yield local, client
+    close_cluster(local, client)
 
 
 def kill_worker_running(client, key, times, stop):
@@ -156,7 +181,9 @@ def test_cli_reports_a_bad_scheduler_in_one_line(capsys, tmp_path):
 
 
 def test_an_unreachable_scheduler_is_an_oserror_naming_the_address(tmp_path, monkeypatch):
-    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2)
+    # the address is probed before any connection of Dask's: a refused port fails when the probe
+    # gives up (its real 8 s bound is waited once, by test_reliability_cluster's CLI test)
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 1.0)
     with socket.socket() as s:  # a port nobody listens on: bound, never listening
         s.bind(("127.0.0.1", 0))
         address = f"tcp://127.0.0.1:{s.getsockname()[1]}"
@@ -224,8 +251,8 @@ def test_a_baseline_run_on_a_worker_sends_back_no_model_and_the_local_numbers(tm
     assert numbers(result) == numbers(local) and os.listdir(tmp_path) == [f"{spec.key()}.json"]
 
 
-def test_ctrl_c_cancels_the_runs_and_the_sweep_resumes_from_the_cache(dying_cluster, local_results, tmp_path):
-    local, client = dying_cluster
+def test_ctrl_c_cancels_the_runs_and_the_sweep_resumes_from_the_cache(shared_cluster, local_results, tmp_path):
+    local, client = shared_cluster
 
     def interrupt_after_the_first_run(line):
         if f"1/{N_RUNS}" in line:
@@ -324,7 +351,9 @@ def test_the_documented_scheduler_and_worker_commands_run_the_grid(local_results
     # listen on loopback only and serve no dashboards: nothing here is reachable from outside
     servers = [here(scheduler_cmd) + ["--no-dashboard"],
                here(worker_cmd) + ["--host", "127.0.0.1", "--no-dashboard"]]
-    env = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg")
+    # the workers' profiler off, as the chapter advises under these commands
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", MPLBACKEND="Agg",
+               DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED="False")
     logs = [open(tmp_path / f"server{i}.log", "w") for i in range(2)]
     procs = []
     try:
