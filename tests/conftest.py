@@ -19,6 +19,10 @@ import signal  # noqa: E402
 
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+# The same shell ignores SIGQUIT in its background jobs too, and the stop-signal tests send it
+# to the Pi examples they start (which leave an inherited SIG_IGN alone, as nohup means it).
+if hasattr(signal, "SIGQUIT") and signal.getsignal(signal.SIGQUIT) is signal.SIG_IGN:
+    signal.signal(signal.SIGQUIT, signal.SIG_DFL)
 
 # CI runs the same hypothesis examples every time (derandomize), so that a landing never
 # depends on the luck of a draw; local runs keep exploring new examples.
