@@ -97,16 +97,18 @@ def test_gpiozero_on_a_pi5_with_rpi_gpio_fails_as_on_the_real_board(tmp_path):
     assert "RuntimeError: Cannot determine SOC peripheral base address" in out.stderr
 
 
-def test_gpiozero_busy_loop_line_follower_reaches_the_curve():
+def test_gpiozero_busy_loop_line_follower_drives_along_the_line_as_virtual_time_follows_real_time():
     """CamJam's GPIO Zero pattern: callbacks set a flag that a busy loop polls, calling nothing
-    the clock sees; the simulator warns once and lets virtual time follow real time."""
+    the clock sees; the simulator warns once and lets virtual time follow real time, so the car
+    drives along the line. How far it gets in 6 s of real time depends on the CPU the busy loop
+    and the simulator's threads get: 0.75 m on an idle machine, a third of that on a busy one."""
     out = run_sim("--virtual-clock", "--reset-state", "--report", "--l298n", "in1=10,in2=9,in3=8,in4=7",
                   "--line", "pin=25,track=oval", SCRIPTS / "busy_line_gpiozero.py", 6)
     assert out.returncode == 0, out.stderr
     assert out.stderr.count("virtual time has stood still") == 1
     assert "busy_line_gpiozero.py:" in out.stderr and "time.sleep(0.01)" in out.stderr
     travelled = float(re.search(r"(-?[\d.]+) m along the line", out.stderr).group(1))
-    assert travelled > 0.5        # it reaches the first curve, 0.5 m from the start (a loaded machine drives it less far)
+    assert travelled > 0.1        # moving: virtual time went on while the loop polled
 
 
 @FACTORIES
