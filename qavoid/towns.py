@@ -23,26 +23,36 @@ START_POOL = 4096  # valid start poses drawn once per town; a reset picks one at
 
 def shared_towns(layout, layout_seed, towns, max_range, car_length, car_width):
     """The :class:`Towns` of these settings. One town's is built once per process and shared,
-    read-only, by every World on it (up to 32 towns are kept); a pool is built for its World.
+    read-only, by every World on it (up to 32 towns are kept), and so is a pool of up to 16
+    towns (the last 4 pools); a larger pool is built for its World.
 
     Building a town (its Scene's grid index and its start pool) costs 0.1-0.2 s, ten thousand
     steps' worth; a process that makes many Worlds of one town (an experiment's training,
     test and check Worlds, a test suite) makes it once. What a World changes is its own (cars,
     generator, renderers), never its town's: the shared arrays are read-only.
     """
-    if towns != 1:
+    if towns > 16:
         return Towns(layout, layout_seed, towns, max_range, car_length, car_width)
     seed = layout_seed if layout == "random" else None      # the fixed layouts have no seed
-    return _one_town(layout, seed, float(max_range), float(car_length), float(car_width))
+    key = (layout, seed, float(max_range), float(car_length), float(car_width))
+    return _one_town(*key) if towns == 1 else _small_pool(*key, towns)
 
 
-@functools.lru_cache(maxsize=32)
-def _one_town(layout, layout_seed, max_range, car_length, car_width):
-    town = Towns(layout, layout_seed, 1, max_range, car_length, car_width)
+def _read_only(town):
     for value in vars(town).values():
         if isinstance(value, np.ndarray):
             value.setflags(write=False)
     return town
+
+
+@functools.lru_cache(maxsize=32)
+def _one_town(layout, layout_seed, max_range, car_length, car_width):
+    return _read_only(Towns(layout, layout_seed, 1, max_range, car_length, car_width))
+
+
+@functools.lru_cache(maxsize=4)      # a pool of 16 towns holds about 23 MB
+def _small_pool(layout, layout_seed, max_range, car_length, car_width, towns):
+    return _read_only(Towns(layout, layout_seed, towns, max_range, car_length, car_width))
 
 
 class Towns:

@@ -185,6 +185,9 @@ def test_worlds_on_one_town_share_it_read_only_and_drive_as_on_a_town_of_their_o
     a, b = World(layout="test", sensors=5, seed=3), World(layout="test", sensors=7, seed=4)
     assert a.towns is b.towns                                  # built once in this process
     assert World(layout="test", sensors=5, seed=3, car_length=4.0).towns is not a.towns
+    pool = World(layout="random", towns=3, layout_seed=7, sensors=5, seed=0).towns
+    assert World(layout="random", towns=3, layout_seed=7, sensors=7, seed=1).towns is pool
+    assert World(layout="random", towns=3, layout_seed=8, sensors=5, seed=0).towns is not pool
     fresh = Towns("test", None, 1, a.max_range, a.car_length, a.car_width)
     np.testing.assert_array_equal(a.towns.starts, fresh.starts)
     with pytest.raises(ValueError, match="read-only"):
