@@ -115,7 +115,7 @@ class Grid:
         if nx * ny > MAX_CELLS:
             raise ValueError(f"cell={cell!r} m gives a grid of {nx} x {ny} cells for this "
                              f"scene; pass a larger cell (at most {MAX_CELLS:,} cells)")
-        self._inv_cell = 1.0 / cell
+        self._inv_cell = 1.0 / float(cell)
         self._lo_xy = tuple(float(v) for v in self.lo)   # Python floats: cell_of_point's arithmetic
         self._clip_hi = np.array([nx - 0.5, ny - 0.5])
         ix, iy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
@@ -139,9 +139,8 @@ class Grid:
             raise ValueError(f"origins/centers must be finite, got ({x}, {y})")
         nx, ny = self.shape
         lo_x, lo_y = self._lo_xy
-        inv = float(self._inv_cell)
-        i = min(max(int((x - lo_x) * inv), 0), nx - 1)
-        j = min(max(int((y - lo_y) * inv), 0), ny - 1)
+        i = min(max(int((x - lo_x) * self._inv_cell), 0), nx - 1)
+        j = min(max(int((y - lo_y) * self._inv_cell), 0), ny - 1)
         return i * ny + j
 
     def near(self, reach):
