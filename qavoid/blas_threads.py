@@ -47,6 +47,16 @@ def one_thread():
     Nested uses cost nothing: only the outermost one talks to the BLAS (``train`` holds the
     limit over its whole loop, so the agent's own limited calls inside it are free).
     """
+    saved = _enter()
+    try:
+        yield
+    finally:
+        _leave(saved)
+
+
+def _enter():
+    """Go one level deeper; at the outermost level limit every BLAS to one thread. Returns
+    ``(depth before, [(library, its count before), ...])`` for :func:`_leave`."""
     depth = getattr(_inside, "depth", 0)
     saved = []
     if depth == 0:
@@ -56,12 +66,15 @@ def one_thread():
                 lib.set_num_threads(1)
                 saved.append((lib, n))
     _inside.depth = depth + 1
-    try:
-        yield
-    finally:
-        _inside.depth = depth
-        for lib, n in saved:
-            lib.set_num_threads(n)
+    return depth, saved
+
+
+def _leave(entered):
+    """Undo :func:`_enter`: the depth and the thread counts as they were."""
+    depth, saved = entered
+    _inside.depth = depth
+    for lib, n in saved:
+        lib.set_num_threads(n)
 
 
 def one_blas_thread(function):
@@ -70,6 +83,9 @@ def one_blas_thread(function):
     def limited(*args, **kwargs):
         if getattr(_inside, "depth", 0):          # already limited (inside train's loop): a plain call
             return function(*args, **kwargs)
-        with one_thread():
+        entered = _enter()                        # one_thread's work, without a generator per call
+        try:
             return function(*args, **kwargs)
+        finally:
+            _leave(entered)
     return limited

@@ -18,8 +18,9 @@ costs is not arithmetic but the number of numpy calls and the fresh arrays each 
   its ``W``, so ``[W; b]`` is one (fan_in + 1, fan_out) array; a layer's input carries a
   column of ones, and ``[A, 1] @ [W; b]`` adds the bias in the product. Backward,
   ``[A, 1].T @ dZ`` gives ``dW`` and ``db = dZ.sum(axis=0)`` in one product too.
-- **ReLU in place.** ``A = max(Z, 0)`` is written over ``Z``; backward takes ``g'(Z)`` as
-  ``A > 0`` (the same as ``Z > 0``) into a preallocated mask.
+- **ReLU in place.** ``A = max(Z, 0)`` is written over ``Z``, as ``np.maximum`` of ``Z`` and
+  an array of zeros of its shape (numpy's maximum against a scalar takes a loop about twice
+  as slow); backward takes ``g'(Z)`` as ``A > 0`` (the same as ``Z > 0``) into a preallocated mask.
 - **The taken actions by flat index.** ``Q[rows, action]`` is ``Q.ravel()[rows * n + action]``,
   and so is the scatter of ``dq``.
 - **Huber in three passes.** With ``c = clip(e, -delta, delta)``, the loss
@@ -130,16 +131,16 @@ class LearningStep:
             q_target, q_target_flat = self.q_target, self.q_target_flat
 
         # td_target = reward_scale * r + gamma * (1 - terminated) * Q_target(s', a*)
-        next_value, y, scalar = self.next_value, self.td_target, self.scalar
+        next_value, y = self.next_value, self.td_target
         if double_dqn:   # a* by the online network, valued by the target network
             np.add(self.q_next.argmax(axis=1), self.row_start, out=self.next_taken)
             q_target_flat.take(self.next_taken, None, next_value, "wrap")
         else:
             q_target.max(axis=1, out=next_value)
         np.subtract(1.0, terminated, out=y)
-        y *= scalar(c.gamma)                               # in the network's dtype, as td_target
+        y *= float(c.gamma)         # a Python float: numpy takes it in the network's dtype, as td_target
         y *= next_value
-        np.multiply(reward, scalar(c.reward_scale), out=self.scaled_reward)
+        np.multiply(reward, self.scalar(c.reward_scale), out=self.scaled_reward)   # float32 r, in the net's dtype
         y += self.scaled_reward
 
         # the loss on the taken actions, and dLoss/dq (zero for the other actions)
@@ -178,11 +179,11 @@ class LearningStep:
 
     def _forward(self, layers):
         """One forward pass: each layer's output into the next one's input, the Q-values into the last output."""
-        zero = self.zero
-        for product, a, w, z, z_with_ones in layers:
+        for product, a, w, z, relu in layers:
             product(a, w, out=z)                            # Z = [A, 1] @ [W; b]
-            if z_with_ones is not None:
-                np.maximum(z_with_ones, zero, out=z_with_ones)   # relu in place (the ones stay 1)
+            if relu is not None:
+                z_with_ones, zeros = relu
+                np.maximum(z_with_ones, zeros, out=z_with_ones)   # relu in place (the ones stay 1)
 
     def _backward(self):
         """dLoss/d[W; b] of every layer into the flat gradient, from dLoss/dq of the s rows in ``self.dq``."""
@@ -229,10 +230,11 @@ def _layer_views(flat, sizes):
 
 
 def _forward_pass(inputs, weights, out):
-    """The views of one forward pass: ``(product, input, [W; b], output, output with its ones or None)`` per layer.
+    """The views of one forward pass: ``(product, input, [W; b], output, (output with its ones, zeros) or None)`` per layer.
 
     The output of a hidden layer is the next layer's input without its column of ones
-    (``np.matmul`` writes into that strided view); the last layer writes the Q-values into
+    (``np.matmul`` writes into that strided view), and its ReLU is taken on the whole input,
+    ones included, against zeros of its shape; the last layer writes the Q-values into
     ``out`` (contiguous, where ``np.dot`` is a little faster).
     """
     layers = []
@@ -241,7 +243,7 @@ def _forward_pass(inputs, weights, out):
             layers.append((np.dot, inputs[l], w, out, None))
         else:
             nxt = inputs[l + 1]
-            layers.append((np.matmul, inputs[l], w, nxt[:, :-1], nxt))
+            layers.append((np.matmul, inputs[l], w, nxt[:, :-1], (nxt, np.zeros_like(nxt))))
     return layers
 
 
