@@ -61,22 +61,28 @@ class LearningStep:
         w = _layer_views(agent._flat_params, sizes)
         dw = _layer_views(agent._flat_grads, sizes)
         w_target = _layer_views(agent._target_flat, sizes)
-        # inputs of every layer with their column of ones: rows 0..B-1 for s, B..2B-1 for s'
+        # inputs of every layer with their column of ones: rows 0..B-1 for s, B..2B-1 for s'.
+        # The s' rows serve three passes in turn, so that the step's arrays stay few (they
+        # share the CPU's caches with the World's step): the online network's values on s',
+        # then the target network's (its inputs), then g'(Z) of the s rows in backward.
         a = [_with_ones(2 * B, n, dtype) for n in sizes[:-1]]
-        a_target = [a[0][B:]] + [_with_ones(B, n, dtype) for n in sizes[1:-1]]
+        a_target = [x[B:] for x in a]
+        zeros = [np.zeros((2 * B, n + 1), dtype) for n in sizes[1:-1]]   # what relu compares with
         self.q = np.empty((2 * B, n_out), dtype)
         self.q_target = np.empty((B, n_out), dtype)
         self.dq = np.zeros((B, n_out), dtype)
         da = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]     # dA of each hidden layer
         # g'(Z) of each hidden layer as 0.0 / 1.0 in the network's dtype: multiplying by a
-        # float array is one SIMD pass, by a bool array a cast per element (several times slower)
-        mask = [np.empty((B, n + 1), dtype) for n in sizes[1:-1]]
+        # float array is one SIMD pass, by a bool array a cast per element (several times slower).
+        # Its last column, over the ones, is 1.0 = (1 > 0): the ones stay.
+        mask = a_target[1:]
         # [W; b].T of every layer but the first, contiguous: dA = dZ @ [W; b].T from a
         # contiguous copy (made at each step) is faster than from the transposed view
         self.w_t = [(np.empty((w_l.shape[1], w_l.shape[0]), dtype), w_l.T) for w_l in w[1:]]
         # every view the step uses, made once (see _forward_pass; backward: product, [A, 1].T, dZ, [dW; db], hidden)
-        self.online_pass = {rows: _forward_pass([x[:rows] for x in a], w, self.q[:rows]) for rows in (B, 2 * B)}
-        self.target_pass = _forward_pass(a_target, w_target, self.q_target)
+        self.online_pass = {rows: _forward_pass([x[:rows] for x in a], w, self.q[:rows], [z[:rows] for z in zeros])
+                            for rows in (B, 2 * B)}
+        self.target_pass = _forward_pass(a_target, w_target, self.q_target, [z[B:] for z in zeros])
         self.backward_pass = []
         for l in range(len(w) - 1, -1, -1):
             dz = self.dq if l == len(w) - 1 else da[l][:, :-1]
@@ -229,7 +235,7 @@ def _layer_views(flat, sizes):
     return views
 
 
-def _forward_pass(inputs, weights, out):
+def _forward_pass(inputs, weights, out, zeros):
     """The views of one forward pass: ``(product, input, [W; b], output, (output with its ones, zeros) or None)`` per layer.
 
     The output of a hidden layer is the next layer's input without its column of ones
@@ -243,7 +249,7 @@ def _forward_pass(inputs, weights, out):
             layers.append((np.dot, inputs[l], w, out, None))
         else:
             nxt = inputs[l + 1]
-            layers.append((np.matmul, inputs[l], w, nxt[:, :-1], (nxt, np.zeros_like(nxt))))
+            layers.append((np.matmul, inputs[l], w, nxt[:, :-1], (nxt, zeros[l])))
     return layers
 
 

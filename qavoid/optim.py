@@ -7,6 +7,14 @@ update rules are written beside the code with the code's names: ``p`` a paramete
 
 Moment arrays (``v``, ``m``, ...) are preallocated and updated in place; each optimiser
 also keeps one scratch array per parameter, so a step allocates nothing.
+
+Every ``FLUSH_EVERY`` steps the moments below the smallest normal number of their dtype
+(float32: 1.2e-38) are set to 0. A parameter whose gradient stays 0 (a ReLU unit that no
+longer fires) has moments that decay geometrically into the subnormal range and then stay
+there, since a tenth of the smallest subnormal rounds to 0; arithmetic on subnormals costs
+the CPU tens of times more, and a trained 7-256-4 network has half its moments there,
+which made Adam's update five times slower. The update such a moment makes is below
+the rounding of any parameter larger than about 1e-24, so the parameters do not change.
 ``state_dict()`` returns them (copies) as a flat ``dict`` of arrays and the step count,
 ready for ``np.savez``; ``load_state_dict(d)`` puts them back.
 
@@ -25,6 +33,9 @@ import math
 import numpy as np
 
 from qavoid import checks
+
+FLUSH_EVERY = 20
+"""Steps between two flushes of the subnormal moments to 0 (see the module docstring)."""
 
 
 class Optimizer:
@@ -59,6 +70,14 @@ class Optimizer:
         self.t += 1
         for i, (p, g) in enumerate(zip(self.params, grads)):
             self._update(i, p, g)
+        if self.t % FLUSH_EVERY == 0:
+            self._flush_subnormals()
+
+    def _flush_subnormals(self):
+        """Set the moments below their dtype's smallest normal number to 0 (see the module docstring)."""
+        for arrays in self.state.values():
+            for a in arrays:
+                a[np.abs(a) < np.finfo(a.dtype).tiny] = 0.0
 
     def state_dict(self):
         """Copies of the optimiser state: ``{"t": int, "<slot>.<i>": array, ...}``."""

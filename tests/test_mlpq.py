@@ -228,14 +228,15 @@ def test_defaults_learn_a_unit_reward_bandit_and_for_world_sets_the_paper_scale(
     assert MLPQ.for_world(World(sensors=3), reward_scale=0.5).config.reward_scale == 0.5
 
 
+@pytest.mark.parametrize("n_cars", [64, 1])          # a BatchWorld's cars, a World's one car
 @pytest.mark.parametrize("steps", [0, 600, 2000])   # epsilon 1 (every car explores), 0.7, the floor
-def test_act_batch_draws_as_written_out_epsilon_greedy_draws(steps):
+def test_act_batch_draws_as_written_out_epsilon_greedy_draws(steps, n_cars):
     agent = MLPQ(5, 4, hidden=(8,), epsilon_decay_steps=2000, seed=3)
     agent.steps = steps
-    obs = np.random.default_rng(0).random((64, 5)).astype(np.float32)
+    obs = np.random.default_rng(0).random((n_cars, 5)).astype(np.float32)
     rng = np.random.default_rng()
     rng.bit_generator.state = agent.rng.bit_generator.state   # the same stream, drawn by hand
-    explore = rng.random(64) < agent.epsilon
+    explore = rng.random(n_cars) < agent.epsilon
     expected = np.argmax(agent.online(obs), axis=1)
     expected[explore] = rng.integers(4, size=int(explore.sum()))
     for check in (True, False):

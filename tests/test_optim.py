@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from qavoid import optim
 from qavoid.optim import OPTIMIZERS, SGD, Adam, Momentum, RMSprop, clip_grad_norm
 
 
@@ -68,6 +69,35 @@ def test_adam_first_two_steps_match_the_textbook_bias_corrected_form():
     assert p[0][0] == pytest.approx(p1 - lr * m_hat / (math.sqrt(v_hat) + eps), rel=1e-12)
     assert p[0][0] == pytest.approx(0.865439, abs=1e-6)
     assert opt.t == 2
+
+
+# ---------------------------------------------------------------------- subnormal moments
+@pytest.mark.parametrize("name, steps", [("momentum", 3000), ("adam", 3000), ("rmsprop", 12_000)])
+def test_moments_of_a_parameter_whose_gradient_stays_zero_are_flushed_and_the_parameters_do_not_change(
+        name, steps, monkeypatch):
+    rng = np.random.default_rng(0)
+    grads = rng.standard_normal((steps, 4)).astype(np.float32)
+    grads[1:, 0] = 0.0            # entry 0: a unit that stopped firing after the first step
+
+    def run():
+        p = [np.full(4, 0.5, np.float32)]
+        opt = OPTIMIZERS[name](p, lr=1e-3)
+        for g_ in grads:
+            opt.step([g_])
+        return p[0], opt
+
+    assert steps % optim.FLUSH_EVERY == 0                   # the last step flushes
+    p_flushed, flushed = run()
+    monkeypatch.setattr(optim, "FLUSH_EVERY", 10 ** 9)     # the same rule, never flushed
+    p_plain, plain = run()
+    tiny = np.finfo(np.float32).tiny
+    plain_moments = np.concatenate([a[0] for a in plain.state.values()])
+    flushed_moments = np.concatenate([a[0] for a in flushed.state.values()])
+    subnormal = (plain_moments != 0) & (np.abs(plain_moments) < tiny)
+    assert subnormal.any()                                  # without the flush some sit there...
+    np.testing.assert_array_equal(flushed_moments[subnormal], 0.0)   # ...with it they are 0
+    np.testing.assert_array_equal(flushed_moments[~subnormal], plain_moments[~subnormal])
+    np.testing.assert_array_equal(p_flushed, p_plain)       # and no parameter moved differently
 
 
 # ---------------------------------------------------------------------- convergence
