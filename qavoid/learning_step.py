@@ -21,6 +21,9 @@ costs is not arithmetic but the number of numpy calls and the fresh arrays each 
 - **ReLU in place.** ``A = max(Z, 0)`` is written over ``Z``, as ``np.maximum`` of ``Z`` and
   an array of zeros of its shape (numpy's maximum against a scalar takes a loop about twice
   as slow); backward takes ``g'(Z)`` as ``A > 0`` (the same as ``Z > 0``) into a preallocated mask.
+- **Few arrays.** The s' rows of each layer's input serve three passes in turn: the online
+  network's values on s', then the target network's, then ``g'(Z)`` of the s rows in
+  backward. The step's arrays share the CPU's caches with the World's step in ``train``.
 - **The taken actions by flat index.** ``Q[rows, action]`` is ``Q.ravel()[rows * n + action]``,
   and so is the scatter of ``dq``.
 - **Huber in three passes.** With ``c = clip(e, -delta, delta)``, the loss
@@ -61,10 +64,8 @@ class LearningStep:
         w = _layer_views(agent._flat_params, sizes)
         dw = _layer_views(agent._flat_grads, sizes)
         w_target = _layer_views(agent._target_flat, sizes)
-        # inputs of every layer with their column of ones: rows 0..B-1 for s, B..2B-1 for s'.
-        # The s' rows serve three passes in turn, so that the step's arrays stay few (they
-        # share the CPU's caches with the World's step): the online network's values on s',
-        # then the target network's (its inputs), then g'(Z) of the s rows in backward.
+        # inputs of every layer with their column of ones: rows 0..B-1 for s, B..2B-1 for s'
+        # (which serve three passes in turn: see the module docstring, "Few arrays")
         a = [_with_ones(2 * B, n, dtype) for n in sizes[:-1]]
         a_target = [x[B:] for x in a]
         zeros = [np.zeros((2 * B, n + 1), dtype) for n in sizes[1:-1]]   # what relu compares with

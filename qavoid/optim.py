@@ -7,16 +7,16 @@ update rules are written beside the code with the code's names: ``p`` a paramete
 
 Moment arrays (``v``, ``m``, ...) are preallocated and updated in place; each optimiser
 also keeps one scratch array per parameter, so a step allocates nothing.
+``state_dict()`` returns them (copies) as a flat ``dict`` of arrays and the step count,
+ready for ``np.savez``; ``load_state_dict(d)`` puts them back.
 
 Every ``FLUSH_EVERY`` steps the moments below the smallest normal number of their dtype
 (float32: 1.2e-38) are set to 0. A parameter whose gradient stays 0 (a ReLU unit that no
 longer fires) has moments that decay geometrically into the subnormal range and then stay
-there, since a tenth of the smallest subnormal rounds to 0; arithmetic on subnormals costs
+there, since what they would shrink by rounds to 0; arithmetic on subnormals costs
 the CPU tens of times more, and a trained 7-256-4 network has half its moments there,
-which made Adam's update five times slower. The update such a moment makes is below
+which made Adam's update about five times slower. The update such a moment makes is below
 the rounding of any parameter larger than about 1e-24, so the parameters do not change.
-``state_dict()`` returns them (copies) as a flat ``dict`` of arrays and the step count,
-ready for ``np.savez``; ``load_state_dict(d)`` puts them back.
 
 Example::
 
