@@ -24,10 +24,14 @@ Measures, on this machine:
 4. ``--blas``: the learning step at ``--batch`` in this process, with the BLAS's own thread
    count (run it without ``OPENBLAS_NUM_THREADS``), limited to one thread as ``MLPQ.learn`` runs
    and with the limit switched off, turn about.
+5. ``--subnormal``: the learning step with the optimiser's subnormal moments as learning left
+   them (its flush, ``qavoid.optim.FLUSH_EVERY``, switched off) and flushed, turn about: for an
+   agent trained on a World, and for one that kept learning from one repeated transition.
 
 Run: ``python benchmarks/bench_learners.py`` (``--quick`` for a short run with fewer steps),
 ``python benchmarks/bench_learners.py --before /tmp/before [--rounds 7] [--batch 400]``,
-``env -u OPENBLAS_NUM_THREADS python benchmarks/bench_learners.py --blas --batch 400``.
+``env -u OPENBLAS_NUM_THREADS python benchmarks/bench_learners.py --blas --batch 400``,
+``python benchmarks/bench_learners.py --subnormal``.
 """
 import argparse
 import contextlib
@@ -305,6 +309,49 @@ def blas_limit_effect(batch, n_steps, rounds):
           f"{statistics.median(w for w, _ in slow) / statistics.median(w for w, _ in fast):.1f}x median")
 
 
+def subnormal_effect(iterations, n_steps, rounds):
+    """Part 5: the learning step with the optimiser's moments as learning left them with the
+    flush switched off, and flushed (the library's rule), turn about, for two agents: one
+    trained on a World, and one that kept learning from a buffer of one repeated transition
+    (whose ReLU units die: the case the flush is for)."""
+    from qavoid import optim
+    from qavoid.mlpq import MLPQ, MLPQConfig
+    from qavoid.training import train
+    from qavoid.world import World
+    every, never = optim.FLUSH_EVERY, 10 ** 12
+    world = World(layout="train", sensors=7, seed=0)
+    trained = MLPQ.for_world(world, config=MLPQConfig(), learning_starts=0, seed=0)
+    stuck = MLPQ.for_world(world, config=MLPQConfig(), seed=0)
+    obs, _ = world.reset_batch(seed=0)
+    one = (obs, np.zeros(1, np.int64), np.full(1, 0.05, np.float32), obs, np.zeros(1, np.float32))
+    for _ in range(1000):
+        stuck.replay.add_batch(*one)
+    optim.FLUSH_EVERY = never                          # learn as without the flush
+    train(trained, world, iterations, seed=0, progress=False, log_every=iterations)
+    for _ in range(iterations):
+        stuck.learn()
+    tiny = np.finfo(np.float32).tiny
+    print(f"\n5. the learning step with subnormal optimiser moments and flushed; {rounds} rounds of {n_steps} "
+          f"steps from the moments learning left, microseconds per step (CPU, best / median)")
+    for what, agent in ((f"after {iterations:,} iterations of train on a World", trained),
+                        (f"after {iterations:,} learning steps on one repeated transition", stuck)):
+        state = agent.optimiser.state
+        n = sum(int(np.count_nonzero((a != 0) & (np.abs(a) < tiny))) for v in state.values() for a in v)
+        print(f"   {what}: {n:,} of {sum(a.size for v in state.values() for a in v):,} moments subnormal")
+        left = {k: [a.copy() for a in v] for k, v in state.items()}
+        times = {"not flushed": [], "flushed": []}
+        for r in range(rounds):
+            for name in (("not flushed", "flushed") if r % 2 == 0 else ("flushed", "not flushed")):
+                for k, arrays in state.items():        # the moments as learning left them
+                    for a, b in zip(arrays, left[k]):
+                        np.copyto(a, b)
+                optim.FLUSH_EVERY = every if name == "flushed" else never
+                times[name].append(time_per_call(agent.learn, n_steps, warmup=0, repeats=1)[1])
+        for name, got in times.items():
+            print(f"      {name:12s} {min(got) * 1e6:7.1f} / {statistics.median(got) * 1e6:7.1f}")
+    optim.FLUSH_EVERY = every
+
+
 # ---- 2. training with the World in the loop -------------------------------------------------
 def training_ratio(iterations, n_cars):
     """(wall, CPU) seconds of train() for ``iterations``, and of as many bare learning steps."""
@@ -339,7 +386,13 @@ def main():
                         help="part 3: leave OPENBLAS_NUM_THREADS unset in the children")
     parser.add_argument("--blas", action="store_true",
                         help="part 4 only: the learning step at --batch with and without the one-thread limit")
+    parser.add_argument("--subnormal", action="store_true",
+                        help="part 5 only: a trained agent's learning step with subnormal moments and flushed")
     args = parser.parse_args()
+    if args.subnormal:
+        print(f"machine: {machine()}")
+        subnormal_effect(5_000 if args.quick else 20_000, 500 if args.quick else 2000, 6)
+        return
     if args.blas:
         print(f"machine: {machine()}")
         blas_limit_effect(args.batch, 50 if args.quick else 300, 6)

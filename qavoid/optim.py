@@ -14,9 +14,10 @@ Every ``FLUSH_EVERY`` steps the moments below the smallest normal number of thei
 (float32: 1.2e-38) are set to 0. A parameter whose gradient stays 0 (a ReLU unit that no
 longer fires) has moments that decay geometrically into the subnormal range and then stay
 there, since what they would shrink by rounds to 0; arithmetic on subnormals costs
-the CPU tens of times more, and a trained 7-256-4 network has half its moments there,
-which made Adam's update about five times slower. The update such a moment makes is below
-the rounding of any parameter larger than about 1e-24, so the parameters do not change.
+the CPU tens of times more. Training on a World leaves a few dozen of a 7-256-4 network's
+6,152 moments there; a network that kept learning from one repeated transition had 1,216,
+and its learning step took 1.5 times as long. The update such a moment makes is below the
+rounding of any parameter larger than about 1e-24, so the parameters do not change.
 
 Example::
 
