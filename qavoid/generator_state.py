@@ -80,7 +80,7 @@ def restore(state, prefix="rng"):
     Nothing is changed: the generator returned is a new one.
     """
     keys = entry_keys(state, prefix)
-    name = _unwrap(state[keys[0]])
+    name = unwrap(state[keys[0]])
     bit_generator = getattr(np.random, name)()
     nested, fresh = bit_generator.state, flatten(bit_generator, prefix)
     for key in keys[1:]:
@@ -98,8 +98,8 @@ def restore(state, prefix="rng"):
     return np.random.Generator(bit_generator)
 
 
-def _unwrap(value):
-    """A 0-d array (as read back from .npz) or a numpy scalar as its Python value."""
+def unwrap(value):
+    """A 0-d array (as read back from .npz) or a numpy scalar as its Python value; anything else as it is."""
     if isinstance(value, np.ndarray) and value.ndim == 0:
         return value.item()
     if isinstance(value, np.generic):
@@ -117,7 +117,7 @@ def _template(state, prefix):
                          f"dict under {prefix!r}")
     if name_key not in state:
         raise ValueError(f"state has no entry {name_key!r} (its generator's class, one of {BIT_GENERATORS})")
-    name = _unwrap(state[name_key])
+    name = unwrap(state[name_key])
     if not isinstance(name, str) or name not in BIT_GENERATORS:
         raise ValueError(f"state[{name_key!r}] must be one of {BIT_GENERATORS}, got {name!r}")
     fresh = flatten(getattr(np.random, name)(), prefix)
@@ -138,7 +138,7 @@ def _leaf(key, value, like, path):
                              f"got values from {a.min()} to {a.max()}")
         return a.astype(like.dtype)
     lo, hi = _INT_RANGES.get(path, _ANY_INT)
-    plain = _unwrap(value)
+    plain = unwrap(value)
     if isinstance(plain, int) and not isinstance(plain, bool):
         plain = str(plain)
     if not isinstance(plain, str) or not _DECIMAL.fullmatch(plain) or not lo <= int(plain) <= hi:

@@ -140,11 +140,11 @@ class MLPQ:
         """
         if check:
             obs = checks.observation("obs", obs, self.obs_dim, batch=True)
-        if not explore:
-            return np.argmax(self.online(obs), axis=1).astype(np.int64)
-        if len(obs) == 1:   # one car: scalar draws, the same numbers as arrays of one, at a third of the cost
+        if explore and len(obs) == 1:   # one car: scalar draws, the same numbers as arrays of one, a third of the cost
             if self.rng.random() < self.epsilon:
                 return np.array([self.rng.integers(self.n_actions)], dtype=np.int64)
+            explore = False
+        if not explore:
             return np.argmax(self.online(obs), axis=1).astype(np.int64)
         explore_mask = self.rng.random(len(obs)) < self.epsilon
         n_random = int(np.count_nonzero(explore_mask))
@@ -186,10 +186,6 @@ class MLPQ:
             actions = checks.actions("actions", actions, self.n_actions)
         n = len(actions)
         self.replay.add_batch(obs, actions, rewards, next_obs, terminated, check=check)
-        if n == 1:          # one car (a World): no loop
-            loss = self.learn() if self._learning_due(self.steps + 1) else np.nan
-            self.steps += 1
-            return np.array([loss])
         losses = np.full(n, np.nan)
         for i, step in enumerate(range(self.steps + 1, self.steps + n + 1)):
             if self._learning_due(step):

@@ -26,15 +26,10 @@ import numpy as np
 
 from qavoid import generator_state
 
+
 def plain(value):
     """A value as stored: a 0-d array (as read back from .npz) unwrapped to a number/str."""
-    if value is None:
-        return "None"
-    if isinstance(value, np.ndarray) and value.ndim == 0:
-        return value.item()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+    return "None" if value is None else generator_state.unwrap(value)
 
 
 def describe(state):
