@@ -4,15 +4,15 @@ A code block's printed output cannot drift from the code (tests/test_docs.py run
 sentence that repeats one of its numbers, or a count the reader is told without a block, can.
 Each test here computes one such claim in its own way (a formula solved by search, a drive
 counted by hand, the paper's table summed) and checks that the chapter says exactly that.
+Chapter 2's claims about its command-line run are in tests/test_docs.py, which reads them from
+the chapter's own run rather than training the same Q-table twice.
 """
 import math
 import pathlib
 import re
-import subprocess
 import sys
 
 import numpy as np
-import pytest
 
 from qavoid import Action, BatchWorld, World
 
@@ -94,57 +94,6 @@ def test_ch08_the_walk_through_and_the_check_put_the_car_at_the_same_gap():
     assert np.allclose(same.pose, world.reset(seed=0, options={"pose": tuple(same.pose)})[1]["pose"])
     assert steps == 13  # what the check's verdict reports as driven from 6 m
     assert "6 m behind another car in its lane (bumper to bumper" in prose("08-moving-obstacles.md")
-
-
-@pytest.fixture(scope="module")
-def qtable7(tmp_path_factory):
-    """Chapter 2's command-line run: the Q-table it trains, and what train, eval and render print."""
-    folder = tmp_path_factory.mktemp("ch02")
-    cli = lambda *args: subprocess.run([sys.executable, "-m", "qavoid", *args], capture_output=True,  # noqa: E731
-                                       text=True, check=True, cwd=folder).stdout
-    out = {"train": cli("train", "--agent", "qtable", "--sensors", "7", "--iterations", "10000", "--no-progress",
-                        "--out", "qtable7.npz"),
-           "eval": cli("eval", "qtable7.npz", "--steps", "2000"),
-           "render": cli("render", "qtable7.npz", "--steps", "100", "--gif", "qtable7.gif")}
-    return folder / "qtable7.npz", out
-
-
-def test_ch02_render_prints_the_line_the_chapter_quotes(qtable7):
-    _, out = qtable7
-    assert f"It prints `{out['render'].strip()}`" in prose("02-q-learning.md")
-
-
-def test_ch02_the_rendered_car_rocks_from_the_step_the_chapter_names(qtable7):
-    from qavoid.models import load_agent
-
-    agent = load_agent(qtable7[0])
-    world = World(layout="test", sensors=7, seed=1)
-    obs, _ = world.reset()
-    actions = []
-    for _ in range(100):
-        actions.append(int(agent.act(obs, explore=False)))
-        obs, _, terminated, truncated, _ = world.step(actions[-1])
-        assert not (terminated or truncated)
-    back = actions.index(int(Action.REVERSE))  # the first step back: from there on, back and forth
-    assert actions[:back] == [int(Action.RIGHT), int(Action.FORWARD), int(Action.FORWARD)]
-    assert actions[back::2] == [int(Action.REVERSE)] * len(actions[back::2])
-    assert actions[back + 1::2] == [int(Action.FORWARD)] * len(actions[back + 1::2])
-    assert ("turns right once, drives two steps forward, and from its fourth step on it stays on one spot, "
-            "one step back and one forward") in prose("02-q-learning.md")
-    assert back + 1 == 4  # the chapter counts steps from 1
-
-
-def test_ch02_the_train_and_eval_numbers_in_the_prose_are_the_printed_ones(qtable7):
-    _, out = qtable7
-    text = prose("02-q-learning.md")
-    episodes, crashes = re.search(r"(\d+) episodes, (\d+) training crashes", out["train"]).groups()
-    assert f"they are equal ({episodes} and {crashes})" in text and episodes == crashes
-    assert "add --reward progress" in out["train"]
-    net = re.search(r"net forward (-?[\d.]+) km", out["eval"]).group(1)
-    reversing = re.search(r"reversing on ([\d.]+)%", out["eval"]).group(1)
-    cells = re.search(r"(\d+) cells of 10 m", out["eval"]).group(1)
-    assert f"{net} km net forward, reversing on {reversing}% of the steps and {cells} cells entered" in text
-    assert f"the {reversing}% reversing of the report above" in text
 
 
 def _local_cluster_calls_outside_a_main_guard(source):
