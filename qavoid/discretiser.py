@@ -77,6 +77,7 @@ class Discretiser:
             self._edges[i, :len(edges)] = np.asarray(edges) / self.max_range
         # place value of each digit: sensor 0 is the most significant
         self._radix = np.concatenate([np.cumprod(self.n_bins[::-1])[::-1][1:], [1]]).astype(np.int64)
+        self._recent = {}  # the last few single observations' states, by their bytes (see __call__)
 
     def bins(self, obs):
         """Bin index per sensor: obs ``(..., obs_dim)`` float -> ``(..., n_sensors)`` int64."""
@@ -84,8 +85,20 @@ class Discretiser:
         return (readings[..., :, None] >= self._edges).sum(axis=-1)
 
     def __call__(self, obs):
-        """State index: obs ``(obs_dim,)`` -> int, or a batch ``(N, obs_dim)`` -> ``(N,)`` int64."""
+        """State index: obs ``(obs_dim,)`` -> int, or a batch ``(N, obs_dim)`` -> ``(N,)`` int64.
+
+        The states of the last few single observations (``(obs_dim,)`` or ``(1, obs_dim)``) are
+        kept by the observation's dtype and bytes: one car's training asks for each observation
+        three times (to act on it, then as the ``obs`` and the ``next_obs`` of two transitions),
+        and the bytes are the whole input, so a kept state is the one computing gives.
+        """
         obs = np.asarray(obs)
+        key = None
+        if obs.ndim == 1 or obs.ndim == 2 and obs.shape[0] == 1:
+            key = (obs.dtype.str, obs.shape[-1], obs.tobytes())
+            state = self._recent.get(key)
+            if state is not None:
+                return state if obs.ndim == 1 else np.array([state], dtype=np.int64)
         need = self.n_sensors * self.history
         if obs.ndim not in (1, 2) or obs.shape[-1] < need or obs.dtype.kind not in "fiu":
             raise ValueError(f"obs must be a number array of shape (obs_dim,) or (N, obs_dim) with obs_dim >= "
@@ -100,6 +113,10 @@ class Discretiser:
             fell = (frames[..., 1:, :] - frames[..., :-1, :]) * self.max_range > self.closing_m
             digits = fell.any(axis=-1).astype(np.int64)            # (..., history - 1)
             states = states * 2 ** (self.history - 1) + digits @ (2 ** np.arange(self.history - 2, -1, -1))
+        if key is not None:
+            if len(self._recent) >= 4:
+                del self._recent[next(iter(self._recent))]   # the oldest
+            self._recent[key] = int(states.flat[0]) if obs.ndim == 2 else int(states)
         return int(states) if obs.ndim == 1 else states
 
     def describe(self, state):

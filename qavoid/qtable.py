@@ -179,6 +179,14 @@ class QTable:
     def act_batch(self, obs, explore=True):
         """Epsilon-greedy actions for a batch: obs ``(N, obs_dim)`` (or states ``(N,)``) -> int64 ``(N,)``."""
         states = self.states_of(obs)
+        if len(states) == 1:
+            # one car (a World's training): the same draws as below, as Python numbers
+            row = self.q[states[0]].tolist()
+            best, keys = max(row), self.rng.random(len(row)).tolist()
+            action = max(range(len(row)), key=lambda a: keys[a] * (row[a] == best))  # the first largest
+            if explore and self.rng.random() < self.epsilon:
+                action = int(self.rng.integers(self.n_actions))
+            return np.array([action], dtype=np.int64)
         rows = self.q[states]
         is_best = rows == rows.max(axis=1, keepdims=True)
         # uniform tie-breaking: the largest random key among the maximal entries wins

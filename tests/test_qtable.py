@@ -93,6 +93,46 @@ def test_act_batch_breaks_ties_uniformly_and_respects_a_unique_maximum():
     assert np.all(agent.act_batch(np.ones(50, dtype=int), explore=False) == 2)
 
 
+@pytest.mark.parametrize("n_cars", [64, 1])          # a BatchWorld's cars, a World's one car
+@pytest.mark.parametrize("epsilon", [1.0, 0.3, 0.0])
+def test_act_batch_draws_as_written_out_tie_breaking_and_epsilon_greedy_draws(epsilon, n_cars):
+    agent = QTable(3, 4, epsilon=epsilon, epsilon_end=None, seed=5)   # a constant epsilon
+    agent.q[:] = [[0.0, 0.0, 0.0, 0.0], [1.0, 3.0, 3.0, -1.0], [0.0, 0.0, 2.0, 0.0]]  # ties, two, none
+    states = np.random.default_rng(1).integers(3, size=n_cars)
+    rng = np.random.default_rng()
+    for _ in range(20):
+        rng.bit_generator.state = agent.rng.bit_generator.state   # the same stream, drawn by hand
+        keys = rng.random((n_cars, 4))     # a random key per action; the largest best action wins
+        expected = np.array([max(np.flatnonzero(agent.q[s] == agent.q[s].max()), key=lambda a: keys[i, a])
+                             for i, s in enumerate(states)])
+        explore = rng.random(n_cars) < epsilon
+        expected[explore] = rng.integers(4, size=int(explore.sum()))
+        actions = agent.act_batch(states)
+        assert actions.dtype == np.int64 and actions.shape == (n_cars,)
+        np.testing.assert_array_equal(actions, expected)
+        assert agent.rng.bit_generator.state == rng.bit_generator.state
+
+
+def test_discretiser_gives_repeated_and_changed_single_observations_the_brute_force_state():
+    edges = [(2.0, 5.0, 10.0), (3.0,), (1.0, 4.0)]
+    disc = Discretiser(3, edges, max_range=30.0)
+    rng = np.random.default_rng(2)
+    # readings from a few values per sensor, either side of its edges: many rows share all but one
+    values = np.array([0.5, 1.5, 2.5, 3.5, 6.0, 12.0]) / 30
+    obs = values[rng.integers(len(values), size=(200, 3))].astype(np.float32)
+    row = obs[0].copy()
+    for o in obs[rng.integers(200, size=600)]:         # repeats, as one car's training asks
+        expected = brute_force_state(o, edges, 30.0)
+        assert disc(o) == expected and disc(o[None]).tolist() == [expected]
+        assert disc(o.astype(np.float64)) == expected
+        row[:] = o                                       # the same array, changed in place
+        assert disc(row) == expected
+    with pytest.raises(ValueError, match="finite"):
+        disc(np.array([0.1, np.nan, 0.2]))
+    with pytest.raises(ValueError, match="finite"):      # asked again: still refused, never kept
+        disc(np.array([0.1, np.nan, 0.2]))
+
+
 def test_epsilon_decays_linearly_and_explores_at_that_rate():
     agent = QTable(1, 4, epsilon=1.0, epsilon_end=0.1, epsilon_decay_steps=10, seed=0)
     values = []
