@@ -8,6 +8,7 @@ same path. Overwriting a file keeps its permission bits. The model files of :mod
 the experiment cache's records, the reports, figures and GIFs are all written this way.
 """
 import contextlib
+import errno
 import os
 import shutil
 import stat
@@ -112,9 +113,12 @@ def atomic_directory(path):
             try:
                 os.rename(tmp, path)
                 break
-            except OSError:
-                if attempt == _SWAP_ATTEMPTS - 1 or not os.path.exists(path):
-                    raise  # not a folder that another writer put in: a real error
+            except OSError as exc:
+                # another writer's folder is at path (ENOTEMPTY, EEXIST), or was a moment ago and
+                # is being swapped out again (path missing now): try again; anything else is real
+                if attempt == _SWAP_ATTEMPTS - 1 or (exc.errno not in (errno.ENOTEMPTY, errno.EEXIST)
+                                                     and os.path.exists(path)):
+                    raise
             finally:
                 if old is not None:
                     shutil.rmtree(old, ignore_errors=True)

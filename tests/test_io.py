@@ -168,6 +168,36 @@ def test_an_atomic_directory_that_fails_leaves_the_old_folder_untouched(tmp_path
     assert os.listdir(frames) == ["frame_0001.png"] and os.listdir(tmp_path) == ["frames"]
 
 
+def test_an_atomic_directory_swaps_again_when_another_writers_folder_comes_and_goes_between_its_renames(
+        tmp_path, monkeypatch):
+    from qavoid import atomic
+    from qavoid.io import atomic_directory
+
+    frames = tmp_path / "frames"
+    real_rename, moves = os.rename, []
+
+    def rename(src, dst):
+        # the first time this writer moves its folder in: another writer's folder lands at
+        # frames just before (so the rename finds a full folder there), and that writer swaps it
+        # out again just after (so frames is missing when this one looks)
+        if os.fspath(dst) == os.fspath(frames) and not moves:
+            moves.append(src)
+            frames.mkdir()
+            (frames / "frame_0000.png").write_bytes(b"theirs")
+            try:
+                return real_rename(src, dst)
+            finally:
+                real_rename(frames, tmp_path / "theirs")
+        return real_rename(src, dst)
+
+    monkeypatch.setattr(atomic.os, "rename", rename)
+    with atomic_directory(frames) as tmp:
+        open(os.path.join(tmp, "frame_0000.png"), "wb").write(b"ours")
+    assert moves, "the interleaving was not played"
+    assert os.listdir(frames) == ["frame_0000.png"] and (frames / "frame_0000.png").read_bytes() == b"ours"
+    assert sorted(os.listdir(tmp_path)) == ["frames", "theirs"]     # no temporary folder left
+
+
 @pytest.mark.parametrize("path,says", [("missing/ck.npz", "does not exist (create it first)"),
                                        (".", "is a directory"), ("", "is a directory")])
 def test_check_writable_refuses_paths_a_long_run_could_not_write_at_its_end(tmp_path, monkeypatch, path, says):
