@@ -115,7 +115,7 @@ class Discretiser:
             states = states * 2 ** (self.history - 1) + digits @ (2 ** np.arange(self.history - 2, -1, -1))
         if key is not None:
             if len(self._recent) >= 4:
-                del self._recent[next(iter(self._recent))]   # the oldest
+                self._recent.clear()   # safe beside another thread; the newest is what comes next
             self._recent[key] = int(states.flat[0]) if obs.ndim == 2 else int(states)
         return int(states) if obs.ndim == 1 else states
 
