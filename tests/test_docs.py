@@ -155,7 +155,7 @@ def _ch02_command_line(chapter_run):
     return run.folder / "qtable7.npz", printed('qavoid_cli("train"'), printed('qavoid_cli("render"')
 
 
-def _prose(name):
+def prose(name):
     """A chapter's text with its lines joined, so that a sentence broken over lines is found whole."""
     return re.sub(r"\s+", " ", (DOCS / name).read_text())
 
@@ -163,7 +163,7 @@ def _prose(name):
 def test_ch02_render_prints_the_line_the_chapter_quotes(chapter_run):
     _, _, render = _ch02_command_line(chapter_run)
     assert render.startswith("wrote qtable7.gif (")
-    assert f"It prints `{render.strip()}`" in _prose("02-q-learning.md")
+    assert f"It prints `{render.strip()}`" in prose("02-q-learning.md")
 
 
 def test_ch02_the_rendered_car_rocks_from_the_step_the_chapter_names(chapter_run):
@@ -183,13 +183,13 @@ def test_ch02_the_rendered_car_rocks_from_the_step_the_chapter_names(chapter_run
     assert actions[back::2] == [int(Action.REVERSE)] * len(actions[back::2])
     assert actions[back + 1::2] == [int(Action.FORWARD)] * len(actions[back + 1::2])
     assert ("turns right once, drives two steps forward, and from its fourth step on it stays on one spot, "
-            "one step back and one forward") in _prose("02-q-learning.md")
+            "one step back and one forward") in prose("02-q-learning.md")
     assert back + 1 == 4  # the chapter counts steps from 1
 
 
 def test_ch02_the_train_and_eval_numbers_in_the_prose_are_the_printed_ones(chapter_run):
     _, train_and_eval, _ = _ch02_command_line(chapter_run)
-    text = _prose("02-q-learning.md")
+    text = prose("02-q-learning.md")
     episodes, crashes = re.search(r"(\d+) episodes, (\d+) training crashes", train_and_eval).groups()
     assert f"they are equal ({episodes} and {crashes})" in text and episodes == crashes
     assert "add --reward progress" in train_and_eval

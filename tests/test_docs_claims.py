@@ -8,20 +8,13 @@ Chapter 2's claims about its command-line run are in tests/test_docs.py, which r
 the chapter's own run rather than training the same Q-table twice.
 """
 import math
-import pathlib
 import re
 import sys
 
 import numpy as np
 
 from qavoid import Action, BatchWorld, World
-
-DOCS = pathlib.Path(__file__).resolve().parent.parent / "docs"
-
-
-def prose(name):
-    """A chapter's text with its lines joined, so that a sentence broken over lines is found whole."""
-    return re.sub(r"\s+", " ", (DOCS / name).read_text())
+from test_docs import DOCS, code_blocks, prose
 
 
 def test_ch07_driving_then_a_crash_turns_positive_at_the_step_the_chapter_names():
@@ -113,8 +106,6 @@ def _local_cluster_calls_outside_a_main_guard(source):
 
 def test_a_chapter_saved_as_one_script_starts_its_local_dask_workers_only_under_a_main_guard():
     # Dask's local workers import the script that started them: unguarded, they run the chapter again
-    from test_docs import code_blocks
-
     assert _local_cluster_calls_outside_a_main_guard('run_grid(c, "out", scheduler="local:2")') == [1]
     assert _local_cluster_calls_outside_a_main_guard(
         'if __name__ == "__main__":\n    run_grid(c, "out", scheduler="local:2")') == []
