@@ -191,8 +191,9 @@ def test_a_stuck_echo_is_polled_at_the_ping_cycle_not_in_a_hot_loop(board):
 def test_a_stop_from_a_virtual_timer_inside_a_drive_call_does_not_deadlock(board):
     import threading
     model, G, drv = bridge(board)
-    board.clock.every(board.clock.tick_s / 2, lambda now: drv.a.stop())   # due inside the next write
+    job = board.clock.every(board.clock.tick_s / 2, lambda now: drv.a.stop())   # due inside the next write
     t = threading.Thread(target=drv.a.drive, args=(0.5,), daemon=True)
     t.start()
     t.join(5.0)
+    job.cancel()           # else it fires again whenever this board's clock is read, even from a PWM's __del__
     assert not t.is_alive()
