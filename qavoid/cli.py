@@ -65,7 +65,7 @@ def cmd_train(args):
     check = World(layout="test", sensors=args.sensors, seed=1, reward=args.reward, **on_test)
     every = max(args.iterations // 20, 1)
     started = time.perf_counter()
-    history = train(agent, world, args.iterations, seed=args.seed, progress=None if args.progress else False,
+    history = train(agent, world, args.iterations, seed=args.seed, progress=args.progress,
                     curve_every=every, curve_world=check, curve_steps=min(1_000, every))
     from qavoid.training import duration_text
 

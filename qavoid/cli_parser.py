@@ -186,7 +186,12 @@ def _add_train(sub, layouts):
     p.add_argument("--reward", choices=_rewards(), default="paper",
                    help="the World's reward: 'paper' (+5 a crash-free step) or 'progress' (pays for driving on; "
                         "chapter 07) (default: paper)")
-    p.add_argument("--no-progress", dest="progress", action="store_false", help="do not print progress lines")
+    shown = p.add_mutually_exclusive_group()
+    shown.add_argument("--progress", dest="progress", action="store_true", default=None,
+                       help="print progress lines to stderr, every 2 s and at the end, however short the run "
+                            "(default: on runs of 20,000 iterations or more)")
+    shown.add_argument("--no-progress", dest="progress", action="store_false", default=None,
+                       help="do not print progress lines")
     p.add_argument("--out", required=True, help="model file to write (.npz)")
     _add_world_option(p)
     return p

@@ -26,18 +26,28 @@ def test_train_under_the_papers_reward_ends_by_saying_why_the_car_rocks_and_what
     assert re.search(r"for 4,000 iterations in \d+ s:", lines[0]), lines[0]
     assert lines[-1].startswith("note: the car does not drive yet") and "reversing" in lines[-1]
     assert "add --reward progress" in lines[-1] and "rocking" in lines[-1]
+    # progress lines come by themselves from 20,000 iterations (or with --progress), not on this run
+    assert not [line for line in result.stderr.splitlines() if line.startswith("[train]")], result.stderr
     # the check line it explains: a car that rocks (the greedy check's numbers, by the thresholds)
     net, reverse = re.search(r"net (-?[\d.]+) km per 1,000 steps, reversing (\d+)%", lines[1]).groups()
     assert not _drives(float(net), int(reverse) / 100)
 
 
 def test_train_prints_elapsed_time_and_an_eta_on_its_progress_lines(tmp_path):
-    result = run("train", "--agent", "qtable", "--sensors", 3, "--iterations", 20_000, "--out", tmp_path / "q.npz")
+    result = run("train", "--agent", "qtable", "--sensors", 3, "--iterations", 2_000, "--progress",
+                 "--out", tmp_path / "q.npz")
     assert result.returncode == 0, result.stderr
     progress = [line for line in result.stderr.splitlines() if line.startswith("[train]")]
     assert progress, result.stderr
     assert all(re.search(r"elapsed \d+ (s|min)", line) and re.search(r"ETA \d+ (s|min)", line) for line in progress)
-    assert re.search(r"20,000/20,000 it .* ETA 0 s", progress[-1]), progress[-1]  # the last: nothing left
+    assert re.search(r"2,000/2,000 it .* ETA 0 s", progress[-1]), progress[-1]  # the last: nothing left
+
+
+def test_train_takes_progress_or_no_progress_not_both(tmp_path):
+    result = run("train", "--agent", "qtable", "--iterations", 10, "--progress", "--no-progress",
+                 "--out", tmp_path / "q.npz")
+    assert result.returncode == 2 and "not allowed with argument --progress" in result.stderr, result.stderr
+    assert not (tmp_path / "q.npz").exists()
 
 
 def test_a_car_that_drives_gets_no_note_and_one_that_rocks_under_progress_is_told_to_train_longer():
