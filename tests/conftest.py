@@ -8,6 +8,12 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+# The suite runs one worker per core, and each worker and the programs it starts do small
+# products: one BLAS thread each, or every `import numpy` starts a pool of threads that fight
+# the other worker for the cores. Set before numpy is imported, inherited by every subprocess;
+# tests/test_blas_threads.py runs its scripts without it, as a student's script runs.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 # the simulated Pi's between-runs pin state: never the user's file (see _pi_sim_state_file)
 os.environ.setdefault("QAVOID_PI_STATE", os.path.join(tempfile.mkdtemp(prefix="qavoid-pi-"), "state.json"))
 
