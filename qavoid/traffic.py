@@ -221,7 +221,7 @@ class Movers:
 
     def _speeds(self):
         """(N, n_traffic) m/s: own speed, held back by the car ahead and occupied crossings."""
-        net, n, nc = self.net, self.n, self.nc
+        n, nc = self.n, self.nc
         # The car ahead on the same piece or the next: sort all cars by (row, piece, s); the
         # next one in that order is the car ahead if it is on the same piece, and the first
         # of each (row, piece) group is the car a newcomer to that piece meets first.

@@ -45,7 +45,6 @@ import argparse
 import atexit
 import builtins
 import io
-import math
 import os
 import re
 import sys

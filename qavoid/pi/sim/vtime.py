@@ -233,11 +233,9 @@ class StallMonitor:
     def _run(self):
         clock = self.clock
         last_t, last_move = clock._t, self._real()
-        prev = self._real()
         ticks, spinner = {}, None
         while not self._stop.wait(self.period_s):
             now = self._real()
-            dt, prev = now - prev, now
             if clock._t != last_t:
                 last_t, last_move = clock._t, now
                 continue
@@ -261,7 +259,7 @@ class StallMonitor:
                       "to the loop (or wait on a threading.Event); or run without --virtual-clock.",
                       file=self.stream, flush=True)
             self._follow(spinner, ticks)
-            spinner, last_t, last_move, prev = None, clock._t, self._real(), self._real()
+            spinner, last_t, last_move = None, clock._t, self._real()
 
     def _follow(self, spinner, ticks):
         """Virtual time follows real time while thread ``spinner`` spins (checked every 50 ms).
