@@ -115,11 +115,6 @@ def long_modules(files):
     return out
 
 
-def core_files():
-    """The modules of qavoid itself: qavoid/pi (a package of its own) left out."""
-    return [p for p in package_files() if p.parent == PACKAGE]
-
-
 # -- the checker itself, on hand-written sources -----------------------------------------------
 
 def test_the_checker_finds_private_imports_and_attributes_of_other_modules(tmp_path, monkeypatch):
@@ -159,12 +154,12 @@ def test_no_module_uses_a_private_name_of_another():
 
 
 def test_no_module_outside_the_files_still_pending_passes_420_lines():
-    over = long_modules([p for p in core_files() if relative(p) not in PENDING_LONG])
+    over = long_modules([p for p in package_files() if relative(p) not in PENDING_LONG])
     assert not over, f"modules over {MAX_LINES} lines:\n" + "\n".join(over)
 
 
 def test_no_module_of_qavoid_passes_420_lines():
-    over = long_modules(core_files())
+    over = long_modules(package_files())
     assert not over, f"modules over {MAX_LINES} lines:\n" + "\n".join(over)
 
 

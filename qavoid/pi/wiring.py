@@ -48,7 +48,8 @@ def attach_sim_car(board, wiring=Wiring(), world=None, *, distance_scale=1.0, **
     ``world`` is what the car drives in: a :class:`qavoid.World` (reset it first) or, by default,
     a :class:`~qavoid.pi.sim.devices.Corridor` with a box 1 m ahead. Returns ``(sonar, l298n, car)``.
     """
-    from .sim.devices import Corridor, SimCar, SimHCSR04, SimL298N
+    from .sim.devices import Corridor, SimCar, SimHCSR04
+    from .sim.motors import SimL298N
     world = Corridor() if world is None else world
     bridge = SimL298N(board, wiring.ena, wiring.in1, wiring.in2, wiring.enb, wiring.in3, wiring.in4)
     car = SimCar(world, bridge.a, bridge.b, distance_scale=distance_scale)

@@ -33,10 +33,11 @@ import types
 
 from ..clock import RealClock, VirtualClock
 from .board import Board
-from .devices import Corridor, SimCar, SimHCSR04, SimL298N, SimMotor, StepSchedule
+from .devices import Corridor, SimCar, SimHCSR04, StepSchedule
+from .motors import SimL298N, SimMotor
 from .floor import Floor, SimLineSensor
 from .rpigpio import make_gpio
-from . import kernel, vtime
+from . import ospatch, vtime
 
 __all__ = ["install", "uninstall", "installed", "make_gpio", "Board", "RealClock",
            "VirtualClock", "SimHCSR04", "SimL298N", "SimMotor", "SimCar", "Corridor", "StepSchedule",
@@ -87,7 +88,7 @@ def install(board=None, clock=None, library="rpi.gpio", files=True):
         from .lgpio import make_lgpio
         sys.modules["lgpio"] = make_lgpio(board)
     if files:
-        kernel.patch(board)
+        ospatch.patch(board)
     if board.clock.virtual:
         vtime.patch(board.clock)
     _saved, _installed = prev_modules, gpio
@@ -109,7 +110,7 @@ def uninstall():
     if _Absent in sys.meta_path:
         sys.meta_path.remove(_Absent)
     vtime.restore()
-    kernel.restore()
+    ospatch.restore()
     if _installed is not None:
         _installed._sim.events.close()      # the "process" ends: its edge thread with it
         if getattr(lg, "_sim", None) is not None:

@@ -15,7 +15,6 @@ import types
 
 from . import board as _board
 from .events import BOTH, FALLING, NO_BOUNCE, RISING, EdgeEngine
-from .rpigpio import LgpioError
 
 SET_ACTIVE_LOW, SET_OPEN_DRAIN, SET_OPEN_SOURCE = 4, 8, 16
 SET_PULL_UP, SET_PULL_DOWN, SET_PULL_NONE = 32, 64, 128
@@ -23,6 +22,13 @@ RISING_EDGE, FALLING_EDGE, BOTH_EDGES = 1, 2, 3
 _IS_OUT, _IS_PULL_UP, _IS_PULL_DOWN, _IS_BIAS_DISABLE = 1 << 1, 1 << 5, 1 << 6, 1 << 7
 _IS_LG_INPUT, _IS_LG_OUTPUT, _IS_LG_ALERT = 1 << 8, 1 << 9, 1 << 10
 _EDGES = {RISING_EDGE: RISING, FALLING_EDGE: FALLING, BOTH_EDGES: BOTH}
+
+
+class LgpioError(Exception):
+    """``lgpio.error`` (its ``str`` is lgpio's message); rpi-lgpio lets it through to its callers."""
+
+
+LgpioError.__module__, LgpioError.__name__, LgpioError.__qualname__ = "lgpio", "error", "error"
 
 
 class _Callback:

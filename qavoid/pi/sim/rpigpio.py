@@ -27,13 +27,13 @@ Edge detection lives in :mod:`qavoid.pi.sim.events`; this module checks the argu
 """
 import math
 import operator
-import signal
-import threading
 import types
 import warnings
 
 from . import board as _board
 from .events import BOTH, FALLING, NO_BOUNCE as _NO_BOUNCE, RISING, EdgeEngine
+from .lgpio import LgpioError
+from .signals import DeferredSignals
 
 HIGH, LOW = 1, 0
 OUT, IN = 0, 1
@@ -68,63 +68,6 @@ WARN_CLEANUP = ("No channels have been set up yet - nothing to clean up!  "
                 "Try cleaning up at the end of your program instead!")
 
 _MISSING = object()        # callback not passed at all (an explicit None is an error in C)
-
-
-class LgpioError(Exception):
-    """``lgpio.error``, what rpi-lgpio lets through from lgpio (its ``str`` is lgpio's message)."""
-
-
-LgpioError.__module__, LgpioError.__name__, LgpioError.__qualname__ = "lgpio", "error", "error"
-
-
-class _DeferredSignals:
-    """RPi.GPIO 0.7.1's ``wait_for_edge``: Python signal handlers wait until the call returns.
-
-    In the main thread, every signal with a Python handler gets a recorder for the ``with`` body
-    (the wait goes on); on exit the handlers are put back and called for what was recorded, in
-    order, so a default SIGINT handler raises KeyboardInterrupt right after the wait, as the C
-    module's caller sees it. ``last_t()`` is the clock time of the last recorded signal (None if
-    none): 0.7.1 restarts its timeout after each one.
-    """
-
-    def __init__(self, clock):
-        self.clock, self.got, self._old, self._t = clock, [], {}, None
-
-    def last_t(self):
-        return self._t
-
-    def _record(self, signum, frame):
-        self.got.append(signum)
-        self._t = self.clock.peek()
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for s in signal.valid_signals():
-                try:
-                    h = signal.getsignal(s)
-                except (ValueError, OSError):
-                    continue
-                if callable(h):
-                    self._old[s] = h
-                    signal.signal(s, self._record)
-        return self
-
-    def __exit__(self, *exc):
-        for s, h in self._old.items():
-            signal.signal(s, h)
-        got, self.got = self.got, []
-        for i, s in enumerate(got):
-            handler = self._old.get(s)
-            if not callable(handler):
-                continue
-            try:
-                handler(s, None)
-            except BaseException:
-                for later in got[i + 1:]:       # still pending: delivered at the next check
-                    signal.raise_signal(later)
-                if exc[0] is None:
-                    raise
-        return False
 
 
 def _i(x):
@@ -359,7 +302,7 @@ class SimGPIO:
         if self.lgpio:
             hit = self.events.wait(bcm, edge, bouncetime, timeout_s)
         else:
-            with _DeferredSignals(self.board.clock) as deferred:
+            with DeferredSignals(self.board.clock) as deferred:
                 hit = self.events.wait(bcm, edge, bouncetime, timeout_s, deferred.last_t)
         return channel if hit else None
 
