@@ -30,6 +30,9 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 if hasattr(signal, "SIGQUIT") and signal.getsignal(signal.SIGQUIT) is signal.SIG_IGN:
     signal.signal(signal.SIGQUIT, signal.SIG_DFL)
 
+# SIGHUP stays as the shell left it: under `nohup` pytest itself must outlive a hangup. The tests
+# that send SIGHUP take the fixture `hangup_as_in_a_terminal` below.
+
 # CI runs the same hypothesis examples every time (derandomize), so that a landing never
 # depends on the luck of a draw; local runs keep exploring new examples.
 try:
@@ -43,6 +46,17 @@ if settings is not None:
 
 
 import pytest  # noqa: E402
+
+
+@pytest.fixture
+def hangup_as_in_a_terminal():
+    """SIGHUP at its default action for the test, as in a program started from a terminal, and
+    so in the programs the test starts. Under `nohup` pytest ignores SIGHUP and every child
+    inherits that (the Pi examples leave an inherited SIG_IGN alone, as nohup means it): a test
+    that sends SIGHUP would check nothing, or wait for a child that never ends."""
+    old = signal.signal(signal.SIGHUP, signal.SIG_DFL)
+    yield
+    signal.signal(signal.SIGHUP, old)
 
 
 @pytest.fixture(autouse=True)

@@ -189,7 +189,7 @@ while True:
 
 
 @pytest.mark.parametrize("signame", ["SIGTERM", "SIGHUP", "SIGKILL"])
-def test_a_killed_script_leaves_its_pins_as_they_were_for_the_next_run(tmp_path, signame):
+def test_a_killed_script_leaves_its_pins_as_they_were_for_the_next_run(tmp_path, signame, hangup_as_in_a_terminal):
     script = tmp_path / "latch.py"
     script.write_text(LATCH_SCRIPT)
     check = tmp_path / "check.py"
@@ -206,7 +206,15 @@ def test_a_killed_script_leaves_its_pins_as_they_were_for_the_next_run(tmp_path,
         n = int(rng.integers(3, 40))
         lines = [proc.stdout.readline() for _ in range(n)]
         proc.send_signal(getattr(signal, signame))
-        rest = proc.stdout.read()          # (not communicate(): it would skip what readline buffered)
+        # (not communicate(): it would skip what readline buffered); a child the signal did not
+        # end is killed after 20 s, and the returncode check below names the signal
+        bound = threading.Timer(20, proc.kill)
+        bound.start()
+        try:
+            rest = proc.stdout.read()
+        finally:
+            bound.cancel()
+            bound.join()
         proc.wait(timeout=20)
         assert proc.returncode == -getattr(signal, signame)   # killed: no cleanup ran
         last = int((lines + rest.split())[-1])               # the last step it printed

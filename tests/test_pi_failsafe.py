@@ -312,7 +312,7 @@ def test_a_double_ctrl_c_or_sigterm_stops_the_car_and_cleans_up(name, gap_ms):
 
 
 @pytest.mark.parametrize("name", IN_PROCESS)
-def test_each_stop_signal_stops_the_car_in_process(name):
+def test_each_stop_signal_stops_the_car_in_process(name, hangup_as_in_a_terminal):
     summary, board, G, bridge, late = run_until_signalled([(name, 0.0)])
     assert summary.reason == ("interrupted" if name == "SIGINT" else name.lower())
     assert summary.signals == (name,) and late == []
@@ -355,7 +355,7 @@ def test_run_restores_the_previous_signal_handlers():
     assert {s: signal.getsignal(s) for s in pi.failsafe.STOP_SIGNALS} == before
 
 
-def test_every_stop_signal_stops_the_example_under_the_simulator(tmp_path):
+def test_every_stop_signal_stops_the_example_under_the_simulator(tmp_path, hangup_as_in_a_terminal):
     """examples/pi/stop_go.py as a child process under ``python -m qavoid.pi.sim --report``.
 
     The simulator's report gives the motors' final mode; the example prints the board's pins."""
