@@ -89,7 +89,7 @@ def refused_quickly(tmp_path, scheduler, error=OSError):
                                          (hangs_up, "it is not a Dask scheduler")])
 def test_a_port_that_accepts_but_is_not_dask_fails_in_seconds_naming_what_was_tried(tmp_path, answer, says,
                                                                                    monkeypatch):
-    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 1.0)  # the CLI test below waits the real bound
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 1.0)  # a shorter wait than the real bound: see the CLI test
     with Server(answer) as server:
         message = refused_quickly(tmp_path, server.address)
     assert says in message
@@ -139,16 +139,21 @@ def test_an_address_without_a_valid_port_is_refused_in_one_line(tmp_path, addres
     assert "must be tcp://HOST:PORT (or HOST:PORT) with a port in 1..65535" in message
 
 
-def test_the_cli_reports_a_silent_scheduler_in_one_line_within_seconds(tmp_path, capsys):
+def test_the_cli_reports_a_silent_scheduler_in_one_line_within_seconds(tmp_path, capsys, monkeypatch):
     from qavoid.cli import main
 
+    # the real bound (8 s) leaves time to spare under LIMIT_S; the CLI's wait is the probe's
+    # bound, which the message names: 1 s here
+    assert cluster.PROBE_TIMEOUT_S + 1.0 < LIMIT_S
+    monkeypatch.setattr(cluster, "PROBE_TIMEOUT_S", 1.0)
     with Server(silent) as server:
         t0 = time.monotonic()
         status = main(["reproduce", "--quick", "--scheduler", server.address, "--out", str(tmp_path)])
         elapsed = time.monotonic() - t0
     err = capsys.readouterr().err.strip().splitlines()
-    assert status == 1 and elapsed < LIMIT_S
+    assert status == 1 and 1.0 <= elapsed < LIMIT_S
     assert len(err) == 1 and err[0].startswith(f"qavoid reproduce: error: scheduler {server.address!r}: "), err
+    assert "no Dask scheduler answered within 1 s" in err[0], err
 
 
 def test_a_real_dask_scheduler_passes_the_check():
