@@ -148,9 +148,29 @@ class Towns:
     def _start_pool(self, town):
         """Valid start poses (M, 3) of one town: on a road centre line, heading along it, clear ahead.
 
-        Drawn once per town from a fixed seed, so every World on this layout shares them; a
-        pose is valid when a car 1 m longer and wider than ours touches nothing and the way
-        ahead is clear for 8 m.
+        Drawn once per town from a fixed seed, so every World on this layout shares them: the
+        first START_POOL valid poses of :meth:`start_candidates`, in the order drawn (see
+        :meth:`valid_starts`).
+        """
+        poses = self.start_candidates(town)
+        # in a town about 70-80% of the candidates are valid, so the first chunk usually suffices
+        valid, chunk = [], START_POOL * 3 // 2
+        for lo in range(0, len(poses), chunk):
+            c = poses[lo:lo + chunk]
+            valid.append(c[self.valid_starts(c, town)])
+            if sum(map(len, valid)) >= START_POOL:
+                break
+        pool = np.concatenate(valid)[:START_POOL]
+        if len(pool) == 0:
+            raise RuntimeError(f"layout {self.layouts[town].name!r} has no valid start position")
+        return pool
+
+    def start_candidates(self, town):
+        """The (4 START_POOL, 3) poses the start pool of ``town`` is chosen from, in its own coordinates.
+
+        Points on the road centre lines (drawn in proportion to their length), up to 1 m to
+        either side, heading along the road either way (with 0.05 rad of noise); from a
+        generator of fixed seed, so the same every time.
         """
         lay = self.layouts[town]
         rng = np.random.default_rng(7)
@@ -166,16 +186,24 @@ class Towns:
         y = r[:, 1] + t * (r[:, 3] - r[:, 1]) + lateral * np.cos(along)
         heading = along + np.where(rng.random(m) < 0.5, 0.0, np.pi) + rng.normal(0, 0.05, m)
         heading = (heading + np.pi) % (2 * np.pi) - np.pi
-        where = np.full(m, town)
-        free = self.scene.collide_boxes(self.shift(np.stack([x, y], axis=1), where), heading,
-                                        self.car_length + 1.0, self.car_width + 1.0) < 0
-        ahead = self.scene.cast(self.shift(np.stack(front(x, y, heading, self.car_length), axis=1), where),
-                                heading[:, None] + np.array([[-0.2, 0.0, 0.2]]))
-        ok = free & (ahead.min(axis=1) > 8.0)
-        pool = np.stack([x, y, heading], axis=1)[ok][:START_POOL]
-        if len(pool) == 0:
-            raise RuntimeError(f"layout {lay.name!r} has no valid start position")
-        return pool
+        return np.stack([x, y, heading], axis=1)
+
+    def valid_starts(self, poses, town):
+        """(N,) bool: which of ``poses`` (N, 3) of ``town`` may start an episode.
+
+        A pose is valid when a car 1 m longer and wider than ours touches nothing there and
+        its three rays straight ahead and 0.2 rad to either side meet nothing within 8 m. Each
+        pose's answer depends on it alone.
+        """
+        where = np.full(len(poses), town)
+        ok = self.scene.collide_boxes(self.shift(poses[:, :2], where), poses[:, 2],
+                                      self.car_length + 1.0, self.car_width + 1.0) < 0
+        free = poses[ok]
+        ahead = self.scene.cast(self.shift(np.stack(front(free[:, 0], free[:, 1], free[:, 2], self.car_length),
+                                                    axis=1), where[ok]),
+                                free[:, 2:3] + np.array([[-0.2, 0.0, 0.2]]))
+        ok[ok] = ahead.min(axis=1) > 8.0
+        return ok
 
 
 def _place(layouts, max_range):

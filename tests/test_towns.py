@@ -205,3 +205,22 @@ def test_worlds_on_one_town_share_it_read_only_and_drive_as_on_a_town_of_their_o
                 w.reset()
         runs.append(seen)
     np.testing.assert_array_equal(np.array(runs[0]), np.array(runs[1]))
+
+
+@pytest.mark.parametrize("options", [dict(layout="train"), dict(layout="random", layout_seed=1000, towns=2)],
+                         ids=["train", "pool-of-2"])
+def test_the_start_pool_is_the_first_valid_candidates_each_tested_on_its_own(options):
+    from qavoid.towns import START_POOL
+
+    towns = World(sensors=7, seed=0, **options).towns
+    for town in range(towns.n):
+        candidates = towns.start_candidates(town)
+        assert candidates.shape == (4 * START_POOL, 3)
+        chosen = []
+        for pose in candidates:            # one at a time, in the order drawn, until there are enough
+            if towns.valid_starts(pose[None], town)[0]:
+                chosen.append(pose)
+                if len(chosen) == START_POOL:
+                    break
+        pool = towns.starts[towns.start_town == town]
+        np.testing.assert_array_equal(pool, np.array(chosen))
