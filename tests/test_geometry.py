@@ -173,6 +173,9 @@ def all_casts(origins, angles, segs, circs, max_range, **scene_options):
 coord = st.floats(-30, 30, allow_nan=False, allow_infinity=False)
 
 
+# coord draws subnormal numbers too: a segment 1e-308 m long makes a ray's distance overflow to
+# inf (numpy warns), which reads as no hit, as the reference says; a town's segments are metres long
+@pytest.mark.filterwarnings("ignore:overflow encountered in divide:RuntimeWarning")
 @settings(max_examples=60, deadline=None)
 @given(segs=st.lists(st.tuples(coord, coord, coord, coord), max_size=6),
        circs=st.lists(st.tuples(coord, coord, st.floats(0, 8)), max_size=4),
