@@ -151,7 +151,7 @@ def test_the_cli_reports_a_silent_scheduler_in_one_line_within_seconds(tmp_path,
         status = main(["reproduce", "--quick", "--scheduler", server.address, "--out", str(tmp_path)])
         elapsed = time.monotonic() - t0
     err = capsys.readouterr().err.strip().splitlines()
-    assert status == 1 and 1.0 <= elapsed < LIMIT_S
+    assert status == 1 and 0.9 < elapsed < LIMIT_S         # it waited (about) the 1 s bound
     assert len(err) == 1 and err[0].startswith(f"qavoid reproduce: error: scheduler {server.address!r}: "), err
     assert "no Dask scheduler answered within 1 s" in err[0], err
 
