@@ -109,6 +109,9 @@ def test_watchdog_stops_the_motors_when_the_loop_stalls_in_virtual_time():
     assert [s for _, _, s in sg.history[19:23]] == [STOP, STOP, GO, GO]
 
 
+# On a loaded machine the real clock's readings come late and the driver warns of it (as it
+# should); this test checks the watchdog, whatever the readings' accuracy
+@pytest.mark.filterwarnings("ignore:HC-SR04 echo=:RuntimeWarning")
 def test_watchdog_in_real_time_with_a_thread():
     board = sim.Board()
     sonar, bridge, car = pi.attach_sim_car(board, world=sim.Corridor(obstacles_m=[]))
