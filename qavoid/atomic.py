@@ -116,8 +116,7 @@ def atomic_directory(path):
             except OSError as exc:
                 # another writer's folder is at path (ENOTEMPTY, EEXIST), or was a moment ago and
                 # is being swapped out again (path missing now): try again; anything else is real
-                if attempt == _SWAP_ATTEMPTS - 1 or (exc.errno not in (errno.ENOTEMPTY, errno.EEXIST)
-                                                     and os.path.exists(path)):
+                if attempt == _SWAP_ATTEMPTS - 1 or exc.errno not in (errno.ENOTEMPTY, errno.EEXIST):
                     raise
             finally:
                 if old is not None:
