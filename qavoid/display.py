@@ -97,10 +97,27 @@ def check_display(screen=True):
 
 
 def import_pygame():
-    """pygame, imported on first use (an ``ImportError`` saying how to install it when it is missing)."""
+    """pygame, imported on first use (an ``ImportError`` saying how to install it when it is missing).
+
+    pygame 2.6's ``pygame.pkgdata`` imports setuptools' ``pkg_resources`` when it can, only
+    to look up its own font and icon files: that costs about 0.12 s at every start of a
+    program that draws (half of what the rest of pygame costs), and with setuptools 67-80
+    it prints a ``UserWarning`` that ``pkg_resources`` is deprecated. Where nothing has
+    imported ``pkg_resources`` yet, pygame is imported without it, and ``pkgdata`` takes its
+    own fallback (the files next to pygame's ``__file__``, where pip puts them); afterwards
+    ``pkg_resources`` imports as before for any code that wants it.
+    """
     try:
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-        import pygame
+        if "pygame" in sys.modules or "pkg_resources" in sys.modules:
+            import pygame
+        else:
+            sys.modules["pkg_resources"] = None  # "import pkg_resources" raises ImportError
+            try:
+                import pygame
+            finally:
+                if sys.modules.get("pkg_resources", False) is None:
+                    del sys.modules["pkg_resources"]
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("rendering needs pygame: pip install pygame") from exc
     return pygame

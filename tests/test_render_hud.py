@@ -1,4 +1,8 @@
 """The heads-up display, the follow camera and GIFs that show motion (off-screen, pygame dummy driver)."""
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -198,3 +202,30 @@ def test_write_gif_reads_a_saved_model_and_refuses_one_that_does_not_fit_the_wor
     assert len(read_gif(tmp_path / "car.gif")) == len(frames) == 4
     with pytest.raises(ValueError, match="sensors"):
         write_gif(tmp_path / "car.npz", tmp_path / "x.gif", steps=1, sensors=7)
+
+
+PYGAME_PROBE = """
+import hashlib, sys
+if sys.argv[1] == "pkg_resources first":
+    import pkg_resources  # noqa: F401 (pygame then imports as it does on its own)
+from qavoid.display import import_pygame
+pg = import_pygame()
+had = "pkg_resources" in sys.modules
+pg.font.init()
+text = pg.font.Font(None, 18).render("sensors 1.2 30.0", False, (0, 0, 0), (255, 255, 255))
+print(had, hashlib.sha256(pg.image.tobytes(text, "RGB")).hexdigest())
+import pkg_resources  # noqa: F401,E402 (still importable for code that wants it)
+"""
+
+
+def test_pygame_imports_without_pkg_resources_and_draws_the_same_default_font():
+    pytest.importorskip("pkg_resources")
+    env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
+    runs = {how: subprocess.run([sys.executable, "-W", "ignore", "-c", PYGAME_PROBE, how], capture_output=True,
+                                text=True, env=env, timeout=60)
+            for how in ("pkg_resources first", "qavoid alone")}
+    for how, done in runs.items():
+        assert done.returncode == 0, f"{how}: {done.stderr}"
+    (had_first, font_first), (had_alone, font_alone) = (runs[h].stdout.split() for h in runs)
+    # pygame's own lookup (through pkg_resources) and its fallback draw its default font alike
+    assert (had_first, had_alone) == ("True", "False") and font_first == font_alone
