@@ -321,6 +321,10 @@ def save_gif(frames, path, fps=10):
     every step's frame (at the World's 10 steps/s, ``fps=10`` is real time): keeping only every
     k-th step hides any motion that repeats every k steps, so a car that rocks FORWARD-REVERSE
     (period 2) looks frozen in a GIF of every other step.
+
+    A GIF holds at most 256 colours. Frames with no more than that in all (the town's flat
+    colours and the HUD's text: 8 of them) are written exactly, with one palette of their own
+    colours; others are reduced by Pillow's median cut, frame by frame.
     """
     try:
         from PIL import Image
@@ -328,6 +332,50 @@ def save_gif(frames, path, fps=10):
         raise ImportError("writing GIFs needs Pillow (installed with matplotlib): pip install pillow") from exc
     if len(frames) == 0:
         raise ValueError("frames must hold at least one frame, got none")
-    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+    arrays = [np.asarray(f, dtype=np.uint8) for f in frames]
+    indexed = palette_indices(arrays)
+    if indexed is None:
+        images = [Image.fromarray(a) for a in arrays]
+    else:
+        indices, palette = indexed
+        images = [Image.fromarray(i) for i in indices]
+        for image in images:
+            image.putpalette(palette.tobytes())  # an "L" image with a palette becomes "P"
     images[0].save(os.fspath(path), save_all=True, append_images=images[1:],
                    duration=int(round(1000 / fps)), loop=0, optimize=False)
+
+
+def palette_indices(frames, limit=256):
+    """Frames (H, W, 3) uint8 as indices into one palette of their colours, or None.
+
+    Returns ``(indices, palette)``: a (H, W) uint8 array per frame, and the (k, 3) uint8
+    colours in the order they first appear (k <= ``limit``); None when the frames hold more
+    than ``limit`` colours in all, or a frame is not (H, W, 3). A pixel's colour is looked up
+    among the sorted colours (``searchsorted``), which is about ten times faster than Pillow's
+    median cut of the same frame.
+    """
+    colours = np.empty(0, dtype=np.uint32)  # 0xRRGGBB, in order of first appearance
+    ranked, index_of = colours, colours.astype(np.uint8)  # colours sorted, and their indices
+
+    def look_up(packed):
+        """Each pixel's place among the sorted colours (clipped), and whether it is that colour."""
+        at = np.searchsorted(ranked, packed)
+        np.minimum(at, max(len(ranked) - 1, 0), out=at)
+        return at, (ranked[at] == packed) if len(ranked) else np.zeros(packed.shape, dtype=bool)
+
+    indices = []
+    for f in frames:
+        if f.ndim != 3 or f.shape[2] != 3:
+            return None
+        packed = (f[..., 0].astype(np.uint32) << 16) | (f[..., 1].astype(np.uint32) << 8) | f[..., 2]
+        at, known = look_up(packed)
+        if not known.all():                     # new colours join the palette at its end
+            colours = np.concatenate([colours, np.unique(packed[~known])])
+            if len(colours) > limit:
+                return None
+            order = np.argsort(colours)
+            ranked, index_of = colours[order], order.astype(np.uint8)
+            at, _ = look_up(packed)
+        indices.append(index_of[at])
+    palette = np.stack([colours >> 16, (colours >> 8) & 255, colours & 255], axis=1).astype(np.uint8)
+    return indices, palette

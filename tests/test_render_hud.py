@@ -8,7 +8,7 @@ import pytest
 
 from qavoid.figures import drive_frames
 from qavoid.policies import Rocking  # FORWARD, REVERSE, ...: the paper reward's hack, a motion of period 2
-from qavoid.render import Hud, Renderer, save_gif
+from qavoid.render import Hud, Renderer, palette_indices, save_gif
 from qavoid.world import Action, World
 
 
@@ -229,3 +229,31 @@ def test_pygame_imports_without_pkg_resources_and_draws_the_same_default_font():
     (had_first, font_first), (had_alone, font_alone) = (runs[h].stdout.split() for h in runs)
     # pygame's own lookup (through pkg_resources) and its fallback draw its default font alike
     assert (had_first, had_alone) == ("True", "False") and font_first == font_alone
+
+
+def test_a_gif_of_few_colours_reads_back_exactly_even_when_later_frames_bring_new_ones(tmp_path):
+    rng = np.random.default_rng(0)
+    colours = rng.integers(0, 256, (256, 3), dtype=np.uint8)
+    colours[1] = colours[0] + np.array([0, 0, 1], dtype=np.uint8)  # two colours one blue level apart
+    # frame k uses the first 8 * 4**k colours: each frame brings new ones, 256 in all by the last
+    frames = [colours[rng.integers(0, min(8 * 4 ** k, 256), (40, 30))] for k in range(5)]
+    assert len(np.unique(np.concatenate(frames).reshape(-1, 3), axis=0)) == 256
+    save_gif(frames, tmp_path / "few.gif")
+    back = read_gif(tmp_path / "few.gif")
+    assert len(back) == len(frames) and all(np.array_equal(a, b) for a, b in zip(back, frames))
+    indices, palette = palette_indices(frames)
+    assert all(np.array_equal(palette[i], f) for i, f in zip(indices, frames))  # an index names its colour
+
+
+def test_a_gif_of_more_than_256_colours_is_reduced_by_median_cut_and_keeps_every_frame(tmp_path):
+    rng = np.random.default_rng(1)
+    frames = [rng.integers(0, 256, (24, 32, 3), dtype=np.uint8) for _ in range(3)]
+    assert palette_indices(frames) is None and palette_indices([np.zeros((4, 4), np.uint8)]) is None
+    save_gif(frames, tmp_path / "many.gif")
+    back = read_gif(tmp_path / "many.gif")
+    assert len(back) == 3 and all(b.shape == (24, 32, 3) for b in back)
+    # what Pillow's median cut makes of each frame, as save_gif wrote it before the exact path
+    from PIL import Image
+
+    cut = [np.asarray(Image.fromarray(f).quantize().convert("RGB")) for f in frames]
+    assert all(np.array_equal(a, b) for a, b in zip(back, cut))
