@@ -300,8 +300,14 @@ class Renderer:
 
 
 def surface_to_array(pg, surf):
-    """A pygame Surface as an (H, W, 3) uint8 RGB array (surfarray gives (W, H, 3))."""
-    return np.ascontiguousarray(pg.surfarray.array3d(surf).transpose(1, 0, 2))
+    """A pygame Surface as a new (H, W, 3) uint8 RGB array, row by row as it is seen.
+
+    ``pygame.image.tobytes`` gives the pixels in that order already: the same numbers as
+    ``surfarray.array3d`` (which is (W, H, 3)) transposed, in a quarter of the time.
+    """
+    width, height = surf.get_size()
+    rgb = bytearray(pg.image.tobytes(surf, "RGB"))  # a bytearray: the frame is writable, as a copy is
+    return np.frombuffer(rgb, dtype=np.uint8).reshape(height, width, 3)
 
 
 def save_png(frame, path):

@@ -8,7 +8,7 @@ import pytest
 
 from qavoid.figures import drive_frames
 from qavoid.policies import Rocking  # FORWARD, REVERSE, ...: the paper reward's hack, a motion of period 2
-from qavoid.render import Hud, Renderer, palette_indices, save_gif
+from qavoid.render import Hud, Renderer, import_pygame, palette_indices, save_gif, surface_to_array
 from qavoid.world import Action, World
 
 
@@ -257,3 +257,20 @@ def test_a_gif_of_more_than_256_colours_is_reduced_by_median_cut_and_keeps_every
 
     cut = [np.asarray(Image.fromarray(f).quantize().convert("RGB")) for f in frames]
     assert all(np.array_equal(a, b) for a, b in zip(back, cut))
+
+
+@pytest.mark.parametrize("depth, flags", [(24, 0), (32, 0), (32, "SRCALPHA"), (8, 0)])
+def test_a_surface_becomes_rows_of_rgb_pixels_as_surfarray_reads_them(depth, flags):
+    pg = import_pygame()
+    flags = getattr(pg, flags) if flags else 0
+    surf = pg.Surface((37, 23), flags, depth)
+    rng = np.random.default_rng(depth)
+    for _ in range(40):  # rectangles of random colours (an 8-bit surface maps them to its palette)
+        colour = tuple(int(c) for c in rng.integers(0, 256, 3))
+        x, y = (int(v) for v in rng.integers(0, 30, 2))
+        surf.fill(colour, pg.Rect(x, y, 9, 7))
+    frame = surface_to_array(pg, surf)
+    reference = pg.surfarray.array3d(surf).transpose(1, 0, 2)  # (W, H, 3) from surfarray, turned
+    assert frame.shape == (23, 37, 3) and frame.dtype == np.uint8 and np.array_equal(frame, reference)
+    frame[0, 0] = 7                                             # a frame of its own, writable
+    assert np.array_equal(pg.surfarray.array3d(surf).transpose(1, 0, 2), reference)
