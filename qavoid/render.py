@@ -355,33 +355,31 @@ def palette_indices(frames, limit=256):
     """Frames (H, W, 3) uint8 as indices into one palette of their colours, or None.
 
     Returns ``(indices, palette)``: a (H, W) uint8 array per frame, and the (k, 3) uint8
-    colours in the order they first appear (k <= ``limit``); None when the frames hold more
-    than ``limit`` colours in all, or a frame is not (H, W, 3). A pixel's colour is looked up
-    among the sorted colours (``searchsorted``), which is about ten times faster than Pillow's
-    median cut of the same frame.
+    colours in the order they first appear (k <= ``limit`` <= 256); None when the frames hold
+    more than ``limit`` colours in all, or a frame is not (H, W, 3). Each pixel's colour is
+    looked up in a table of all 2**24 colours (32 MB of address space, of which only the pages
+    of the colours met are ever touched), about ten times faster than Pillow's median cut
+    of the same frame.
     """
-    colours = np.empty(0, dtype=np.uint32)  # 0xRRGGBB, in order of first appearance
-    ranked, index_of = colours, colours.astype(np.uint8)  # colours sorted, and their indices
-
-    def look_up(packed):
-        """Each pixel's place among the sorted colours (clipped), and whether it is that colour."""
-        at = np.searchsorted(ranked, packed)
-        np.minimum(at, max(len(ranked) - 1, 0), out=at)
-        return at, (ranked[at] == packed) if len(ranked) else np.zeros(packed.shape, dtype=bool)
-
+    if not 1 <= limit <= 256:
+        raise ValueError(f"limit must be in 1..256 (a GIF's palette), got {limit}")
+    slot_of = np.zeros(1 << 24, dtype=np.uint16)  # colour 0xRRGGBB -> its index + 1 (0: not met yet)
+    colours = np.empty(0, dtype=np.uint32)        # in order of first appearance
     indices = []
     for f in frames:
         if f.ndim != 3 or f.shape[2] != 3:
             return None
         packed = (f[..., 0].astype(np.uint32) << 16) | (f[..., 1].astype(np.uint32) << 8) | f[..., 2]
-        at, known = look_up(packed)
-        if not known.all():                     # new colours join the palette at its end
-            colours = np.concatenate([colours, np.unique(packed[~known])])
-            if len(colours) > limit:
+        slot = slot_of[packed]
+        if not slot.all():                        # new colours join the palette at its end
+            new = np.unique(packed[slot == 0])
+            if len(colours) + len(new) > limit:
                 return None
-            order = np.argsort(colours)
-            ranked, index_of = colours[order], order.astype(np.uint8)
-            at, _ = look_up(packed)
-        indices.append(index_of[at])
+            slot_of[new] = np.arange(len(colours) + 1, len(colours) + len(new) + 1)
+            colours = np.concatenate([colours, new])
+            slot = slot_of[packed]
+        index = slot.astype(np.uint8)             # index + 1, modulo 256 ...
+        index -= 1                                # ... so index 255 (slot 256 -> 0) wraps back
+        indices.append(index)
     palette = np.stack([colours >> 16, (colours >> 8) & 255, colours & 255], axis=1).astype(np.uint8)
     return indices, palette
