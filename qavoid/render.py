@@ -356,7 +356,7 @@ def palette_indices(frames, limit=256):
 
     Returns ``(indices, palette)``: a (H, W) uint8 array per frame, and the (k, 3) uint8
     colours in the order they first appear (k <= ``limit`` <= 256); None when the frames hold
-    more than ``limit`` colours in all, or a frame is not (H, W, 3). Each pixel's colour is
+    more than ``limit`` colours in all, or a frame is not (H, W, 3) uint8. Each pixel's colour is
     looked up in a table of all 2**24 colours (32 MB of address space, of which only the pages
     of the colours met are ever touched), about ten times faster than Pillow's median cut
     of the same frame.
@@ -367,7 +367,7 @@ def palette_indices(frames, limit=256):
     colours = np.empty(0, dtype=np.uint32)        # in order of first appearance
     indices = []
     for f in frames:
-        if f.ndim != 3 or f.shape[2] != 3:
+        if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8:
             return None
         packed = (f[..., 0].astype(np.uint32) << 16) | (f[..., 1].astype(np.uint32) << 8) | f[..., 2]
         slot = slot_of[packed]

@@ -249,6 +249,7 @@ def test_a_gif_of_more_than_256_colours_is_reduced_by_median_cut_and_keeps_every
     rng = np.random.default_rng(1)
     frames = [rng.integers(0, 256, (24, 32, 3), dtype=np.uint8) for _ in range(3)]
     assert palette_indices(frames) is None and palette_indices([np.zeros((4, 4), np.uint8)]) is None
+    assert palette_indices([np.full((2, 2, 3), 300)]) is None  # not uint8: no colour of 24 bits
     with pytest.raises(ValueError, match=r"limit must be in 1\.\.256 \(a GIF's palette\), got 257"):
         palette_indices(frames, limit=257)
     save_gif(frames, tmp_path / "many.gif")
