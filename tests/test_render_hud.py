@@ -13,7 +13,7 @@ from qavoid.world import Action, World
 
 
 def car_centroid(frame):
-    """Mean (row, col) of the car's blue pixels (CAR = (30, 80, 230), after GIF quantisation)."""
+    """Mean (row, col) of the car's blue pixels (CAR = (30, 80, 230); the thresholds take a GIF's colours too)."""
     f = frame.astype(int)
     blue = (f[..., 2] > 170) & (f[..., 0] < 90) & (f[..., 1] < 140)
     assert blue.sum() > 20, "no car in the frame"
