@@ -9,6 +9,7 @@ install hint. :mod:`qavoid.render` draws; this module only decides whether a win
 import contextlib
 import os
 import sys
+import threading
 
 #: SDL's video drivers that draw to no screen: a window there is never seen and gets no keys
 HEADLESS_DRIVERS = ("dummy", "offscreen")
@@ -96,28 +97,46 @@ def check_display(screen=True):
     pg.display.quit()
 
 
+class _NoPkgResources:
+    """A meta path finder that refuses ``pkg_resources`` to one thread (the one importing pygame).
+
+    Other threads import it as usual, and a copy already in ``sys.modules`` is used as usual
+    (finders are asked only for modules not imported yet).
+    """
+
+    def __init__(self):
+        self.thread = threading.get_ident()
+
+    def find_spec(self, name, path=None, target=None):
+        if name.partition(".")[0] == "pkg_resources" and threading.get_ident() == self.thread:
+            raise ModuleNotFoundError("pkg_resources is not needed to import pygame", name=name)
+        return None
+
+
 def import_pygame():
     """pygame, imported on first use (an ``ImportError`` saying how to install it when it is missing).
 
     pygame 2.6's ``pygame.pkgdata`` imports setuptools' ``pkg_resources`` when it can, only
     to look up its own font and icon files: that costs about 0.12 s at every start of a
     program that draws (half of what the rest of pygame costs), and with setuptools 67-80
-    it prints a ``UserWarning`` that ``pkg_resources`` is deprecated. Where nothing has
-    imported ``pkg_resources`` yet, pygame is imported without it, and ``pkgdata`` takes its
-    own fallback (the files next to pygame's ``__file__``, where pip puts them); afterwards
-    ``pkg_resources`` imports as before for any code that wants it.
+    it prints a ``UserWarning`` that ``pkg_resources`` is deprecated. So while this thread
+    imports pygame, a finder refuses it ``pkg_resources`` (:class:`_NoPkgResources`), and
+    ``pkgdata`` takes its own fallback (the files next to pygame's ``__file__``, where pip
+    puts them). Other threads, and any code afterwards, import ``pkg_resources`` as before.
+    ``sys.meta_path`` is replaced, not changed in place, both times, so that an import
+    running meanwhile in another thread walks a list that does not move under it.
     """
     try:
         os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-        if "pygame" in sys.modules or "pkg_resources" in sys.modules:
+        if "pygame" in sys.modules:
             import pygame
         else:
-            sys.modules["pkg_resources"] = None  # "import pkg_resources" raises ImportError
+            blocker = _NoPkgResources()
+            sys.meta_path = [blocker, *sys.meta_path]
             try:
                 import pygame
             finally:
-                if sys.modules.get("pkg_resources", False) is None:
-                    del sys.modules["pkg_resources"]
+                sys.meta_path = [finder for finder in sys.meta_path if finder is not blocker]
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise ImportError("rendering needs pygame: pip install pygame") from exc
     return pygame

@@ -302,9 +302,14 @@ class Renderer:
 def surface_to_array(pg, surf):
     """A pygame Surface as a new (H, W, 3) uint8 RGB array, row by row as it is seen.
 
+    For 8-, 24- and 32-bit surfaces (what qavoid draws on, and every common screen)
     ``pygame.image.tobytes`` gives the pixels in that order already: the same numbers as
-    ``surfarray.array3d`` (which is (W, H, 3)) transposed, in a quarter of the time.
+    ``surfarray.array3d`` (which is (W, H, 3)) transposed, in a quarter of the time. For 12-,
+    15- and 16-bit surfaces it leaves the low bits of each channel empty (white reads
+    (248, 252, 248)), so those are read with ``array3d``, which scales them to 0..255.
     """
+    if surf.get_bitsize() not in (8, 24, 32):
+        return np.ascontiguousarray(pg.surfarray.array3d(surf).transpose(1, 0, 2))
     width, height = surf.get_size()
     rgb = bytearray(pg.image.tobytes(surf, "RGB"))  # a bytearray: the frame is writable, as a copy is
     return np.frombuffer(rgb, dtype=np.uint8).reshape(height, width, 3)
@@ -323,7 +328,8 @@ def save_png(frame, path):
 def save_gif(frames, path, fps=10):
     """Write a list of (H, W, 3) uint8 frames to an animated GIF (Pillow, which matplotlib brings).
 
-    Every frame given is kept, each shown for ``1 / fps`` s. To show motion truthfully, pass
+    Every frame given is shown for ``1 / fps`` s (Pillow stores a run of identical frames as one
+    frame shown for as long as the run). To show motion truthfully, pass
     every step's frame (at the World's 10 steps/s, ``fps=10`` is real time): keeping only every
     k-th step hides any motion that repeats every k steps, so a car that rocks FORWARD-REVERSE
     (period 2) looks frozen in a GIF of every other step.
@@ -355,7 +361,8 @@ def palette_indices(frames, limit=256):
     """Frames (H, W, 3) uint8 as indices into one palette of their colours, or None.
 
     Returns ``(indices, palette)``: a (H, W) uint8 array per frame, and the (k, 3) uint8
-    colours in the order they first appear (k <= ``limit`` <= 256); None when the frames hold
+    colours (k <= ``limit`` <= 256), frame by frame: the colours a frame brings, sorted, after
+    those of the frames before it (so an index never changes); None when the frames hold
     more than ``limit`` colours in all, or a frame is not (H, W, 3) uint8. Each pixel's colour is
     looked up in a table of all 2**24 colours (32 MB of address space, of which only the pages
     of the colours met are ever touched), about ten times faster than Pillow's median cut

@@ -205,30 +205,62 @@ def test_write_gif_reads_a_saved_model_and_refuses_one_that_does_not_fit_the_wor
 
 
 PYGAME_PROBE = """
-import hashlib, sys
-if sys.argv[1] == "pkg_resources first":
+import hashlib, sys, threading
+how = sys.argv[1]
+if how == "pkg_resources first":
     import pkg_resources  # noqa: F401 (pygame then imports as it does on its own)
+others = []
+if how == "another thread imports it meanwhile":
+    inside, imported = threading.Event(), threading.Event()
+
+    def hold_pygame(frame, event, arg):  # holds pygame's import as pkgdata starts, until the other thread is done
+        if event == "call" and frame.f_code.co_filename.endswith("pkgdata.py") and not inside.is_set():
+            inside.set()
+            imported.wait(60)
+        return None
+
+    def other_thread():
+        inside.wait(60)
+        try:
+            import pkg_resources  # noqa: F401
+            others.append("imported")
+        except ImportError as exc:
+            others.append(repr(exc))
+        imported.set()
+
+    sys.settrace(hold_pygame)  # module code runs outside the import lock that finders run under
+    worker = threading.Thread(target=other_thread)
+    worker.start()
 from qavoid.display import import_pygame
 pg = import_pygame()
+sys.settrace(None)
+if others:
+    worker.join(60)
 had = "pkg_resources" in sys.modules
+left = [type(f).__name__ for f in sys.meta_path if type(f).__name__ == "_NoPkgResources"]
 pg.font.init()
 text = pg.font.Font(None, 18).render("sensors 1.2 30.0", False, (0, 0, 0), (255, 255, 255))
-print(had, hashlib.sha256(pg.image.tobytes(text, "RGB")).hexdigest())
 import pkg_resources  # noqa: F401,E402 (still importable for code that wants it)
+print(had, hashlib.sha256(pg.image.tobytes(text, "RGB")).hexdigest(), others, left)
 """
 
 
 def test_pygame_imports_without_pkg_resources_and_draws_the_same_default_font():
-    pytest.importorskip("pkg_resources")
     env = {**os.environ, "SDL_VIDEODRIVER": "dummy"}
+    if subprocess.run([sys.executable, "-W", "ignore", "-c", "import pkg_resources"], env=env).returncode:
+        pytest.skip("setuptools' pkg_resources is not installed here")
+    ways = ("pkg_resources first", "qavoid alone", "another thread imports it meanwhile")
     runs = {how: subprocess.run([sys.executable, "-W", "ignore", "-c", PYGAME_PROBE, how], capture_output=True,
-                                text=True, env=env, timeout=60)
-            for how in ("pkg_resources first", "qavoid alone")}
+                                text=True, env=env, timeout=60) for how in ways}
     for how, done in runs.items():
         assert done.returncode == 0, f"{how}: {done.stderr}"
-    (had_first, font_first), (had_alone, font_alone) = (runs[h].stdout.split() for h in runs)
+    seen = {how: runs[how].stdout.strip().split(maxsplit=2) for how in ways}
     # pygame's own lookup (through pkg_resources) and its fallback draw its default font alike
-    assert (had_first, had_alone) == ("True", "False") and font_first == font_alone
+    assert seen["pkg_resources first"][:2] == ["True", seen["qavoid alone"][1]]
+    assert seen["qavoid alone"][0] == "False" and seen["qavoid alone"][2] == "[] []"  # no finder left behind
+    # only the thread importing pygame is refused pkg_resources: the other one imports it meanwhile
+    assert seen["another thread imports it meanwhile"][2] == "['imported'] []"
+    assert seen["another thread imports it meanwhile"][1] == seen["qavoid alone"][1]
 
 
 def test_a_gif_of_few_colours_reads_back_exactly_even_when_later_frames_bring_new_ones(tmp_path):
@@ -243,6 +275,10 @@ def test_a_gif_of_few_colours_reads_back_exactly_even_when_later_frames_bring_ne
     assert len(back) == len(frames) and all(np.array_equal(a, b) for a, b in zip(back, frames))
     indices, palette = palette_indices(frames)
     assert all(np.array_equal(palette[i], f) for i, f in zip(indices, frames))  # an index names its colour
+    from PIL import Image
+
+    with Image.open(tmp_path / "few.gif") as image:  # one palette of the frames' colours, not the first frame's cut
+        assert np.array_equal(np.reshape(image.getpalette()[:3 * len(palette)], (-1, 3)), palette)
 
 
 def test_a_gif_of_more_than_256_colours_is_reduced_by_median_cut_and_keeps_every_frame(tmp_path):
@@ -262,7 +298,7 @@ def test_a_gif_of_more_than_256_colours_is_reduced_by_median_cut_and_keeps_every
     assert all(np.array_equal(a, b) for a, b in zip(back, cut))
 
 
-@pytest.mark.parametrize("depth, flags", [(24, 0), (32, 0), (32, "SRCALPHA"), (8, 0)])
+@pytest.mark.parametrize("depth, flags", [(24, 0), (32, 0), (32, "SRCALPHA"), (8, 0), (16, 0), (15, 0), (12, 0)])
 def test_a_surface_becomes_rows_of_rgb_pixels_as_surfarray_reads_them(depth, flags):
     pg = import_pygame()
     flags = getattr(pg, flags) if flags else 0
