@@ -7,7 +7,6 @@ and the two panels of Fig. 4 never draw the same span.
 """
 import re
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
@@ -82,6 +81,7 @@ def test_fig4_of_a_quick_run_draws_two_different_spans(tmp_path, monkeypatch):
     rng = np.random.default_rng(0)
     results = [_result("mlpq", s, 0, loss_curve=rng.random(1_000)) for s in (3, 5)]
     drawn = []
+    plt = figures.pyplot()  # imported here: collecting this file should not cost pyplot's import
     monkeypatch.setattr(plt, "close", lambda fig=None: drawn.append(fig))
     figures.fig4(results, config, tmp_path / "fig4.png")
     (fig,) = drawn
