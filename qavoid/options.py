@@ -45,7 +45,7 @@ DEFAULT_OPTIONS = {
 
 # Bounds beyond which a World is meaningless or unbounded in time or memory (the reason is in
 # each error message).
-MAX_TOWNS = 256           # each town ~0.2 s to build and ~1 MB of index; 256 towns ~1 min
+MAX_TOWNS = 256           # each town ~0.1 s to build and 2-3 MB (index, start readings); 256: ~0.7 GB
 MAX_PIECES = 1000         # pieces a step is cut into (see qavoid.kinematics): crash tests per step
 MAX_RANGE_M = 1000.0      # readings are distance / max_range: a larger range reads ~0 everywhere
 MAX_OBS_HISTORY = 100     # stacked readings per observation
@@ -119,7 +119,7 @@ def check_options(options, layout="random"):
             ("traffic", 0, MAX_MOVERS, "the roads hold at most ~84 cars"),
             ("pedestrians", 0, MAX_MOVERS, "each is cast and collision-tested every step"),
             ("layout_seed", 0, None, ""),
-            ("towns", 1, MAX_TOWNS, "each town is built and indexed up front, ~0.2 s and ~1 MB each")):
+            ("towns", 1, MAX_TOWNS, "each town is built and indexed up front, up to ~0.1 s and 2-3 MB each")):
         v = opts[name]
         if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < least:
             raise ValueError(f"option {name} must be an integer >= {least}, got {v!r}")

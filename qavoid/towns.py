@@ -26,10 +26,11 @@ def shared_towns(layout, layout_seed, towns, max_range, car_length, car_width):
     read-only, by every World on it (up to 32 towns are kept), and so is a pool of up to 16
     towns (the last 4 pools); a larger pool is built for its World.
 
-    Building a town (its Scene's grid index and its start pool) costs 0.1-0.2 s, ten thousand
-    steps' worth; a process that makes many Worlds of one town (an experiment's training,
-    test and check Worlds, a test suite) makes it once. What a World changes is its own (cars,
-    generator, renderers), never its town's: the shared arrays are read-only.
+    Building a town (its Scene's grid index and its start pool) costs as much CPU as 400-850
+    steps of one car, and 2-3 MB; a process that makes many Worlds of one town (an
+    experiment's training, test and check Worlds, a test suite) makes it once. What a World
+    changes is its own (cars, generator, renderers), never its town's: the shared arrays are
+    read-only.
     """
     if towns > 16:
         return Towns(layout, layout_seed, towns, max_range, car_length, car_width)
