@@ -51,7 +51,7 @@ def _one_town(layout, layout_seed, max_range, car_length, car_width):
     return _read_only(Towns(layout, layout_seed, 1, max_range, car_length, car_width))
 
 
-@functools.lru_cache(maxsize=4)      # a pool of 16 towns holds about 23 MB
+@functools.lru_cache(maxsize=4)      # a pool of 16 towns holds ~33 MB, ~9 MB more a sensor fan
 def _small_pool(layout, layout_seed, max_range, car_length, car_width, towns):
     return _read_only(Towns(layout, layout_seed, towns, max_range, car_length, car_width))
 
