@@ -176,7 +176,7 @@ class Report:
             f"{self.steps:>7d} {self.tp:>7d} {self.fp:>6d} {self.fn:>6d} "
             f"{self.precision:>10.4f} {self.recall:>8.4f} {self.f1:>8.4f}",
             f"net forward {self.net_forward_km:.3f} km (metres forwards minus metres backwards), reversing on "
-            f"{100 * self.reverse_share:.1f}% of the steps, {self.cells_visited} cells of 10 m x 10 m entered",
+            f"{100 * self.reverse_share:.1f}% of the steps, {self.cells_visited} cell{'' if self.cells_visited == 1 else 's'} of 10 m x 10 m entered",
             f"crashes {self.crashes}{movers} in an odometer of {self.distance_km:.3f} km (every metre driven, "
             f"forwards or backwards): {rate}",
         ])

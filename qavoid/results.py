@@ -183,7 +183,7 @@ def drive_checks(results, rows, config):
              r["net_forward_km"] >= 12 * scale),
             (f"... reversing on {100 * r['reverse_share']:.1f}% of the steps, at most 15% wanted",
              r["reverse_share"] <= 0.15),
-            (f"... {r['cells_visited']} cells of 10 m entered, at least {100 * scale:.0f} wanted",
+            (f"... {r['cells_visited']} cell{'' if r['cells_visited'] == 1 else 's'} of 10 m entered, at least {100 * scale:.0f} wanted",
              r["cells_visited"] >= 100 * scale),
         ]
     reflex = {row["sensors"]: row for row in baseline_rows(rows) if row["agent"] == "reflex"}

@@ -77,6 +77,12 @@ def test_report_prints_a_fixed_precision_table():
     assert "10.000 per km" in crashes and "one every 0.100 km" in crashes
 
 
+@pytest.mark.parametrize("cells, words", [(0, "0 cells of"), (1, "1 cell of"), (2, "2 cells of")])
+def test_report_counts_its_cells_in_words_that_agree_with_the_number(cells, words):
+    driving = str(Report(steps=10, tp=10, fp=0, fn=0, distance_km=0.01, cells_visited=cells)).splitlines()[2]
+    assert driving.endswith(f"{words} 10 m x 10 m entered"), driving
+
+
 def test_report_to_dict_holds_every_count_and_score():
     d = Report(steps=1000, tp=990, fp=4, fn=6, distance_km=1.0).to_dict()
     assert {"steps", "tp", "fp", "fn", "precision", "recall", "f1", "crashes", "distance_km",
@@ -182,3 +188,16 @@ def test_evaluate_on_a_batchworld_scores_exactly_the_requested_steps():
 def test_evaluate_rejects_bad_step_counts(steps):
     with pytest.raises(ValueError, match="steps"):
         evaluate(_Always(0), World(layout="train", sensors=3, seed=0), steps=steps)
+
+
+@pytest.mark.parametrize("cells, words", [(1, "... 1 cell of 10 m entered"), (3, "... 3 cells of 10 m entered")])
+def test_the_drive_study_check_counts_cells_in_words_that_agree_with_the_number(cells, words):
+    from qavoid.experiment import ReproduceConfig
+    from qavoid.results import drive_checks
+
+    config = ReproduceConfig()
+    spec = {"agent": "mlpq", "sensors": 7, "seed": 0, "world_options": {"reward": "progress"},
+            "batch_size": config.table2_batch_size, "buffer_size": config.table2_buffer_size}
+    report = {"crashes": 0, "net_forward_km": 1.0, "reverse_share": 0.1, "cells_visited": cells}
+    texts = [text for text, _ in drive_checks([{"spec": spec, "report": report}], [], config)]
+    assert any(text.startswith(words + ", at least") for text in texts), texts
