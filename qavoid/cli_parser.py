@@ -289,7 +289,7 @@ def _add_reproduce(sub, layouts):
 
     p = sub.add_parser("reproduce", help="run the paper's experiment grid and write the report",
                        description="Train and evaluate Table 1's grid in worker processes (cached), and write "
-                                   "report.md, fig4.png, a GIF, PNG frames and results.json.")
+                                   "report.md, fig4.png, drive_curves.png, a GIF, PNG frames and results.json.")
     p.add_argument("--quick", action="store_true", help="a small grid that runs in under a minute")
     p.add_argument("--jobs", type=_positive_int, default=None, help="worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS|local:N",

@@ -49,7 +49,7 @@ MAX_TOWNS = 256           # each town ~0.1 s to build and 2-3 MB (index, start r
 MAX_PIECES = 1000         # pieces a step is cut into (see qavoid.kinematics): crash tests per step
 MAX_RANGE_M = 1000.0      # readings are distance / max_range: a larger range reads ~0 everywhere
 MAX_OBS_HISTORY = 100     # stacked readings per observation
-MAX_MOVERS = 200          # traffic or pedestrians per car (the roads hold at most ~84 cars)
+MAX_MOVERS = 200          # traffic or pedestrians per car (a town holds one car per 12 m of lane)
 MAX_RAYS = 64             # rays per sensor cone
 
 
@@ -116,7 +116,7 @@ def check_options(options, layout="random"):
             ("max_steps", 1, None, ""),
             ("rays_per_sensor", 1, MAX_RAYS, "each ray is cast every step"),
             ("obs_history", 1, MAX_OBS_HISTORY, "each stacked reading is kept for every car"),
-            ("traffic", 0, MAX_MOVERS, "the roads hold at most ~84 cars"),
+            ("traffic", 0, MAX_MOVERS, "a town holds one car per 12 m of lane"),
             ("pedestrians", 0, MAX_MOVERS, "each is cast and collision-tested every step"),
             ("layout_seed", 0, None, ""),
             ("towns", 1, MAX_TOWNS, "each town is built and indexed up front, up to ~0.1 s and 2-3 MB each")):

@@ -106,7 +106,7 @@ def deviations(config):
          f"each sensor's distance cut into bins at {edges} m, combined into one state ({len(q.bins) + 1}^sensors states)",
          "the paper does not say how continuous readings index its table"),
         ("Evaluation accounting", "17,492 steps; for Q-learning TP + FP = 17,492 and FN comes on top, "
-         "the MLP rows add up to 17,490-17,533",
+         "the MLP rows add up to 17,498-17,533",
          f"{config.eval_steps:,} steps, each exactly one of TP / FP / FN (TP + FP + FN = steps); the car "
          f"restarts after a crash or after the World's max_steps",
          "a partition of the steps is the only reading that makes all three counts well defined"),

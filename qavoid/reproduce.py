@@ -262,7 +262,7 @@ def run_finished(config, out_dir, jobs=None, log=print, scheduler=None):
 
 
 def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, scheduler=None):
-    """Run the grid (cached), then write report.md, fig4.png, the GIF, PNG frames and results.json.
+    """Run the grid (cached), then write report.md, fig4.png, drive_curves.png, the GIF, PNG frames, results.json.
 
     ``jobs`` and ``scheduler`` choose where the runs train, as in :func:`run_grid`.
 
@@ -291,7 +291,7 @@ def reproduce(config=None, out_dir="qavoid-results", jobs=None, log=print, sched
             "summary": rows, "best": best["key"], "targets": [{"check": t, "passed": bool(p)} for t, p in checks],
             "drive_checks": [{"check": t, "passed": bool(p)} for t, p in drive],
             "stats": stats, "runs": results})
-    log(f"[reproduce] wrote {out_dir}: report.md, fig4.png, best_agent.gif, "
+    log(f"[reproduce] wrote {out_dir}: report.md, fig4.png, drive_curves.png, best_agent.gif, "
         f"{len(frame_files)} PNG frames, results.json ({stats['cached']} of {stats['total']} runs "
         f"cached, {stats['trained']} trained, {len(stats['failed'])} failed, {stats['total_s']:.1f} s)")
     return {"paths": paths, "stats": stats, "rows": rows, "best": best, "targets": checks, "drive_checks": drive}
