@@ -4,7 +4,8 @@ numpy hands ``@`` to a BLAS (OpenBLAS in numpy's wheels), which splits a product
 cores once it passes a few hundred thousand multiply-adds. A learning step's products are
 about that size (batch 400: ``(800, 8) @ (8, 256)``), and there starting and joining the
 threads costs far more than the arithmetic: on a 2-core machine a batch-400 learning step
-took 3-9x longer with two threads than with one (docs/benchmarks.md). So
+took twice the CPU with two threads as with one, and 2-9x as long when the other core was
+busy (another process, other load; docs/benchmarks.md). So
 :func:`one_blas_thread` runs a function with the BLAS limited to one thread and puts back
 whatever the caller had (their ``OPENBLAS_NUM_THREADS`` or their own limit) when it returns,
 also on an error. Nested calls cost nothing: only the outermost talks to the BLAS.
