@@ -117,8 +117,9 @@ def import_pygame():
     """pygame, imported on first use (an ``ImportError`` saying how to install it when it is missing).
 
     pygame 2.6's ``pygame.pkgdata`` imports setuptools' ``pkg_resources`` when it can, only
-    to look up its own font and icon files: that costs about 0.12 s at every start of a
-    program that draws (half of what the rest of pygame costs), and with setuptools 67-80
+    to look up its own font and icon files: that costs 0.08-0.12 s at every start of a
+    program that draws on the 2-core reference machine under load (half of what the rest of
+    pygame costs), and with setuptools 67-80
     it prints a ``UserWarning`` that ``pkg_resources`` is deprecated. So while this thread
     imports pygame, a finder refuses it ``pkg_resources`` (:class:`_NoPkgResources`), and
     ``pkgdata`` takes its own fallback (the files next to pygame's ``__file__``, where pip
