@@ -45,6 +45,12 @@ def ratio(num, den):
     return num / den if den else 0.0
 
 
+def counted(n, word, plural=None):
+    """``n`` and ``word`` as a report says them: "1 cell", "0 cells", "2 crashes" (``plural``,
+    default ``word + "s"``, for any number but 1)."""
+    return f"{n} {word if n == 1 else plural or word + 's'}"
+
+
 @dataclass
 class Report:
     """Counts and scores of one evaluation (section 3.3 of the paper) plus driving metrics.
@@ -176,7 +182,7 @@ class Report:
             f"{self.steps:>7d} {self.tp:>7d} {self.fp:>6d} {self.fn:>6d} "
             f"{self.precision:>10.4f} {self.recall:>8.4f} {self.f1:>8.4f}",
             f"net forward {self.net_forward_km:.3f} km (metres forwards minus metres backwards), reversing on "
-            f"{100 * self.reverse_share:.1f}% of the steps, {self.cells_visited} cell{'' if self.cells_visited == 1 else 's'} of 10 m x 10 m entered",
+            f"{100 * self.reverse_share:.1f}% of the steps, {counted(self.cells_visited, 'cell')} of 10 m x 10 m entered",
             f"crashes {self.crashes}{movers} in an odometer of {self.distance_km:.3f} km (every metre driven, "
             f"forwards or backwards): {rate}",
         ])

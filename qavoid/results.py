@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from qavoid.evaluation import counted
+
 #: The paper's Table 2 (section 3.3): (agent, sensors) -> counts and scores over 17,492 test steps.
 #: The MLP rows are "Hidden layer [256], Batch Size = 100". Note the paper's own accounting:
 #: for Q-learning TP + FP = 17,492 and FN comes on top; for the MLP rows the sums vary
@@ -177,13 +179,13 @@ def drive_checks(results, rows, config):
     if r is not None:
         allowed = whole_crashes(5, config)
         checks += [
-            (f"MLPQ, 7 sensors, progress reward, seed 0: {r['crashes']} crash{'' if r['crashes'] == 1 else 'es'} in {config.eval_steps:,} test steps, "
+            (f"MLPQ, 7 sensors, progress reward, seed 0: {counted(r['crashes'], 'crash', 'crashes')} in {config.eval_steps:,} test steps, "
              f"at most {allowed} allowed", r["crashes"] <= allowed),
             (f"... {r['net_forward_km']:.2f} km net forward, at least {12 * scale:.2f} wanted",
              r["net_forward_km"] >= 12 * scale),
             (f"... reversing on {100 * r['reverse_share']:.1f}% of the steps, at most 15% wanted",
              r["reverse_share"] <= 0.15),
-            (f"... {r['cells_visited']} cell{'' if r['cells_visited'] == 1 else 's'} of 10 m entered, at least {100 * scale:.0f} wanted",
+            (f"... {counted(r['cells_visited'], 'cell')} of 10 m entered, at least {100 * scale:.0f} wanted",
              r["cells_visited"] >= 100 * scale),
         ]
     reflex = {row["sensors"]: row for row in baseline_rows(rows) if row["agent"] == "reflex"}
